@@ -1,0 +1,33 @@
+# The README's quick start: `make demo` sets up and runs the main job; `make test` sets up and runs the tests.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PYTHON ?= python3
+
+.PHONY: setup demo test lint bench simulate clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[all,test]"
+	touch $@
+
+demo: setup
+	$(VENV)/bin/uav-search demo
+
+test: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/pytest
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+bench: setup
+	$(VENV)/bin/uav-search bench
+
+simulate: setup
+	$(VENV)/bin/uav-search simulate
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

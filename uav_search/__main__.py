@@ -1,0 +1,3 @@
+from uav_search.cli import main
+
+raise SystemExit(main())

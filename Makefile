@@ -17,6 +17,7 @@ demo: setup
 	$(VENV)/bin/uav-search demo
 
 test: setup
+	test -x /usr/bin/chromium || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium chromium-driver)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/pytest
 

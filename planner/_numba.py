@@ -1,0 +1,132 @@
+"""Numba options in one place, the on-disk cache, and the explicit RNG of every kernel.
+
+Every kernel is compiled with `cache=True, nogil=True`: cached so that compile
+time never lands in a decision after the first run, GIL-free so that the
+service can plan in threads.
+
+numba's cache checks only the timestamp of the file that defines a function,
+not of the files whose kernels it calls (and inlines). So that an edit in one
+planner module can never leave a stale kernel in another's cache, the cache
+lives in a folder named by a hash of all planner sources (unless the user set
+NUMBA_CACHE_DIR themselves).
+
+Randomness is explicit: kernels take a `rng` state array (xoroshiro128+, two
+uint64 words) and never touch numba's global generator, so a seed passed from
+Python fixes every draw, whatever thread runs the kernel.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+import numpy as np
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _sources_hash() -> str:
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE_DIR.glob("*.py")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    digest.update(numba.__version__.encode())
+    return digest.hexdigest()[:16]
+
+
+def _configure_cache() -> None:
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    numba.config.CACHE_DIR = str(base / "uav-search" / "numba" / _sources_hash())
+
+
+_configure_cache()
+
+JIT_OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+
+
+def jit(function):  # noqa: ANN001, ANN201 - a decorator
+    """`numba.njit` with the project's options."""
+    return numba.njit(**JIT_OPTIONS)(function)
+
+
+# --- RNG: splitmix64 to seed, xoroshiro128+ to draw ------------------------------------------
+
+_MASK = (1 << 64) - 1
+
+
+def _splitmix64(x: int) -> tuple[int, int]:
+    x = (x + 0x9E3779B97F4A7C15) & _MASK
+    z = x
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK
+    return x, z ^ (z >> 31)
+
+
+def make_rng(seed: int, stream: int = 0) -> np.ndarray:
+    """An RNG state for kernels, from a seed and a stream number (e.g. a decision index).
+
+    Different (seed, stream) pairs give independent-looking sequences; the same
+    pair gives the same sequence every time.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed: {seed!r} is not a non-negative integer")
+    x = (int(seed) * 0xD1342543DE82EF95 + int(stream) * 0x9E3779B97F4A7C15 + 1) & _MASK
+    x, first = _splitmix64(x)
+    x, second = _splitmix64(x)
+    if first == 0 and second == 0:
+        second = 1
+    return np.array([first, second], dtype=np.uint64)
+
+
+def seed_from(seed: int | np.random.Generator | None) -> int:
+    """Turn `None | int | numpy Generator` into a non-negative integer seed."""
+    if seed is None:
+        return int.from_bytes(os.urandom(8), "little") >> 1
+    if isinstance(seed, np.random.Generator):
+        return int(seed.integers(0, 2**62))
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed: {seed!r} is not a non-negative integer")
+    return int(seed)
+
+
+@jit
+def rng_next(rng: np.ndarray) -> np.uint64:
+    s0 = rng[0]
+    s1 = rng[1]
+    result = s0 + s1
+    s1 ^= s0
+    rng[0] = ((s0 << np.uint64(24)) | (s0 >> np.uint64(40))) ^ s1 ^ (s1 << np.uint64(16))
+    rng[1] = (s1 << np.uint64(37)) | (s1 >> np.uint64(27))
+    return result
+
+
+@jit
+def rng_uniform(rng: np.ndarray) -> float:
+    """A float in [0, 1) with 53 random bits."""
+    return float(rng_next(rng) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@jit
+def rng_int(rng: np.ndarray, bound: int) -> int:
+    """An integer in 0..bound-1 (bound >= 1)."""
+    value = int(rng_uniform(rng) * bound)
+    return value if value < bound else bound - 1
+
+
+@jit
+def sample_cdf(rng: np.ndarray, cdf: np.ndarray) -> int:
+    """Index i with probability cdf[i] - cdf[i-1]; cdf ends at its total (need not be 1)."""
+    u = rng_uniform(rng) * cdf[cdf.shape[0] - 1]
+    lo = 0
+    hi = cdf.shape[0] - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if cdf[mid] > u:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo

@@ -1,0 +1,564 @@
+"""POMCP (Silver and Veness 2010) over any model of `planner.models`, in flat arrays.
+
+The tree is a struct of arrays indexed by node id, sized once from `max_nodes`:
+per node its visit count, the observation that led to it and the next sibling
+under the same (parent, action); per (node, action) edge the visit count, the
+mean return Q and the first child. When the tree is full, search goes on but
+stops adding nodes, and says so (`tree_full`).
+
+Each simulation samples a root state from the belief, descends by UCB1
+(untried actions first, in random order), adds one node, and takes a leaf value
+there. Leaf values:
+
+- `rollout`: a uniformly random rollout to `max_depth`.
+- `rollout-policy`: the model's default policy (search: descend to level 1,
+  then random horizontal moves; RockSample and Tiger: random legal actions).
+- `mdp`: the fully observable MDP's value of the sampled state.
+- `belief` (search models): the value of an exact belief, which the
+  simulation carries down its path (every node's belief is exact). The value is
+  that of a greedy ground search that looks no more: descend, then visit cells
+  in the order that maximises belief mass discounted by travel, over the
+  `leaf_cells` most likely cells, with moves costing `1 + 2 (1 - p_move) / p_move`
+  steps for the noise. It is convex in the belief, so a look that sharpens the
+  belief is worth something, which the MDP value never says.
+
+Budgets: a number of simulations, milliseconds, or both (whichever ends first).
+The kernel runs batches of simulations; Python checks the clock between them,
+so the RNG sequence, and the decision, depends only on the seed and the number
+of simulations.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner._numba import jit, rng_int, rng_uniform, sample_cdf
+from planner.belief import search_belief_update
+from planner.models import (
+    FP_P_MOVE,
+    FP_R_FOUND,
+    IP_HALF,
+    IP_N,
+    KIND_FIELD,
+    KIND_PAPER,
+    KIND_ROCKSAMPLE,
+    model_step,
+    rocksample_rock_at,
+    search_decode,
+)
+
+LEAF_ROLLOUT = 0
+LEAF_ROLLOUT_POLICY = 1
+LEAF_MDP = 2
+LEAF_BELIEF = 3
+LEAF_KINDS = {"rollout": LEAF_ROLLOUT, "rollout-policy": LEAF_ROLLOUT_POLICY, "mdp": LEAF_MDP,
+              "belief": LEAF_BELIEF}
+
+# counters[]: number of nodes, whether the tree filled up, deepest simulated depth.
+C_NODES, C_FULL, C_DEPTH = 0, 1, 2
+NO_NODE = -1
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """Every knob of the search, in one place.
+
+    exploration: UCB1 constant c in Q + c sqrt(ln N / n).
+    max_depth: simulation depth (tree plus rollout).
+    leaf: one of `LEAF_KINDS`.
+    leaf_cells: how many of the most likely cells the `belief` leaf value tours.
+    leaf_move_cost: steps per intended move in that tour; None: 1 + 2(1-p)/p.
+    batch: simulations per kernel call at most (the clock is read in between).
+    """
+
+    exploration: float = 5.0
+    max_depth: int = 60
+    leaf: str = "belief"
+    leaf_cells: int = 32
+    leaf_move_cost: float | None = None
+    batch: int = 4096
+
+
+# --- leaf values -----------------------------------------------------------------------------
+
+@jit
+def search_belief_value(ip: np.ndarray, fp: np.ndarray, belief: np.ndarray, where: int,
+                        gamma_power: np.ndarray, max_cells: int, sel_w: np.ndarray,
+                        sel_x: np.ndarray, sel_y: np.ndarray) -> float:
+    """Value of a greedy ground search from this exact belief (see the module docstring)."""
+    n = ip[IP_N]
+    m = n * n
+    if ip[0] == KIND_PAPER:
+        h = ip[IP_HALF]
+        z = where
+        x0 = 0
+        y0 = 0
+    else:
+        x0 = where % n
+        y0 = (where // n) % n
+        z = where // m + 1
+        h = 0
+    # The max_cells most likely cells (insertion into a small array, replacing the minimum).
+    count = 0
+    min_index = 0
+    tail = 0.0
+    for i in range(m):
+        w = belief[i]
+        if w <= 0.0:
+            continue
+        if ip[0] == KIND_PAPER:
+            # Offset d of the drone from the target: the target is at -d from the drone.
+            tx = -(i % n - h)
+            ty = -(i // n - h)
+        else:
+            tx = i % n - x0
+            ty = i // n - y0
+        if count < max_cells:
+            sel_w[count] = w
+            sel_x[count] = tx
+            sel_y[count] = ty
+            if w < sel_w[min_index]:
+                min_index = count
+            count += 1
+        elif w > sel_w[min_index]:
+            tail += sel_w[min_index]
+            sel_w[min_index] = w
+            sel_x[min_index] = tx
+            sel_y[min_index] = ty
+            for j in range(count):
+                if sel_w[j] < sel_w[min_index]:
+                    min_index = j
+        else:
+            tail += w
+    last = gamma_power.shape[0] - 1
+    elapsed = z - 1
+    cx = 0
+    cy = 0
+    value = 0.0
+    for _ in range(count):
+        best = -1
+        best_score = -1.0
+        best_distance = 0
+        for j in range(count):
+            w = sel_w[j]
+            if w < 0.0:
+                continue
+            distance = abs(sel_x[j] - cx) + abs(sel_y[j] - cy)
+            score = w * gamma_power[min(distance, last)]
+            if score > best_score:
+                best_score = score
+                best = j
+                best_distance = distance
+        elapsed += best_distance
+        value += sel_w[best] * gamma_power[min(elapsed, last)]
+        cx = sel_x[best]
+        cy = sel_y[best]
+        sel_w[best] = -1.0
+    # Cells beyond the tour: found, pessimistically, a field's width after it.
+    value += tail * gamma_power[min(elapsed + n, last)]
+    return fp[FP_R_FOUND] * value
+
+
+@jit
+def _rollout_action(ip: np.ndarray, s: int, n_actions: int, policy: bool, rng: np.ndarray) -> int:
+    if not policy:
+        return rng_int(rng, n_actions)
+    kind = ip[0]
+    if kind == KIND_PAPER or kind == KIND_FIELD:
+        x, y, z, tx, ty = search_decode(ip, s)
+        if z > 1:
+            return 5
+        return rng_int(rng, 4)
+    if kind == KIND_ROCKSAMPLE:
+        # Legal, belief-free preferences: sample where a rock is, else move (east exits).
+        n = ip[1]
+        if rocksample_rock_at(ip, s % n, (s // n) % n) >= 0 and rng_uniform(rng) < 0.5:
+            return 4
+        return rng_int(rng, 4)
+    return rng_int(rng, n_actions)
+
+
+@jit
+def _rollout(ip: np.ndarray, fp: np.ndarray, s: int, depth: int, max_depth: int, n_actions: int,
+             discount: float, policy: bool, rng: np.ndarray) -> float:
+    total = 0.0
+    weight = 1.0
+    for _ in range(depth, max_depth):
+        a = _rollout_action(ip, s, n_actions, policy, rng)
+        s, _, r, done = model_step(ip, fp, s, a, rng)
+        total += weight * r
+        weight *= discount
+        if done:
+            break
+    return total
+
+
+@jit
+def _mdp_leaf(ip: np.ndarray, fp: np.ndarray, s: int, mdp_value: np.ndarray,
+              gamma_power: np.ndarray) -> float:
+    if mdp_value.shape[0] > 0:
+        return mdp_value[s]
+    # Field models too large to tabulate: the obstacle-free distance at the noisy move cost.
+    x, y, z, tx, ty = search_decode(ip, s)
+    distance = abs(x - tx) + abs(y - ty) + z - 1
+    return fp[FP_R_FOUND] * gamma_power[min(distance, gamma_power.shape[0] - 1)]
+
+
+# --- the search ------------------------------------------------------------------------------
+
+@jit
+def _select_action(node: int, n_actions: int, node_visits: np.ndarray, edge_visits: np.ndarray,
+                   edge_value: np.ndarray, exploration: float, rng: np.ndarray) -> int:
+    base = node * n_actions
+    start = rng_int(rng, n_actions)
+    for k in range(n_actions):
+        a = (start + k) % n_actions
+        if edge_visits[base + a] == 0:
+            return a
+    log_n = math.log(node_visits[node])
+    best = 0
+    best_score = -np.inf
+    for a in range(n_actions):
+        e = base + a
+        score = edge_value[e] + exploration * math.sqrt(log_n / edge_visits[e])
+        if score > best_score:
+            best_score = score
+            best = a
+    return best
+
+
+@jit
+def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.ndarray,
+              node_obs: np.ndarray, node_next: np.ndarray, edge_visits: np.ndarray,
+              edge_value: np.ndarray, edge_child: np.ndarray, counters: np.ndarray,
+              root_states: np.ndarray, root_cdf: np.ndarray, root_belief: np.ndarray,
+              root_where: int, leaf_kind: int, mdp_value: np.ndarray, gamma_power: np.ndarray,
+              leaf_cells: int, exploration: float, discount: float, max_depth: int,
+              simulations: int, rng: np.ndarray, path_node: np.ndarray, path_action: np.ndarray,
+              path_reward: np.ndarray, belief_a: np.ndarray, belief_b: np.ndarray,
+              scratch: np.ndarray, sel_w: np.ndarray, sel_x: np.ndarray,
+              sel_y: np.ndarray) -> int:
+    """Run `simulations` simulations from the root (node 0); return how many ran."""
+    max_nodes = node_visits.shape[0]
+    carry_belief = leaf_kind == LEAF_BELIEF
+    for _ in range(simulations):
+        s = root_states[sample_cdf(rng, root_cdf)]
+        node = 0
+        depth = 0
+        where = root_where
+        current = belief_a
+        following = belief_b
+        if carry_belief:
+            for i in range(root_belief.shape[0]):
+                current[i] = root_belief[i]
+        tail = 0.0
+        while True:
+            a = _select_action(node, n_actions, node_visits, edge_visits, edge_value,
+                               exploration, rng)
+            s2, o, r, done = model_step(ip, fp, s, a, rng)
+            path_node[depth] = node
+            path_action[depth] = a
+            path_reward[depth] = r
+            depth += 1
+            if done:
+                break
+            if carry_belief:
+                likelihood = search_belief_update(ip, fp, current, where, a, o, following,
+                                                  scratch)
+                if likelihood > 0.0:
+                    current, following = following, current
+                    where = o // 4
+                else:
+                    carry_belief = False  # numerically lost: fall back to the MDP value below
+            if depth >= max_depth:
+                break
+            e = node * n_actions + a
+            child = edge_child[e]
+            while child != NO_NODE and node_obs[child] != o:
+                child = node_next[child]
+            if child == NO_NODE:
+                if counters[C_NODES] < max_nodes:
+                    child = counters[C_NODES]
+                    counters[C_NODES] += 1
+                    node_visits[child] = 0
+                    node_obs[child] = o
+                    node_next[child] = edge_child[e]
+                    edge_child[e] = child
+                    for b in range(n_actions):
+                        edge_visits[child * n_actions + b] = 0
+                        edge_value[child * n_actions + b] = 0.0
+                        edge_child[child * n_actions + b] = NO_NODE
+                else:
+                    counters[C_FULL] = 1
+                if leaf_kind == LEAF_BELIEF:
+                    if carry_belief:
+                        tail = search_belief_value(ip, fp, current, where, gamma_power,
+                                                   leaf_cells, sel_w, sel_x, sel_y)
+                    else:
+                        tail = _mdp_leaf(ip, fp, s2, mdp_value, gamma_power)
+                elif leaf_kind == LEAF_MDP:
+                    tail = _mdp_leaf(ip, fp, s2, mdp_value, gamma_power)
+                else:
+                    tail = _rollout(ip, fp, s2, depth, max_depth, n_actions, discount,
+                                    leaf_kind == LEAF_ROLLOUT_POLICY, rng)
+                break
+            node = child
+            s = s2
+        carry_belief = leaf_kind == LEAF_BELIEF
+        if depth > counters[C_DEPTH]:
+            counters[C_DEPTH] = depth
+        value = tail
+        for k in range(depth - 1, -1, -1):
+            value = path_reward[k] + discount * value
+            e = path_node[k] * n_actions + path_action[k]
+            edge_visits[e] += 1
+            edge_value[e] += (value - edge_value[e]) / edge_visits[e]
+            node_visits[path_node[k]] += 1
+    return simulations
+
+
+@jit
+def _extract_subtree(new_root: int, n_actions: int, node_visits: np.ndarray,
+                     node_obs: np.ndarray, node_next: np.ndarray, edge_visits: np.ndarray,
+                     edge_value: np.ndarray, edge_child: np.ndarray, out_visits: np.ndarray,
+                     out_obs: np.ndarray, out_next: np.ndarray, out_edge_visits: np.ndarray,
+                     out_edge_value: np.ndarray, out_edge_child: np.ndarray,
+                     queue: np.ndarray) -> int:
+    """Copy the subtree under `new_root` into the `out_` arrays, `new_root` becoming node 0."""
+    queue[0] = new_root
+    out_visits[0] = node_visits[new_root]
+    out_obs[0] = node_obs[new_root]
+    out_next[0] = NO_NODE
+    head = 0
+    count = 1
+    while head < count:
+        old = queue[head]
+        new = head
+        head += 1
+        for a in range(n_actions):
+            e_old = old * n_actions + a
+            e_new = new * n_actions + a
+            out_edge_visits[e_new] = edge_visits[e_old]
+            out_edge_value[e_new] = edge_value[e_old]
+            previous = NO_NODE
+            first = NO_NODE
+            child = edge_child[e_old]
+            while child != NO_NODE:
+                queue[count] = child
+                out_visits[count] = node_visits[child]
+                out_obs[count] = node_obs[child]
+                out_next[count] = NO_NODE
+                if previous == NO_NODE:
+                    first = count
+                else:
+                    out_next[previous] = count
+                previous = count
+                count += 1
+                child = node_next[child]
+            out_edge_child[e_new] = first
+    return count
+
+
+class SearchTree:
+    """The POMCP tree: flat arrays sized once from `max_nodes`, double-buffered for reuse."""
+
+    def __init__(self, max_nodes: int, n_actions: int) -> None:
+        if max_nodes < 1:
+            raise ValueError("max_nodes: must be at least 1")
+        self.max_nodes = max_nodes
+        self.n_actions = n_actions
+        self._buffers = [self._allocate(), self._allocate()]
+        self._active = 0
+        self._queue = np.empty(max_nodes, dtype=np.int32)
+        self.counters = np.zeros(3, dtype=np.int64)
+        self.clear()
+
+    def _allocate(self) -> tuple[np.ndarray, ...]:
+        m, a = self.max_nodes, self.n_actions
+        return (np.zeros(m, dtype=np.int32), np.zeros(m, dtype=np.int64),
+                np.zeros(m, dtype=np.int32), np.zeros(m * a, dtype=np.int32),
+                np.zeros(m * a, dtype=np.float64), np.full(m * a, NO_NODE, dtype=np.int32))
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """(node_visits, node_obs, node_next, edge_visits, edge_value, edge_child)."""
+        return self._buffers[self._active]
+
+    @property
+    def size(self) -> int:
+        return int(self.counters[C_NODES])
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for buffer in self._buffers for a in buffer) + self._queue.nbytes
+
+    def clear(self) -> None:
+        node_visits, node_obs, node_next, edge_visits, edge_value, edge_child = self.arrays
+        node_visits[0] = 0
+        node_obs[0] = -1
+        node_next[0] = NO_NODE
+        edge_visits[: self.n_actions] = 0
+        edge_value[: self.n_actions] = 0.0
+        edge_child[: self.n_actions] = NO_NODE
+        self.counters[:] = 0
+        self.counters[C_NODES] = 1
+
+    def advance(self, action: int, observation: int) -> int:
+        """Make the child for (action, observation) the root; return the nodes kept (0: none)."""
+        node_visits, node_obs, node_next, edge_visits, edge_value, edge_child = self.arrays
+        child = int(edge_child[action])
+        while child != NO_NODE and node_obs[child] != observation:
+            child = int(node_next[child])
+        if child == NO_NODE:
+            self.clear()
+            return 0
+        target = self._buffers[1 - self._active]
+        count = _extract_subtree(child, self.n_actions, *self.arrays, *target, self._queue)
+        self._active = 1 - self._active
+        self.counters[:] = 0
+        self.counters[C_NODES] = count
+        return int(count)
+
+    def root_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        _, _, _, edge_visits, edge_value, _ = self.arrays
+        return edge_visits[: self.n_actions].copy(), edge_value[: self.n_actions].copy()
+
+
+class POMCP:
+    """POMCP over a problem of `planner.problem`, with a tree that persists between decisions.
+
+    `search(root_states, root_cdf, ...)` runs the budget from a root belief given
+    as states and their cdf (and, for the `belief` leaf, the exact belief and the
+    observed part); `advance(action, observation)` moves the root after the real
+    step, keeping the subtree when `reuse_tree`.
+    """
+
+    def __init__(self, problem, settings: SearchSettings, max_nodes: int,  # noqa: ANN001
+                 reuse_tree: bool = True) -> None:
+        if settings.leaf not in LEAF_KINDS:
+            raise ValueError(f"leaf: {settings.leaf!r} is not one of {tuple(LEAF_KINDS)}")
+        if settings.leaf == "belief" and problem.kind not in (KIND_PAPER, KIND_FIELD):
+            raise ValueError("leaf: the 'belief' leaf value needs the search model")
+        if settings.exploration < 0:
+            raise ValueError("exploration: must be non-negative")
+        if settings.max_depth < 1:
+            raise ValueError("max_depth: must be at least 1")
+        self.problem = problem
+        self.settings = settings
+        self.reuse_tree = reuse_tree
+        self.leaf_kind = LEAF_KINDS[settings.leaf]
+        self.tree = SearchTree(max_nodes, problem.n_actions)
+        depth = settings.max_depth + 1
+        self._path_node = np.zeros(depth, dtype=np.int64)
+        self._path_action = np.zeros(depth, dtype=np.int64)
+        self._path_reward = np.zeros(depth)
+        cells = problem.n * problem.n if problem.kind in (KIND_PAPER, KIND_FIELD) else 1
+        self._belief_a = np.zeros(cells)
+        self._belief_b = np.zeros(cells)
+        self._scratch = np.zeros(cells)
+        leaf_cells = max(1, min(settings.leaf_cells, cells))
+        self._leaf_cells = leaf_cells
+        self._sel_w = np.zeros(leaf_cells)
+        self._sel_x = np.zeros(leaf_cells, dtype=np.int64)
+        self._sel_y = np.zeros(leaf_cells, dtype=np.int64)
+        self._empty_belief = np.zeros(cells)
+        self.gamma_power = self._gamma_powers()
+        # Tabulated only where it is cheap; the field's falls back to the obstacle-free distance.
+        self.mdp_value = np.zeros(0)
+        if self.leaf_kind == LEAF_MDP and (problem.kind != KIND_FIELD or problem.n_states <= 200_000):
+            self.mdp_value = problem.mdp_value()
+
+    def _gamma_powers(self) -> np.ndarray:
+        problem = self.problem
+        if problem.kind not in (KIND_PAPER, KIND_FIELD):
+            return np.ones(1)
+        p = float(problem.fp[FP_P_MOVE])
+        cost = self.settings.leaf_move_cost
+        if cost is None:
+            cost = 1.0 + 2.0 * (1.0 - p) / p
+        steps = np.arange(4 * problem.n + problem.levels + 2, dtype=np.float64)
+        return problem.discount ** (cost * steps)
+
+    @property
+    def nbytes(self) -> int:
+        arrays = (self._path_node, self._path_action, self._path_reward, self._belief_a,
+                  self._belief_b, self._scratch, self._sel_w, self._sel_x, self._sel_y,
+                  self.gamma_power, self.mdp_value)
+        return self.tree.nbytes + sum(a.nbytes for a in arrays)
+
+    def search(self, root_states: np.ndarray, root_cdf: np.ndarray, rng: np.ndarray,
+               simulations: int | None, time_ms: float | None,
+               root_belief: np.ndarray | None = None, root_where: int = 0) -> dict:
+        """Spend the budget; return the root's statistics (not yet the choice)."""
+        if simulations is None and time_ms is None:
+            raise ValueError("simulations: a budget is needed (simulations, time_ms or both)")
+        if root_states.shape[0] == 0 or not root_cdf[-1] > 0:
+            raise ValueError("belief: empty, nothing to plan from")
+        if self.leaf_kind == LEAF_BELIEF:
+            if root_belief is None:
+                raise ValueError("belief: the 'belief' leaf needs the exact root belief")
+        else:
+            root_belief = self._empty_belief
+        start = time.perf_counter_ns()
+        deadline = None if time_ms is None else start + int(time_ms * 1e6)
+        settings = self.settings
+        tree = self.tree
+        tree.counters[1:] = 0
+        done = 0
+        batch = 16
+        while True:
+            if simulations is not None:
+                batch = min(batch, simulations - done)
+            if batch <= 0:
+                break
+            done += _simulate(
+                self.problem.ip, self.problem.fp, self.problem.n_actions, *tree.arrays,
+                tree.counters, root_states, root_cdf, root_belief, int(root_where),
+                self.leaf_kind, self.mdp_value, self.gamma_power, self._leaf_cells,
+                float(settings.exploration), float(self.problem.discount),
+                int(settings.max_depth), int(batch), rng, self._path_node, self._path_action,
+                self._path_reward, self._belief_a, self._belief_b, self._scratch, self._sel_w,
+                self._sel_x, self._sel_y)
+            now = time.perf_counter_ns()
+            if deadline is not None:
+                left = deadline - now
+                if left <= 0:
+                    break
+                per_sim = max((now - start) / done, 1.0)
+                # Aim each batch at a quarter of the time left, so the overshoot stays small.
+                batch = int(min(settings.batch, max(1, left / 4 / per_sim)))
+            else:
+                batch = settings.batch
+        elapsed_ms = (time.perf_counter_ns() - start) / 1e6
+        visits, values = tree.root_edges()
+        return {
+            "simulations": done,
+            "elapsed_ms": elapsed_ms,
+            "tree_size": tree.size,
+            "tree_full": bool(tree.counters[1]),
+            "max_depth": int(tree.counters[2]),
+            "visit_counts": [int(v) for v in visits],
+            "action_values": [float(q) if v > 0 else None for q, v in zip(values, visits, strict=True)],
+        }
+
+    def best_action(self) -> int:
+        visits, values = self.tree.root_edges()
+        if visits.max() == 0:
+            return 0
+        scores = np.where(visits > 0, values, -np.inf)
+        best = np.flatnonzero(scores == scores.max())
+        return int(best[np.argmax(visits[best])])
+
+    def advance(self, action: int, observation: int) -> int:
+        """Move the root after the real step; return the nodes reused."""
+        if not self.reuse_tree:
+            self.tree.clear()
+            return 0
+        return self.tree.advance(action, observation)
+
+    def reset(self) -> None:
+        self.tree.clear()

@@ -1,0 +1,64 @@
+"""`uav-search serve`: run the planner service under uvicorn."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "serve", help="run the planner service (HTTP API, websockets, operator page)",
+        description="Run the planner service. Settings also come from UAV_SEARCH_* variables "
+        "(UAV_SEARCH_TOKEN: the operator token; made and printed when unset).")
+    parser.add_argument("--host", default=None, help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=None, help="port (default 8765)")
+    parser.add_argument("--db", type=Path, default=None,
+                        help="SQLite mission log (default: the user's data folder)")
+    parser.add_argument("--log-level", default="info",
+                        choices=("critical", "error", "warning", "info", "debug"))
+    parser.set_defaults(func=serve)
+
+
+def serve(args: argparse.Namespace) -> int:
+    try:
+        import uvicorn
+        from pydantic import SecretStr
+
+        from service.auth import new_token
+        from service.config import Settings
+        from service.main import create_app
+    except ModuleNotFoundError as error:
+        print(f"uav-search serve needs the service extra: pip install 'uav-search[service]' "
+              f"({error})", file=sys.stderr)
+        return 2
+    overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("db", args.db))
+                 if v is not None}
+    settings = Settings(**overrides)
+    made_token = settings.token is None
+    if made_token:
+        settings = settings.model_copy(update={"token": SecretStr(new_token())})
+    assert settings.token is not None
+    shown_host = "127.0.0.1" if settings.host in ("0.0.0.0", "") else settings.host
+    if ":" in shown_host:
+        shown_host = f"[{shown_host}]"
+    address = f"http://{shown_host}:{settings.port}/"
+    # Printed, not logged, as Jupyter does: log files and collectors never see the token.
+    if made_token:
+        print(f"uav-search: the operator page is at {address}?token="
+              f"{settings.token.get_secret_value()}", file=sys.stderr, flush=True)
+    else:
+        print(f"uav-search: the operator page is at {address} (token from UAV_SEARCH_TOKEN: "
+              f"open {address}?token=<token>)", file=sys.stderr, flush=True)
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app, host=settings.host, port=settings.port, log_level=args.log_level,
+        ws_max_size=settings.max_body_bytes, proxy_headers=False,
+        timeout_graceful_shutdown=5, lifespan="on",
+    )
+    server = uvicorn.Server(config)
+    os.environ.pop("UAV_SEARCH_TOKEN", None)  # no child process needs to inherit it
+    server.run()
+    return 0 if server.started else 1

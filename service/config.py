@@ -1,0 +1,53 @@
+"""Service settings, read from `UAV_SEARCH_*` environment variables.
+
+`get_settings()` is cached so that every part of the app sees one object; tests
+build their own `Settings(...)` and hand it to `create_app(settings)`.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def default_db_path() -> Path:
+    """The mission log's default home: the user's data folder (XDG on Linux)."""
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "uav-search" / "missions.sqlite3"
+
+
+class Settings(BaseSettings):
+    """Everything an operator may tune, with safe defaults for a laptop ground station."""
+
+    model_config = SettingsConfigDict(env_prefix="UAV_SEARCH_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8765, ge=0, le=65535)
+    db: Path = Field(default_factory=default_db_path, description="SQLite mission log")
+    token: SecretStr | None = Field(
+        None, description="operator token; when unset one is made at start and printed"
+    )
+    static_dir: Path = REPO_ROOT / "web_static"
+    # Worker threads that plan; one decision of one mission at a time each.
+    # The numba kernels release the GIL, so this many decisions run in parallel.
+    planning_threads: int = Field(default_factory=lambda: max(2, os.cpu_count() or 2), ge=1, le=256)
+    warmup: bool = Field(True, description="compile the planner before /readyz says ready")
+    max_body_bytes: int = Field(1_048_576, ge=1024, description="request body and frame cap")
+    max_active_missions: int = Field(64, ge=1, description="missions ready or flying at once")
+    # Caps on what one mission may ask of the machine (the planner's own limits are wider).
+    max_time_ms: float = Field(10_000.0, gt=0)
+    max_simulations: int = Field(2_000_000, ge=1)
+    max_nodes: int = Field(5_000_000, ge=16)
+    max_particles: int = Field(1_000_000, ge=10)
+    event_queue_size: int = Field(256, ge=8, description="frames buffered per watcher")
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,87 @@
+"""Typed dependencies: the settings, the mission manager, and who is calling."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from service.auth import Principal, tokens_equal
+from service.config import Settings
+from service.errors import ApiError
+from service.manager import Mission, MissionManager
+
+bearer_scheme = HTTPBearer(auto_error=False, description="the operator token, or a mission token "
+                           "on the routes of that mission's drone")
+
+
+def get_settings_dep(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_manager(request: Request) -> MissionManager:
+    return request.app.state.manager
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
+ManagerDep = Annotated[MissionManager, Depends(get_manager)]
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)]
+
+
+def operator_token(settings: Settings) -> str:
+    assert settings.token is not None  # create_app makes one when it is unset
+    return settings.token.get_secret_value()
+
+
+def unauthorized(message: str = "missing token: send Authorization: Bearer <token>") -> ApiError:
+    return ApiError(401, "unauthorized", message)
+
+
+def check_operator(settings: Settings, manager: MissionManager, token: str | None) -> Principal:
+    if token is None:
+        raise unauthorized()
+    if tokens_equal(token, operator_token(settings)):
+        return Principal("operator")
+    if any(manager.token_matches(m, token) for m in manager.missions.values()):
+        raise ApiError(403, "forbidden", "a mission token cannot do this: operator routes take "
+                       "the operator token")
+    raise unauthorized("wrong token")
+
+
+def require_operator(settings: SettingsDep, manager: ManagerDep,
+                     credentials: Credentials) -> Principal:
+    token = credentials.credentials if credentials is not None else None
+    return check_operator(settings, manager, token)
+
+
+OperatorDep = Annotated[Principal, Depends(require_operator)]
+
+
+def authorize_mission(settings: Settings, manager: MissionManager, mission_id: str,
+                      token: str | None) -> Mission:
+    """The operator, or the drone of this mission. Raises 401, 403 or 404."""
+    if token is None:
+        raise unauthorized()
+    if tokens_equal(token, operator_token(settings)):
+        return manager.get(mission_id)
+    mission = manager.missions.get(mission_id)
+    if mission is not None and manager.token_matches(mission, token):
+        return mission
+    if any(manager.token_matches(m, token) for m in manager.missions.values()):
+        raise ApiError(403, "forbidden", "this mission token is for another mission")
+    raise unauthorized("wrong token")
+
+
+def mission_for_drone(mission_id: str, settings: SettingsDep, manager: ManagerDep,
+                      credentials: Credentials) -> Mission:
+    token = credentials.credentials if credentials is not None else None
+    return authorize_mission(settings, manager, mission_id, token)
+
+
+def mission_for_operator(mission_id: str, manager: ManagerDep, _operator: OperatorDep) -> Mission:
+    return manager.get(mission_id)
+
+
+DroneMissionDep = Annotated[Mission, Depends(mission_for_drone)]
+OperatorMissionDep = Annotated[Mission, Depends(mission_for_operator)]

@@ -1,0 +1,94 @@
+"""Assemble the app: settings, store, mission manager, routers, static page.
+
+Nothing is built at import: `create_app()` wires the parts, and the lifespan opens
+the mission log, loads its missions, and starts the warm-up and the rebuild of
+active missions (the app answers `/healthz` meanwhile; `/readyz` says when done).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import anyio.to_thread
+from fastapi import FastAPI
+from fastapi.routing import APIRoute
+from fastapi.staticfiles import StaticFiles
+from pydantic import SecretStr
+
+from service.auth import install_log_redaction, new_token
+from service.config import Settings, get_settings
+from service.errors import install_error_handlers
+from service.manager import MissionManager
+from service.metrics import ServiceMetrics
+from service.middleware import BodySizeLimit
+from service.routers import health, missions, steps, websockets
+from service.store import MissionStore
+
+logger = logging.getLogger(__name__)
+
+API_DESCRIPTION = """\
+The ground station's planner service: missions, the drone's steps and link, the
+operator's events. Operator routes take `Authorization: Bearer <operator token>`;
+a mission's drone uses the mission token returned at creation.
+"""
+
+
+def _operation_id(route: APIRoute) -> str:
+    return route.name
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    settings: Settings = app.state.settings
+    install_log_redaction()  # again: uvicorn (re)configures logging after create_app
+    store = await anyio.to_thread.run_sync(MissionStore, settings.db)
+    manager = MissionManager(store, settings, app.state.metrics)
+    await anyio.to_thread.run_sync(manager.load)
+    app.state.manager = manager
+    logger.info("mission log %s: %d missions", settings.db, len(manager.missions))
+    # The warm-up can take a while (numba compiles); the app serves /healthz meanwhile.
+    starting = asyncio.create_task(manager.start(), name="warm-up and rebuild")
+    try:
+        yield
+    finally:
+        if not starting.done():
+            starting.cancel()
+        try:
+            await starting
+        except asyncio.CancelledError:
+            logger.info("start-up cancelled by shutdown")
+        await manager.close()
+        await anyio.to_thread.run_sync(store.close)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The FastAPI app; `settings` defaults to the environment's (`UAV_SEARCH_*`)."""
+    settings = settings or get_settings()
+    if settings.token is None:
+        # `uav-search serve` makes and prints the token itself; this is for other embedders.
+        settings = settings.model_copy(update={"token": SecretStr(new_token())})
+        logger.warning("UAV_SEARCH_TOKEN is unset: made an operator token for this run "
+                       "(read it from app.state.settings.token)")
+    install_log_redaction()
+    app = FastAPI(
+        title="uav-search planner service",
+        version="0.1.0",
+        description=API_DESCRIPTION,
+        lifespan=lifespan,
+        generate_unique_id_function=_operation_id,
+    )
+    app.state.settings = settings
+    app.state.metrics = ServiceMetrics()
+    install_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.include_router(health.router)
+    app.include_router(missions.router)
+    app.include_router(steps.router)
+    app.include_router(websockets.router)
+    # Last, so that it never shadows an API route. The page may not be there yet.
+    app.mount("/", StaticFiles(directory=settings.static_dir, html=True, check_dir=False),
+              name="page")
+    return app

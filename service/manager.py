@@ -1,0 +1,670 @@
+"""The mission manager: missions in memory, their planners, their log, their watchers.
+
+Each mission has one policy (the planner's interface) and one asyncio lock; a
+step takes the lock, runs the belief update, the decision and the log write in a
+worker thread (bounded by a capacity limiter: the numba kernels release the GIL,
+so decisions of different missions run in parallel while the event loop stays
+free), then commits the step in memory and pushes it to the watchers. The
+critical section is shielded from cancellation: a drone that hangs up mid-step
+still gets its decision logged, and finds it on reconnect by `seq`.
+
+The log is the truth. At start every mission is loaded from it, and a mission
+that was ready or flying gets its planner rebuilt by replaying its steps (the
+planner is deterministic for a `simulations` budget and seed, so the rebuilt
+planner is the one that never died).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import secrets
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import anyio
+import anyio.to_thread
+
+from planner.config import ACTION_NAMES, ModelConfig, Observation, PlannerConfig
+from service.auth import digest_matches, new_token, token_digest
+from service.errors import ApiError, from_value_error, invalid
+from service.metrics import Gauge, ServiceMetrics
+from service.schemas import MissionCreate
+from service.store import MissionStore, StoredMission, StoredStep
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from service.config import Settings
+
+logger = logging.getLogger(__name__)
+
+ACTIVE_STATES = ("ready", "flying")
+END_STATES = ("found", "aborted", "failed", "exhausted")
+ALL_STATES = ACTIVE_STATES + END_STATES
+
+
+def json_safe(value: Any) -> Any:
+    """Planner stats as plain JSON: numpy scalars and arrays unwrapped, NaN/inf as null."""
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "tolist"):
+        return json_safe(value.tolist())
+    if isinstance(value, bool) or value is None or isinstance(value, int | str):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return str(value)
+
+
+def belief_grid(belief: np.ndarray) -> list[list[float]]:
+    return [[float(p) for p in row] for row in belief]
+
+
+@dataclass
+class Subscriber:
+    """One watcher of a mission's events (the page's websocket)."""
+
+    queue: asyncio.Queue[dict[str, Any] | None]
+    dropped: bool = False
+
+
+@dataclass
+class Link:
+    """The drone's websocket: frames to send go through `outbox` (one writer)."""
+
+    outbox: asyncio.Queue[dict[str, Any] | None]
+    connected_at: float = field(default_factory=time.time)
+    replaced: bool = False
+
+
+@dataclass
+class Mission:
+    """A mission in memory. `steps` mirrors the log; `policy` exists while it is active."""
+
+    id: str
+    created_at: float
+    updated_at: float
+    config: dict[str, Any]
+    model: ModelConfig
+    planner: PlannerConfig
+    token_sha256: str
+    state: str
+    ended_at: float | None = None
+    end_reason: str | None = None
+    steps: list[StoredStep] = field(default_factory=list)
+    policy: Any = None
+    belief: list[list[float]] | None = None
+    belief_seq: int | None = None
+    telemetry: dict[str, Any] | None = None
+    # True when the policy may be ahead of the log (a failed write): rebuild before the next step.
+    policy_stale: bool = False
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    subscribers: set[Subscriber] = field(default_factory=set)
+    link: Link | None = None
+
+    @property
+    def start(self) -> dict[str, Any] | None:
+        return self.config.get("start")
+
+    @property
+    def next_seq(self) -> int:
+        return len(self.steps)
+
+    @property
+    def ended(self) -> bool:
+        return self.state in END_STATES
+
+    @property
+    def last_step(self) -> StoredStep | None:
+        return self.steps[-1] if self.steps else None
+
+
+def decision_json(step: StoredStep) -> dict[str, Any]:
+    """The contract's answer to a step: decision `seq`."""
+    return {
+        "seq": step.seq,
+        "action": ACTION_NAMES[step.action] if step.action is not None else None,
+        "action_index": step.action,
+        "state": step.state,
+        "stats": step.stats,
+    }
+
+
+def step_json(step: StoredStep) -> dict[str, Any]:
+    return {**decision_json(step), "observation": step.observation,
+            "received_at": step.received_at, "decided_at": step.decided_at}
+
+
+class MissionManager:
+    """Owns the missions; every route and websocket goes through it."""
+
+    def __init__(self, store: MissionStore, settings: Settings, metrics: ServiceMetrics) -> None:
+        self.store = store
+        self.settings = settings
+        self.metrics = metrics
+        self.missions: dict[str, Mission] = {}
+        self.planning = anyio.CapacityLimiter(settings.planning_threads)
+        self.ready = False
+        self.startup_error: str | None = None
+        self.available_algorithms: set[str] = set()
+        metrics.bind_gauges([
+            Gauge("uav_search_missions", "Missions by state.", self._missions_by_state, ("state",)),
+            Gauge("uav_search_links_open", "Drone links connected.",
+                  lambda: {(): float(sum(m.link is not None for m in self.missions.values()))}),
+            Gauge("uav_search_watchers", "Event websockets open.",
+                  lambda: {(): float(sum(len(m.subscribers) for m in self.missions.values()))}),
+            Gauge("uav_search_ready", "1 once the planner is warm and missions are rebuilt.",
+                  lambda: {(): 1.0 if self.ready else 0.0}),
+        ])
+
+    def _missions_by_state(self) -> dict[tuple[str, ...], float]:
+        counts = {(state,): 0.0 for state in ALL_STATES}
+        for mission in self.missions.values():
+            counts[(mission.state,)] += 1
+        return counts
+
+    # ------------------------------------------------------------------ start-up
+
+    def load(self) -> None:
+        """Read every mission from the log (fast; planners are rebuilt by `start`)."""
+        for stored in self.store.load_missions():
+            try:
+                mission = self._from_stored(stored)
+            except ValueError as error:
+                # A log written by an older planner whose config this one refuses.
+                logger.error("mission %s: config no longer valid (%s); marked failed", stored.id, error)
+                mission = self._from_stored(stored, trust_config=False)
+                if not mission.ended:
+                    self._end_in_log(mission, "failed", f"config no longer valid: {error}")
+            self.missions[mission.id] = mission
+
+    def _from_stored(self, stored: StoredMission, trust_config: bool = True) -> Mission:
+        config = stored.config
+        if trust_config:
+            model = ModelConfig.from_dict(config["model"])
+            planner = PlannerConfig.from_dict(config["planner"])
+        else:
+            model, planner = ModelConfig(), PlannerConfig()
+        mission = Mission(
+            id=stored.id, created_at=stored.created_at, updated_at=stored.updated_at,
+            config=config, model=model, planner=planner, token_sha256=stored.token_sha256,
+            state=stored.state, ended_at=stored.ended_at, end_reason=stored.end_reason,
+            steps=stored.steps, belief=stored.final_belief,
+        )
+        if stored.final_belief is not None and stored.steps:
+            mission.belief_seq = stored.steps[-1].seq
+        return mission
+
+    def _end_in_log(self, mission: Mission, state: str, reason: str) -> None:
+        now = time.time()
+        self.store.end_mission(mission.id, state, now, reason)
+        mission.state, mission.ended_at, mission.end_reason, mission.updated_at = state, now, reason, now
+
+    async def start(self) -> None:
+        """Warm the planner up, rebuild active missions, then say ready."""
+        try:
+            if self.settings.warmup:
+                await anyio.to_thread.run_sync(self._warm_up, limiter=self.planning)
+            else:
+                self.available_algorithms = {"pomcp", "heuristic", "random"}
+            active = [m for m in self.missions.values() if not m.ended]
+            if active:
+                logger.info("rebuilding %d active missions from the log", len(active))
+            async with anyio.create_task_group() as group:
+                for mission in active:
+                    group.start_soon(self._rebuild_guarded, mission)
+        except Exception as error:
+            self.startup_error = f"{type(error).__name__}: {error}"
+            logger.exception("service start-up failed")
+            return
+        self.ready = True
+        logger.info("ready: %d missions loaded, algorithms %s", len(self.missions),
+                    sorted(self.available_algorithms))
+
+    def _warm_up(self) -> None:
+        """Compile the planner's kernels (both variants) before the first mission needs them."""
+        from planner import make_policy
+        from planner.world import SearchWorld
+
+        cases = [
+            (ModelConfig(variant="paper", n=5), {"z": 3}),
+            (ModelConfig(variant="field", n=5, levels=3), {"x": 2, "y": 2, "z": 3}),
+        ]
+        for algorithm in ("pomcp", "heuristic", "random"):
+            try:
+                for model, start in cases:
+                    planner = PlannerConfig(algorithm=algorithm, time_ms=None, simulations=200, seed=0)
+                    started = time.perf_counter()
+                    policy = make_policy(model, planner, start=start)
+                    world = SearchWorld(model, seed=0, start=start)
+                    policy.reset(start=start)
+                    for _ in range(3):
+                        decision = policy.act()
+                        observation, _reward, done = world.step(decision.action)
+                        policy.update(decision.action, observation)
+                        policy.belief()
+                        if done:
+                            break
+                    logger.info("warm-up %s/%s: %.1f s", algorithm, model.variant,
+                                time.perf_counter() - started)
+            except (NotImplementedError, ValueError, ImportError) as error:
+                logger.warning("planner algorithm %s is unavailable: %s", algorithm, error)
+                continue
+            self.available_algorithms.add(algorithm)
+        if not self.available_algorithms:
+            raise RuntimeError("no planner algorithm is available")
+
+    async def _rebuild_guarded(self, mission: Mission) -> None:
+        try:
+            await anyio.to_thread.run_sync(self._rebuild, mission, limiter=self.planning)
+        except Exception as error:
+            logger.exception("mission %s: cannot rebuild from the log; marked failed", mission.id)
+            await anyio.to_thread.run_sync(self._end_in_log, mission, "failed",
+                                           f"rebuild failed: {type(error).__name__}: {error}")
+            mission.policy = None
+
+    def _rebuild(self, mission: Mission) -> None:
+        """Replay the log through a new planner: the calls of the live service, in order."""
+        from planner import make_policy
+
+        started = time.perf_counter()
+        policy = make_policy(mission.model, mission.planner, start=mission.start)
+        mismatches = 0
+        previous: StoredStep | None = None
+        for step in mission.steps:
+            observation = Observation.from_dict(step.observation)
+            if step.seq == 0:
+                policy.reset(start=self._effective_start(mission, observation))
+            else:
+                assert previous is not None and previous.action is not None
+                policy.update(previous.action, observation)
+            if step.action is None:
+                break
+            decision = policy.act()
+            if decision.action != step.action:
+                mismatches += 1
+                self.metrics.replay_mismatches.inc()
+            previous = step
+        mission.policy = policy
+        mission.belief = belief_grid(policy.belief())
+        mission.belief_seq = mission.last_step.seq if mission.steps else None
+        mission.policy_stale = False
+        level = logging.WARNING if mismatches and mission.planner.time_ms is None else logging.INFO
+        logger.log(level, "mission %s: rebuilt from %d steps in %.2f s (%d decisions differ%s)",
+                   mission.id, len(mission.steps), time.perf_counter() - started, mismatches,
+                   "; time budget" if mission.planner.time_ms is not None else "")
+
+    # ------------------------------------------------------------------ missions
+
+    def get(self, mission_id: str) -> Mission:
+        mission = self.missions.get(mission_id)
+        if mission is None:
+            raise ApiError(404, "not_found", f"mission {mission_id!r} not found", "mission_id")
+        return mission
+
+    def token_matches(self, mission: Mission, token: str) -> bool:
+        return digest_matches(token, mission.token_sha256)
+
+    def require_ready(self) -> None:
+        if not self.ready:
+            detail = self.startup_error or "warming up the planner"
+            raise ApiError(503, "not_ready", f"the service is not ready: {detail}")
+
+    def _mission_config(self, body: MissionCreate) -> tuple[dict[str, Any], ModelConfig, PlannerConfig]:
+        settings = self.settings
+        model_data = body.model.model_dump(exclude_none=True)
+        try:
+            model = ModelConfig.from_dict(model_data)
+        except ValueError as error:
+            raise from_value_error(error, "model") from None
+        planner_data = body.planner.model_dump(exclude_unset=True)
+        nullable = ("time_ms", "simulations", "exploration")
+        planner_data = {k: v for k, v in planner_data.items() if v is not None or k in nullable}
+        if "simulations" in planner_data and "time_ms" not in planner_data:
+            planner_data["time_ms"] = None  # a simulations budget alone is deterministic
+        try:
+            planner = PlannerConfig.from_dict(planner_data)
+        except ValueError as error:
+            raise from_value_error(error, "planner") from None
+        caps = (("time_ms", planner.time_ms, settings.max_time_ms),
+                ("simulations", planner.simulations, settings.max_simulations),
+                ("max_nodes", planner.max_nodes, settings.max_nodes),
+                ("particles", planner.particles, settings.max_particles))
+        for name, value, cap in caps:
+            if value is not None and value > cap:
+                raise invalid(f"planner.{name}: {value} is over this service's limit of {cap}",
+                              f"planner.{name}")
+        if planner.algorithm not in self.available_algorithms:
+            raise invalid(f"planner.algorithm: {planner.algorithm!r} is not available in this "
+                          f"build (available: {sorted(self.available_algorithms)})",
+                          "planner.algorithm")
+        start = body.start.model_dump(exclude_none=True) if body.start is not None else None
+        if start is not None:
+            self._check_start(model, start)
+        field_block = body.field.model_dump() if body.field is not None else None
+        if field_block is not None:
+            self._check_field_block(model, field_block)
+        config = {"model": model.to_dict(), "planner": planner.to_dict(), "start": start or None,
+                  "field": field_block}
+        return config, model, planner
+
+    @staticmethod
+    def _check_start(model: ModelConfig, start: dict[str, Any]) -> None:
+        if model.variant == "paper":
+            extra = sorted(set(start) - {"z"})
+            if extra:
+                raise invalid(f"start.{extra[0]}: the paper variant starts from a level z only",
+                              f"start.{extra[0]}")
+        bounds = {"x": (0, model.n - 1), "y": (0, model.n - 1), "z": (1, model.n_levels)}
+        for name, value in start.items():
+            low, high = bounds[name]
+            if not low <= value <= high:
+                raise invalid(f"start.{name}: {value} is outside [{low}, {high}]", f"start.{name}")
+
+    @staticmethod
+    def _check_field_block(model: ModelConfig, block: dict[str, Any]) -> None:
+        def finite(name: str, value: float) -> None:
+            if not math.isfinite(value):
+                raise invalid(f"field.{name}: {value!r} is not a finite number", f"field.{name}")
+
+        for i, value in enumerate(block["origin_ned_m"]):
+            finite(f"origin_ned_m[{i}]", value)
+        finite("heading_deg", block["heading_deg"])
+        if not -360.0 <= block["heading_deg"] <= 360.0:
+            raise invalid("field.heading_deg: expected degrees in [-360, 360]", "field.heading_deg")
+        finite("cell_m", block["cell_m"])
+        if not 0.0 < block["cell_m"] <= 10_000.0:
+            raise invalid("field.cell_m: expected metres in (0, 10000]", "field.cell_m")
+        finite("camera_hfov_deg", block["camera_hfov_deg"])
+        if not 0.0 < block["camera_hfov_deg"] < 180.0:
+            raise invalid("field.camera_hfov_deg: expected degrees in (0, 180)",
+                          "field.camera_hfov_deg")
+        finite("min_alt_m", block["min_alt_m"])
+        if not 0.0 <= block["min_alt_m"] <= 10_000.0:
+            raise invalid("field.min_alt_m: expected metres in [0, 10000]", "field.min_alt_m")
+        altitudes = block["altitudes_m"]
+        if altitudes is not None:
+            if len(altitudes) != model.n_levels:
+                raise invalid(f"field.altitudes_m: expected {model.n_levels} altitudes (one per "
+                              f"level), got {len(altitudes)}", "field.altitudes_m")
+            for i, value in enumerate(altitudes):
+                finite(f"altitudes_m[{i}]", value)
+                if not 0.0 < value <= 10_000.0:
+                    raise invalid(f"field.altitudes_m[{i}]: {value} is outside (0, 10000]",
+                                  f"field.altitudes_m[{i}]")
+            if any(b <= a for a, b in zip(altitudes, altitudes[1:], strict=False)):
+                raise invalid("field.altitudes_m: altitudes must increase with the level",
+                              "field.altitudes_m")
+
+    async def create(self, body: MissionCreate) -> tuple[Mission, str]:
+        self.require_ready()
+        config, model, planner = self._mission_config(body)
+        active = sum(not m.ended for m in self.missions.values())
+        if active >= self.settings.max_active_missions:
+            raise ApiError(409, "too_many_missions",
+                           f"{active} missions are active, the limit is "
+                           f"{self.settings.max_active_missions}; end one first")
+        token = new_token()
+        now = time.time()
+        mission = Mission(id=secrets.token_hex(8), created_at=now, updated_at=now, config=config,
+                          model=model, planner=planner, token_sha256=token_digest(token),
+                          state="ready")
+
+        def build() -> None:
+            from planner import make_policy
+
+            try:
+                mission.policy = make_policy(model, planner, start=config["start"])
+            except ValueError as error:
+                raise from_value_error(error) from None
+            mission.belief = belief_grid(mission.policy.belief())
+            self.store.create_mission(StoredMission(
+                id=mission.id, created_at=now, updated_at=now, config=config,
+                token_sha256=mission.token_sha256, state="ready"))
+
+        await anyio.to_thread.run_sync(build, limiter=self.planning)
+        self.missions[mission.id] = mission
+        self.publish(mission, {"type": "state", "state": mission.state})
+        logger.info("mission %s created (%s, %s)", mission.id, model.variant, planner.algorithm)
+        return mission, token
+
+    async def abort(self, mission: Mission, reason: str = "aborted by the operator") -> Mission:
+        async with mission.lock:
+            if mission.state == "aborted":
+                return mission
+            if mission.ended:
+                raise ApiError(409, "mission_ended", f"mission {mission.id} has already ended: "
+                               f"{mission.state}", state=mission.state)
+            final = mission.belief
+            now = time.time()
+            await anyio.to_thread.run_sync(
+                lambda: self.store.end_mission(mission.id, "aborted", now, reason, final))
+            mission.state, mission.ended_at, mission.end_reason = "aborted", now, reason
+            mission.updated_at = now
+            mission.policy = None  # frees the planner's arrays
+        self.publish(mission, {"type": "state", "state": "aborted", "reason": reason})
+        self._tell_link(mission, {"type": "done", "state": "aborted", "reason": reason})
+        logger.info("mission %s aborted", mission.id)
+        return mission
+
+    # ------------------------------------------------------------------ steps
+
+    def _effective_start(self, mission: Mission, observation: Observation) -> dict[str, Any] | None:
+        """The start the planner is reset to at seq 0: the mission's, checked against what the
+        drone reports there (which may also supply it)."""
+        start = dict(mission.start or {})
+        if observation.detection is not None:
+            raise invalid("observation.detection: there is no detection at the start (seq 0)",
+                          "observation.detection")
+        reported = {k: v for k in ("x", "y", "z") if (v := getattr(observation, k)) is not None}
+        for name, value in reported.items():
+            if name in start and start[name] != value:
+                raise invalid(f"observation.{name}: the drone reports {value} at the start, the "
+                              f"mission was created with start.{name} = {start[name]}",
+                              f"observation.{name}")
+        start.update(reported)
+        if start:
+            self._check_start(mission.model, start)
+        return start or None
+
+    def _check_observation(self, mission: Mission, seq: int, data: Mapping[str, Any]) -> Observation:
+        try:
+            observation = Observation.from_dict(dict(data))
+        except ValueError as error:
+            raise from_value_error(error, "observation") from None
+        model = mission.model
+        if model.variant == "paper":
+            for name in ("x", "y"):
+                if getattr(observation, name) is not None:
+                    raise invalid(f"observation.{name}: the paper variant reports the level z only",
+                                  f"observation.{name}")
+        if seq == 0 or observation.found:
+            return observation
+        needed = ("z",) if model.variant == "paper" else ("x", "y", "z")
+        for name in needed:
+            if getattr(observation, name) is None:
+                raise invalid(f"observation.{name}: required after a step in the {model.variant} "
+                              "variant", f"observation.{name}")
+        bounds = {"x": (0, model.n - 1), "y": (0, model.n - 1), "z": (1, model.n_levels)}
+        for name in needed:
+            low, high = bounds[name]
+            value = getattr(observation, name)
+            if not low <= value <= high:
+                raise invalid(f"observation.{name}: {value} is outside [{low}, {high}]",
+                              f"observation.{name}")
+        return observation
+
+    async def step(self, mission: Mission, seq: int, data: Mapping[str, Any]) -> StoredStep:
+        """Handle the observation for decision `seq`; return decision `seq` (logged)."""
+        async with mission.lock:
+            if seq < mission.next_seq:
+                self.metrics.retries.inc()
+                return mission.steps[seq]
+            if mission.ended:
+                self.metrics.rejected.inc("ended")
+                raise ApiError(409, "mission_ended", f"mission {mission.id} has ended: "
+                               f"{mission.state}", "seq", state=mission.state)
+            if seq > mission.next_seq:
+                self.metrics.rejected.inc("seq_gap")
+                raise ApiError(409, "seq_gap", f"seq {seq} is ahead: the next expected seq is "
+                               f"{mission.next_seq}", "seq", expected_seq=mission.next_seq)
+            self.require_ready()
+            try:
+                observation = self._check_observation(mission, seq, data)
+            except ApiError:
+                self.metrics.rejected.inc("invalid")
+                raise
+            # Shielded: once the planner has the observation, the step is finished and
+            # logged even if the caller goes away; the drone finds it again by seq.
+            with anyio.CancelScope(shield=True):
+                if mission.policy is None or mission.policy_stale:
+                    await anyio.to_thread.run_sync(self._rebuild, mission, limiter=self.planning)
+                try:
+                    step, belief = await anyio.to_thread.run_sync(
+                        self._decide, mission, seq, observation, limiter=self.planning)
+                except ApiError:
+                    self.metrics.rejected.inc("invalid")
+                    raise
+                mission.steps.append(step)
+                mission.belief, mission.belief_seq = belief, step.seq
+                mission.state, mission.updated_at = step.state, step.decided_at
+                if mission.ended:
+                    mission.ended_at = step.decided_at
+                    mission.end_reason = step.stats.get("end_reason")
+                    mission.policy = None
+        self.publish(mission, {"type": "step", **step_json(step), "belief": belief})
+        if mission.ended:
+            self.publish(mission, {"type": "state", "state": mission.state,
+                                   "reason": mission.end_reason})
+        return step
+
+    def _decide(self, mission: Mission, seq: int, observation: Observation
+                ) -> tuple[StoredStep, list[list[float]]]:
+        """In a worker thread: update the belief, decide, log. Nothing changes on a ValueError."""
+        received_at = time.time()
+        started = time.perf_counter()
+        policy = mission.policy
+        algorithm = mission.planner.algorithm
+        try:
+            if seq == 0:
+                policy.reset(start=self._effective_start(mission, observation))
+            else:
+                previous = mission.steps[seq - 1]
+                assert previous.action is not None
+                policy.update(previous.action, observation)
+        except ValueError as error:
+            raise from_value_error(error, "observation") from None
+        state, action, stats, reason = "flying", None, {}, None
+        if observation.found or policy.done:
+            state, reason = "found", "the drone reported the target found"
+        elif seq >= mission.model.max_steps:
+            state, reason = "exhausted", f"max_steps ({mission.model.max_steps}) reached"
+        else:
+            try:
+                decision = policy.act()
+                action, stats = int(decision.action), json_safe(decision.stats)
+            except Exception as error:
+                logger.exception("mission %s: the planner failed at seq %d", mission.id, seq)
+                state, reason = "failed", f"planner error: {type(error).__name__}: {error}"
+        if reason is not None:
+            stats = {**stats, "end_reason": reason}
+        belief = belief_grid(policy.belief())
+        step = StoredStep(seq=seq, observation=observation.to_dict(), action=action, state=state,
+                          stats=stats, received_at=received_at, decided_at=time.time())
+        try:
+            self.store.record_step(mission.id, step, end_reason=reason,
+                                   final_belief=belief if state != "flying" else None)
+        except Exception as error:
+            # The planner has moved on but the log has not: rebuild it from the log next time.
+            mission.policy_stale = True
+            logger.exception("mission %s: cannot write seq %d to the log", mission.id, seq)
+            raise ApiError(503, "log_unavailable", "the mission log could not be written; "
+                           "the step was not taken, retry it") from error
+        elapsed = time.perf_counter() - started
+        self.metrics.decision_seconds.observe(elapsed, algorithm)
+        if action is not None:
+            self.metrics.decisions.inc(algorithm)
+            simulations = stats.get("simulations")
+            if isinstance(simulations, int | float):
+                self.metrics.simulations.observe(float(simulations), algorithm)
+        return step, belief
+
+    # ------------------------------------------------------------------ telemetry, watchers, link
+
+    def telemetry(self, mission: Mission, frame: dict[str, Any]) -> None:
+        mission.telemetry = {**frame, "received_at": time.time()}
+        self.publish(mission, {"type": "telemetry", **mission.telemetry})
+
+    def publish(self, mission: Mission, event: dict[str, Any]) -> None:
+        event = {**event, "mission_id": mission.id}
+        for subscriber in list(mission.subscribers):
+            try:
+                subscriber.queue.put_nowait(event)
+            except asyncio.QueueFull:
+                # A watcher that cannot keep up is cut off rather than let memory grow.
+                subscriber.dropped = True
+                mission.subscribers.discard(subscriber)
+                subscriber.queue.get_nowait()
+                subscriber.queue.put_nowait(None)
+
+    @contextmanager
+    def subscribe(self, mission: Mission) -> Iterator[Subscriber]:
+        subscriber = Subscriber(asyncio.Queue(maxsize=self.settings.event_queue_size))
+        mission.subscribers.add(subscriber)
+        try:
+            yield subscriber
+        finally:
+            mission.subscribers.discard(subscriber)
+
+    @contextmanager
+    def attach_link(self, mission: Mission) -> Iterator[Link]:
+        """Make this the mission's drone link; an older one still open is told to close."""
+        link = Link(asyncio.Queue(maxsize=64))
+        old = mission.link
+        if old is not None:
+            old.replaced = True
+            self.send_to_link(old, None)
+        mission.link = link
+        self.publish(mission, {"type": "link", "connected": True})
+        try:
+            yield link
+        finally:
+            if mission.link is link:
+                mission.link = None
+                self.publish(mission, {"type": "link", "connected": False})
+
+    def _tell_link(self, mission: Mission, frame: dict[str, Any]) -> None:
+        if mission.link is not None:
+            self.send_to_link(mission.link, frame)
+
+    @staticmethod
+    def send_to_link(link: Link, frame: dict[str, Any] | None) -> None:
+        try:
+            link.outbox.put_nowait(frame)
+        except asyncio.QueueFull:
+            logger.warning("drone link outbox full; frame dropped")
+
+    def mission_ids(self, where: Callable[[Mission], bool] | None = None) -> list[str]:
+        return [m.id for m in self.missions.values() if where is None or where(m)]
+
+    async def close(self) -> None:
+        for mission in self.missions.values():
+            for subscriber in list(mission.subscribers):
+                self._drop(subscriber)
+            if mission.link is not None:
+                self.send_to_link(mission.link, None)
+
+    @staticmethod
+    def _drop(subscriber: Subscriber) -> None:
+        try:
+            subscriber.queue.put_nowait(None)
+        except asyncio.QueueFull:
+            subscriber.queue.get_nowait()
+            subscriber.queue.put_nowait(None)

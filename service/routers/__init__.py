@@ -1,0 +1,1 @@
+"""One router per resource: missions, steps, the two websockets, health and metrics."""

@@ -1,0 +1,103 @@
+"""Missions: create, list, read, abort; the belief and the log of one."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from typing import Annotated, Any
+
+import anyio.to_thread
+from fastapi import APIRouter, Query
+from fastapi.responses import StreamingResponse
+
+from service.deps import ManagerDep, OperatorDep, OperatorMissionDep
+from service.errors import ApiError
+from service.manager import ACTION_NAMES
+from service.schemas import (
+    Belief,
+    MissionCreate,
+    MissionCreated,
+    MissionList,
+    MissionPublic,
+    MissionState,
+    MissionSummary,
+    error_responses,
+)
+from service.views import config, detail, summary
+
+router = APIRouter(prefix="/api/v1/missions", tags=["missions"],
+                   responses=error_responses(401, 403, 422))
+
+
+@router.post("", status_code=201, response_model=MissionCreated,
+             responses=error_responses(409, 413, 503))
+async def create_mission(body: MissionCreate, manager: ManagerDep,
+                         _operator: OperatorDep) -> dict[str, Any]:
+    """Create a mission; the answer carries the drone's token for it (shown only here)."""
+    mission, token = await manager.create(body)
+    return {**summary(mission), "token": token, "config": config(mission)}
+
+
+@router.get("", response_model=MissionList)
+async def list_missions(manager: ManagerDep, _operator: OperatorDep,
+                        state: MissionState | None = None) -> dict[str, Any]:
+    """Every mission, oldest first; `state` filters."""
+    missions = [m for m in manager.missions.values() if state is None or m.state == state]
+    return {"missions": [summary(m) for m in missions]}
+
+
+@router.get("/{mission_id}", response_model=MissionPublic, responses=error_responses(404))
+async def get_mission(
+    mission: OperatorMissionDep,
+    history_limit: Annotated[int | None, Query(ge=0, le=10_000_000,
+                                               description="only the last N steps")] = None,
+) -> dict[str, Any]:
+    """One mission: config, state, the next action, the history of steps, the belief."""
+    return detail(mission, history_limit)
+
+
+@router.post("/{mission_id}/abort", response_model=MissionSummary,
+             responses=error_responses(404, 409))
+async def abort_mission(mission: OperatorMissionDep, manager: ManagerDep) -> dict[str, Any]:
+    """End the mission now; its drone is told `done` and holds. Aborting twice is harmless."""
+    await manager.abort(mission)
+    return summary(mission)
+
+
+@router.get("/{mission_id}/belief", response_model=Belief, responses=error_responses(404))
+async def get_belief(mission: OperatorMissionDep) -> dict[str, Any]:
+    """The current belief over target cells, for the heat map."""
+    if mission.belief is None:
+        raise ApiError(404, "no_belief", f"mission {mission.id} has no belief to show "
+                       "(it ended before this service started)")
+    return {"n": mission.model.n, "variant": mission.model.variant, "seq": mission.belief_seq,
+            "grid": mission.belief}
+
+
+@router.get("/{mission_id}/log", responses={
+    **error_responses(404),
+    200: {"content": {"application/x-ndjson": {}},
+          "description": "JSON lines: the mission, then every step, then its end"},
+})
+async def get_log(mission: OperatorMissionDep, manager: ManagerDep) -> StreamingResponse:
+    """The mission's log as JSON lines, read from the database (the record that survives)."""
+    steps = await anyio.to_thread.run_sync(manager.store.steps, mission.id)
+    header = {"type": "mission", "id": mission.id, "created_at": mission.created_at,
+              "config": config(mission)}
+    footer = None
+    if mission.ended:
+        footer = {"type": "end", "state": mission.state, "ended_at": mission.ended_at,
+                  "reason": mission.end_reason}
+
+    def lines() -> Iterator[str]:
+        yield json.dumps(header) + "\n"
+        for step in steps:
+            record = {"type": "step", **step.to_json(),
+                      "action_name": ACTION_NAMES[step.action] if step.action is not None
+                      else None}
+            yield json.dumps(record) + "\n"
+        if footer is not None:
+            yield json.dumps(footer) + "\n"
+
+    return StreamingResponse(lines(), media_type="application/x-ndjson", headers={
+        "Content-Disposition": f'attachment; filename="mission-{mission.id}.jsonl"'})

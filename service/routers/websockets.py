@@ -1,0 +1,227 @@
+"""The two websockets: the drone's link (observations in, actions out) and the page's events.
+
+Both take a token in `Authorization: Bearer` or, for browsers, the `token` query
+parameter. A refused connection gets a plain HTTP answer (401/403/404/503, the
+usual error body) where the server supports it, else a close with code 1008.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+import anyio
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from service.auth import bearer_token
+from service.deps import authorize_mission, check_operator
+from service.errors import ApiError, from_pydantic
+from service.manager import Link, Mission, MissionManager, decision_json
+from service.schemas import StepIn
+from service.views import detail
+
+logger = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/api/v1/missions", tags=["websockets"])
+
+CLOSE_NORMAL = 1000
+CLOSE_GOING_AWAY = 1001
+CLOSE_POLICY = 1008
+CLOSE_TRY_AGAIN = 1013
+CLOSE_REPLACED = 4409  # a newer link for the same mission took over
+
+
+def websocket_token(websocket: WebSocket) -> str | None:
+    return bearer_token(websocket.headers.get("authorization")) or websocket.query_params.get("token")
+
+
+async def deny(websocket: WebSocket, error: ApiError) -> None:
+    response = JSONResponse(error.body(), status_code=error.status)
+    try:
+        await websocket.send_denial_response(response)
+    except RuntimeError:
+        await websocket.close(code=CLOSE_POLICY, reason=error.code)
+
+
+def error_frame(error: ApiError, seq: int | None = None) -> dict[str, Any]:
+    frame: dict[str, Any] = {"type": "error", "status": error.status, **error.body()["error"]}
+    if seq is not None:
+        frame["seq"] = seq
+    return frame
+
+
+async def _drain_until_closed(websocket: WebSocket) -> None:
+    """Watchers send nothing we need; reading notices when they hang up."""
+    while True:
+        message = await websocket.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+
+
+@router.websocket("/{mission_id}/events")
+async def mission_events(websocket: WebSocket, mission_id: str) -> None:
+    """Every step, telemetry frame, link change and state change of a mission, as it happens.
+
+    The first frame is `{"type": "snapshot", "mission": {...}}` (the mission as GET gives it).
+    """
+    manager: MissionManager = websocket.app.state.manager
+    try:
+        check_operator(websocket.app.state.settings, manager, websocket_token(websocket))
+        mission = manager.get(mission_id)
+    except ApiError as error:
+        await deny(websocket, error)
+        return
+    await websocket.accept()
+    with manager.subscribe(mission) as subscriber:
+        async with anyio.create_task_group() as group:
+
+            async def forward() -> None:
+                try:
+                    await websocket.send_json({"type": "snapshot", "mission_id": mission.id,
+                                               "mission": detail(mission)})
+                    while (event := await subscriber.queue.get()) is not None:
+                        await websocket.send_json(event)
+                    code = CLOSE_TRY_AGAIN if subscriber.dropped else CLOSE_GOING_AWAY
+                    reason = "too slow: events were dropped" if subscriber.dropped else "closing"
+                    await websocket.close(code=code, reason=reason)
+                except WebSocketDisconnect:
+                    pass
+                finally:
+                    group.cancel_scope.cancel()
+
+            async def watch_close() -> None:
+                try:
+                    await _drain_until_closed(websocket)
+                except WebSocketDisconnect:
+                    pass
+                finally:
+                    group.cancel_scope.cancel()
+
+            group.start_soon(forward)
+            group.start_soon(watch_close)
+
+
+@router.websocket("/{mission_id}/link")
+async def drone_link(websocket: WebSocket, mission_id: str) -> None:
+    """The drone's link: `observation` and `telemetry` frames in; `action`, `done`, `error` out.
+
+    On connect the service sends `{"type": "hello", "next_seq": k, "state": ...,
+    "last_decision": {...}}` so that a reconnecting agent knows where it stands; the
+    `seq` rules of the steps route hold across reconnects.
+    """
+    manager: MissionManager = websocket.app.state.manager
+    settings = websocket.app.state.settings
+    try:
+        mission = authorize_mission(settings, manager, mission_id, websocket_token(websocket))
+        manager.require_ready()
+    except ApiError as error:
+        await deny(websocket, error)
+        return
+    await websocket.accept()
+    with manager.attach_link(mission) as link:
+        inbox: anyio.abc.ObjectSendStream[StepIn]
+        inbox, pending = anyio.create_memory_object_stream[StepIn](max_buffer_size=64)
+        last = mission.last_step
+        hello = {"type": "hello", "mission_id": mission.id, "state": mission.state,
+                 "next_seq": mission.next_seq,
+                 "last_decision": decision_json(last) if last is not None else None}
+        manager.send_to_link(link, hello)
+        if mission.ended:
+            manager.send_to_link(link, {"type": "done", "state": mission.state})
+        async with anyio.create_task_group() as group:
+
+            async def send_frames() -> None:
+                try:
+                    while (frame := await link.outbox.get()) is not None:
+                        await websocket.send_json(frame)
+                    code = CLOSE_REPLACED if link.replaced else CLOSE_GOING_AWAY
+                    await websocket.close(code=code, reason="replaced by a newer link"
+                                          if link.replaced else "closing")
+                except WebSocketDisconnect:
+                    pass
+                finally:
+                    group.cancel_scope.cancel()
+
+            async def take_steps() -> None:
+                async with pending:
+                    async for request in pending:
+                        await _step(manager, mission, link, request)
+
+            async def read_frames() -> None:
+                try:
+                    async with inbox:
+                        await _read(websocket, manager, mission, link, inbox,
+                                    settings.max_body_bytes)
+                except WebSocketDisconnect:
+                    pass
+                finally:
+                    group.cancel_scope.cancel()
+
+            group.start_soon(send_frames)
+            group.start_soon(take_steps)
+            group.start_soon(read_frames)
+
+
+async def _read(websocket: WebSocket, manager: MissionManager, mission: Mission, link: Link,
+                inbox: anyio.abc.ObjectSendStream[StepIn], max_bytes: int) -> None:
+    while True:
+        message = await websocket.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        text = message.get("text")
+        if text is None:
+            manager.send_to_link(link, error_frame(ApiError(
+                422, "invalid_input", "frame: expected a JSON text frame", "frame")))
+            continue
+        if len(text) > max_bytes:
+            manager.send_to_link(link, error_frame(ApiError(
+                413, "body_too_large", f"frame: larger than {max_bytes} bytes", "frame")))
+            continue
+        try:
+            frame = json.loads(text)
+        except ValueError as error:
+            manager.send_to_link(link, error_frame(ApiError(
+                422, "invalid_input", f"frame: malformed JSON ({error})", "frame")))
+            continue
+        if not isinstance(frame, dict):
+            manager.send_to_link(link, error_frame(ApiError(
+                422, "invalid_input", "frame: expected a JSON object", "frame")))
+            continue
+        kind = frame.get("type")
+        if kind == "telemetry":
+            manager.telemetry(mission, {k: v for k, v in frame.items() if k != "type"})
+        elif kind == "observation":
+            body = {k: v for k, v in frame.items() if k != "type"}
+            try:
+                request = StepIn.model_validate(body)
+            except ValidationError as error:
+                seq = body.get("seq") if isinstance(body.get("seq"), int) else None
+                manager.send_to_link(link, error_frame(from_pydantic(error), seq))
+                continue
+            try:
+                inbox.send_nowait(request)
+            except anyio.WouldBlock:
+                manager.send_to_link(link, error_frame(ApiError(
+                    429, "busy", "too many observations waiting; resend this seq later", "seq"),
+                    request.seq))
+        else:
+            manager.send_to_link(link, error_frame(ApiError(
+                422, "invalid_input", f"type: unknown frame type {kind!r}, expected "
+                "'observation' or 'telemetry'", "type")))
+
+
+async def _step(manager: MissionManager, mission: Mission, link: Link, request: StepIn) -> None:
+    try:
+        step = await manager.step(mission, request.seq,
+                                  request.observation.model_dump(exclude_none=True))
+    except ApiError as error:
+        manager.send_to_link(link, error_frame(error, request.seq))
+        if error.code == "mission_ended":
+            manager.send_to_link(link, {"type": "done", "state": mission.state})
+        return
+    manager.send_to_link(link, {"type": "action", **decision_json(step)})
+    if step.action is None:
+        manager.send_to_link(link, {"type": "done", "state": step.state})

@@ -1,0 +1,202 @@
+"""The mission log: SQLite through the standard library, one file, WAL journal.
+
+Every step is committed (and fsynced: `synchronous=FULL`) before its decision is
+answered, so a decision the drone has seen is always in the log, and after a
+crash the log is the truth the service rebuilds from. Tokens are stored as
+SHA-256 digests only.
+
+One connection, guarded by a lock: calls come from worker threads (never the
+event loop, a commit can wait on the disk).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS missions (
+    id           TEXT PRIMARY KEY,
+    created_at   REAL NOT NULL,
+    updated_at   REAL NOT NULL,
+    config       TEXT NOT NULL,
+    token_sha256 TEXT NOT NULL,
+    state        TEXT NOT NULL,
+    ended_at     REAL,
+    end_reason   TEXT,
+    final_belief TEXT
+);
+CREATE TABLE IF NOT EXISTS steps (
+    mission_id  TEXT NOT NULL REFERENCES missions(id),
+    seq         INTEGER NOT NULL,
+    observation TEXT NOT NULL,
+    action      INTEGER,
+    state       TEXT NOT NULL,
+    stats       TEXT NOT NULL,
+    received_at REAL NOT NULL,
+    decided_at  REAL NOT NULL,
+    PRIMARY KEY (mission_id, seq)
+);
+"""
+
+
+class StoreError(RuntimeError):
+    """The log refused a write (a bug upstream: e.g. a seq written twice)."""
+
+
+@dataclass
+class StoredStep:
+    seq: int
+    observation: dict[str, Any]
+    action: int | None
+    state: str
+    stats: dict[str, Any]
+    received_at: float
+    decided_at: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "seq": self.seq, "observation": self.observation, "action": self.action,
+            "state": self.state, "stats": self.stats,
+            "received_at": self.received_at, "decided_at": self.decided_at,
+        }
+
+
+@dataclass
+class StoredMission:
+    id: str
+    created_at: float
+    updated_at: float
+    config: dict[str, Any]
+    token_sha256: str
+    state: str
+    ended_at: float | None = None
+    end_reason: str | None = None
+    final_belief: list[list[float]] | None = None
+    steps: list[StoredStep] = field(default_factory=list)
+
+
+def _dumps(value: Any) -> str:
+    # allow_nan=False: a NaN in a stats dict would make the log unreadable as JSON.
+    return json.dumps(value, separators=(",", ":"), allow_nan=False, default=_json_default)
+
+
+def _json_default(value: Any) -> Any:
+    # numpy scalars and arrays from the planner's stats.
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if hasattr(value, "item"):
+        return value.item()
+    raise TypeError(f"cannot store {type(value).__name__} in the log")
+
+
+class MissionStore:
+    """The SQLite mission log."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        if str(path) != ":memory:":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db.execute("PRAGMA busy_timeout=5000")
+        version = self._db.execute("PRAGMA user_version").fetchone()[0]
+        if version not in (0, SCHEMA_VERSION):
+            raise StoreError(f"{path}: mission log schema {version}, this service reads {SCHEMA_VERSION}")
+        self._db.executescript(_SCHEMA)
+        self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def journal_mode(self) -> str:
+        with self._lock:
+            return str(self._db.execute("PRAGMA journal_mode").fetchone()[0])
+
+    def create_mission(self, mission: StoredMission) -> None:
+        with self._lock, self._db:
+            self._db.execute("BEGIN IMMEDIATE")
+            self._db.execute(
+                "INSERT INTO missions (id, created_at, updated_at, config, token_sha256, state)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
+                (mission.id, mission.created_at, mission.updated_at, _dumps(mission.config),
+                 mission.token_sha256, mission.state),
+            )
+
+    def record_step(self, mission_id: str, step: StoredStep, *, end_reason: str | None = None,
+                    final_belief: list[list[float]] | None = None) -> None:
+        """Append one step and move the mission to the step's state, in one transaction."""
+        ended = step.state not in ("ready", "flying")
+        try:
+            with self._lock, self._db:
+                self._db.execute("BEGIN IMMEDIATE")
+                self._db.execute(
+                    "INSERT INTO steps (mission_id, seq, observation, action, state, stats,"
+                    " received_at, decided_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    (mission_id, step.seq, _dumps(step.observation), step.action, step.state,
+                     _dumps(step.stats), step.received_at, step.decided_at),
+                )
+                self._db.execute(
+                    "UPDATE missions SET state = ?, updated_at = ?, ended_at = ?, end_reason = ?,"
+                    " final_belief = ? WHERE id = ?",
+                    (step.state, step.decided_at, step.decided_at if ended else None, end_reason,
+                     _dumps(final_belief) if final_belief is not None else None, mission_id),
+                )
+        except sqlite3.IntegrityError as error:
+            raise StoreError(f"mission {mission_id}: cannot log seq {step.seq}: {error}") from error
+
+    def end_mission(self, mission_id: str, state: str, at: float, reason: str | None,
+                    final_belief: list[list[float]] | None = None) -> None:
+        """Move a mission to an end state without a step (abort, a failed rebuild)."""
+        with self._lock, self._db:
+            self._db.execute("BEGIN IMMEDIATE")
+            self._db.execute(
+                "UPDATE missions SET state = ?, updated_at = ?, ended_at = ?, end_reason = ?,"
+                " final_belief = COALESCE(?, final_belief) WHERE id = ?",
+                (state, at, at, reason,
+                 _dumps(final_belief) if final_belief is not None else None, mission_id),
+            )
+
+    def load_missions(self) -> list[StoredMission]:
+        """Every mission with its steps, oldest first."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT id, created_at, updated_at, config, token_sha256, state, ended_at,"
+                " end_reason, final_belief FROM missions ORDER BY created_at, id"
+            ).fetchall()
+            missions = [
+                StoredMission(
+                    id=r[0], created_at=r[1], updated_at=r[2], config=json.loads(r[3]),
+                    token_sha256=r[4], state=r[5], ended_at=r[6], end_reason=r[7],
+                    final_belief=json.loads(r[8]) if r[8] is not None else None,
+                )
+                for r in rows
+            ]
+            for mission in missions:
+                mission.steps = list(self._steps(mission.id))
+        return missions
+
+    def _steps(self, mission_id: str) -> Iterator[StoredStep]:
+        cursor = self._db.execute(
+            "SELECT seq, observation, action, state, stats, received_at, decided_at FROM steps"
+            " WHERE mission_id = ? ORDER BY seq",
+            (mission_id,),
+        )
+        for r in cursor:
+            yield StoredStep(seq=r[0], observation=json.loads(r[1]), action=r[2], state=r[3],
+                             stats=json.loads(r[4]), received_at=r[5], decided_at=r[6])
+
+    def steps(self, mission_id: str) -> list[StoredStep]:
+        with self._lock:
+            return list(self._steps(mission_id))

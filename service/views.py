@@ -1,0 +1,53 @@
+"""Missions as the API shows them (the schemas' shapes, built from the manager's objects)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from planner.config import ACTION_NAMES
+from service.manager import Mission, decision_json, step_json
+
+
+def summary(mission: Mission) -> dict[str, Any]:
+    last = mission.last_step
+    return {
+        "id": mission.id,
+        "state": mission.state,
+        "step": mission.next_seq,
+        "next_seq": mission.next_seq,
+        "next_action": ACTION_NAMES[last.action] if last is not None and last.action is not None
+        else None,
+        "variant": mission.model.variant,
+        "algorithm": mission.planner.algorithm,
+        "created_at": mission.created_at,
+        "updated_at": mission.updated_at,
+        "ended_at": mission.ended_at,
+        "end_reason": mission.end_reason,
+        "link_connected": mission.link is not None,
+    }
+
+
+def config(mission: Mission) -> dict[str, Any]:
+    return {key: mission.config.get(key) for key in ("model", "planner", "start", "field")}
+
+
+def belief(mission: Mission) -> dict[str, Any] | None:
+    if mission.belief is None:
+        return None
+    return {"n": mission.model.n, "variant": mission.model.variant, "seq": mission.belief_seq,
+            "grid": mission.belief}
+
+
+def detail(mission: Mission, history_limit: int | None = None) -> dict[str, Any]:
+    steps = mission.steps if history_limit is None else mission.steps[-history_limit:]
+    if history_limit == 0:
+        steps = []
+    last = mission.last_step
+    return {
+        **summary(mission),
+        "config": config(mission),
+        "last_decision": decision_json(last) if last is not None else None,
+        "history": [step_json(s) for s in steps],
+        "belief": belief(mission),
+        "telemetry": mission.telemetry,
+    }

@@ -1,0 +1,129 @@
+"""Fixtures for the service tests: a real `uav-search serve` on 127.0.0.1, and its clients."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+OPERATOR_TOKEN = "test-operator-token-0123456789"
+READY_TIMEOUT_S = 180.0  # a cold numba cache compiles the planner at start
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+class ServiceProcess:
+    """`python -m uav_search serve` in a subprocess, on loopback, with its own log file."""
+
+    def __init__(self, db: Path, log: Path, token: str | None = OPERATOR_TOKEN,
+                 env: dict[str, str] | None = None) -> None:
+        self.db, self.log_path, self.token = db, log, token
+        self.extra_env = env or {}
+        self.port = 0
+        self.process: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}"
+
+    def start(self, wait: bool = True) -> ServiceProcess:
+        self.port = free_port()
+        env = {k: v for k, v in os.environ.items() if not k.startswith("UAV_SEARCH_")}
+        env.update(self.extra_env)
+        if self.token is not None:
+            env["UAV_SEARCH_TOKEN"] = self.token
+        env.setdefault("UAV_SEARCH_PLANNING_THREADS", "4")
+        log = self.log_path.open("ab")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "uav_search", "serve", "--host", "127.0.0.1",
+             "--port", str(self.port), "--db", str(self.db)],
+            cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+        )
+        log.close()
+        if wait:
+            self.wait_ready()
+        return self
+
+    def wait_ready(self, timeout: float = READY_TIMEOUT_S) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            assert self.process is not None
+            if self.process.poll() is not None:
+                raise RuntimeError(f"service exited with {self.process.returncode}:\n{self.output()}")
+            try:
+                if httpx.get(f"{self.url}/readyz", timeout=2.0).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        raise TimeoutError(f"service not ready after {timeout} s:\n{self.output()}")
+
+    def output(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def kill(self) -> None:
+        """SIGKILL: no shutdown handler runs, as in a crash or an OOM kill."""
+        if self.process is not None and self.process.poll() is None:
+            self.process.send_signal(signal.SIGKILL)
+            self.process.wait(timeout=30)
+
+    def stop(self) -> None:
+        if self.process is not None and self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+    def client(self, token: str | None = OPERATOR_TOKEN) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {token}"} if token is not None else {}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=60.0)
+
+
+@pytest.fixture
+def make_service(tmp_path: Path) -> Iterator[Any]:
+    """Start services on demand (same db for restarts); all are stopped at the end."""
+    started: list[ServiceProcess] = []
+
+    def make(db: Path | None = None, **kwargs: Any) -> ServiceProcess:
+        service = ServiceProcess(db or tmp_path / "missions.sqlite3",
+                                 tmp_path / f"service-{len(started)}.log", **kwargs)
+        started.append(service)
+        return service
+
+    yield make
+    for service in started:
+        service.stop()
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServiceProcess]:
+    """One service shared by a test module."""
+    folder = tmp_path_factory.mktemp("service")
+    process = ServiceProcess(folder / "missions.sqlite3", folder / "service.log").start()
+    yield process
+    process.stop()
+
+
+@pytest.fixture
+def api(service: ServiceProcess) -> Iterator[httpx.Client]:
+    with service.client() as client:
+        yield client

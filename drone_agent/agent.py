@@ -1,0 +1,690 @@
+"""The mission loop of the drone agent, its failsafes and its watchdog.
+
+One `Agent.run()` flies one mission: connect to the vehicle and the link, check
+health and that the vehicle stands inside the fence, arm, take off, enter
+offboard at the current position, climb to the start cell; then, step by step,
+report the observation `seq` and fly the decision that answers it: a move to the
+neighbouring cell (wait until settled, read the cell actually reached from
+telemetry, re-centre on it) or a look (ask the detector); until the service says
+the mission has ended (found, aborted, exhausted) or a failsafe ends the flight.
+The end action is configured: hold over the target and report its position, or
+return, or land.
+
+Failsafes (each one is a test in `tests/drone_agent/test_failsafes.py`):
+- link lost (no answer for `answer_timeout_s`): hold (PX4 hold mode, so a dead
+  agent leaves a holding vehicle), keep resending the same `seq`; resume in
+  offboard when the answer comes; after `link_lost_s` of hold, `link_lost_action`
+  (return or land);
+- a move whose setpoint would leave the field or the geofence is refused and
+  reported (telemetry event), and the step's observation is the cell the drone
+  is still in, which is also what the model says of such a move; every setpoint
+  of every kind goes through one fence check (`_set_setpoint`);
+- battery below `low_battery_percent`: `on_low_battery` (return);
+- the operator's abort: `on_abort` (return or land);
+- the vehicle leaves offboard without being told (RC takeover, PX4 failsafe):
+  the agent stops sending setpoints and commands nothing more;
+- the measured position outside the geofence: `on_fault`;
+- the watchdog: a thread that the supervisor task kicks every `poll_s`; if the
+  event loop stalls for `watchdog_s` while in offboard (MAVSDK keeps repeating
+  the last setpoint from its own thread, so PX4 would never notice), it stops
+  the setpoints and holds from its own thread, and the agent then ends with
+  `on_fault`.
+Whatever happens, `run()` leaves the vehicle holding, returning or landing, or
+in the pilot's hands: never flying a setpoint without an agent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from drone_agent.actions import ACTION_NAMES, LOOK, action_index
+from drone_agent.detectors import Detector, DetectorError
+from drone_agent.grid import Cell, GridMapping, NedPoint
+from drone_agent.link import LinkClient, LinkRejected
+from drone_agent.vehicle import Vehicle, VehicleError
+
+logger = logging.getLogger(__name__)
+
+END_ACTIONS = ("hold", "return", "land")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Every knob of the agent, in one place (seconds, metres, percent)."""
+
+    connect_timeout_s: float = 30.0
+    health_timeout_s: float = 60.0
+    link_connect_timeout_s: float = 30.0
+    takeoff_alt_m: float | None = None  # None: the altitude of level 1
+    takeoff_timeout_s: float = 60.0
+    settle_tolerance_m: float = 1.0
+    settle_still_s: float = 1.0
+    still_speed_m_s: float = 0.2
+    settle_timeout_s: float = 60.0
+    answer_timeout_s: float = 5.0
+    link_lost_s: float = 30.0
+    link_lost_action: str = "return"
+    low_battery_percent: float = 25.0
+    on_low_battery: str = "return"
+    on_found: str = "hold"
+    on_abort: str = "return"
+    on_exhausted: str = "return"
+    on_fault: str = "return"
+    offboard_confirm_s: float = 5.0
+    watchdog_s: float = 2.0
+    poll_s: float = 0.1
+    telemetry_interval_s: float = 1.0
+    max_steps: int = 5000
+    wait_landed_s: float = 0.0  # after return/land, keep reporting until landed (0: do not wait)
+
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if item.name.endswith("_action") or item.name.startswith("on_"):
+                allowed = ("return", "land") if item.name in ("link_lost_action", "on_abort") else END_ACTIONS
+                if value not in allowed:
+                    raise ValueError(f"agent.{item.name}: {value!r} is not one of {allowed}")
+            elif item.name == "takeoff_alt_m":
+                if value is not None and not (isinstance(value, int | float) and 1.0 <= value <= 500.0):
+                    raise ValueError(f"agent.takeoff_alt_m: {value!r} is outside [1, 500]")
+            elif item.name == "max_steps":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                    raise ValueError(f"agent.max_steps: {value!r} is not a positive integer")
+            elif item.name == "low_battery_percent":
+                if not (isinstance(value, int | float) and 0.0 <= value <= 100.0):
+                    raise ValueError(f"agent.low_battery_percent: {value!r} is outside [0, 100]")
+            elif isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"agent.{item.name}: {value!r} is not a non-negative number")
+        for name in ("poll_s", "watchdog_s", "answer_timeout_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"agent.{name}: must be positive")
+        if self.watchdog_s <= 2 * self.poll_s:
+            raise ValueError("agent.watchdog_s: must exceed twice poll_s, or the watchdog trips on its own")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> AgentConfig:
+        if data is None:
+            return cls()
+        if not isinstance(data, Mapping):
+            raise ValueError(f"agent: expected an object, got {type(data).__name__}")
+        unknown = sorted(set(data) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"agent.{unknown[0]}: unknown setting")
+        return cls(**dict(data))
+
+
+@dataclass
+class Target:
+    """Where the target was found: the ground under the drone's cell."""
+
+    cell: Cell
+    ned: NedPoint
+    latitude_deg: float | None
+    longitude_deg: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "cell": {"x": self.cell.x, "y": self.cell.y},
+            **self.ned.to_dict(),
+            "latitude_deg": self.latitude_deg,
+            "longitude_deg": self.longitude_deg,
+        }
+
+
+@dataclass
+class StepRecord:
+    seq: int
+    observation: dict[str, Any]
+    action: str | None
+    cell: Cell
+    refused: bool = False
+
+
+@dataclass
+class AgentResult:
+    """How a flight ended. `outcome` is the mission's end (found, aborted, exhausted)
+    or the failsafe that ended it (link_lost, low_battery, pilot_takeover, fence,
+    watchdog, fault) or not_started; `end_action` is what the vehicle was told."""
+
+    outcome: str
+    reason: str = ""
+    end_action: str | None = None
+    steps: list[StepRecord] = field(default_factory=list)
+    refusals: list[str] = field(default_factory=list)
+    target: Target | None = None
+    final_state: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome in ("found", "exhausted")
+
+
+class Failsafe(Exception):
+    """A condition that ends the flight with `action` (`release`: touch nothing)."""
+
+    def __init__(self, outcome: str, action: str, reason: str) -> None:
+        super().__init__(f"{outcome}: {reason}")
+        self.outcome = outcome
+        self.action = action
+        self.reason = reason
+
+
+class MissionOver(Exception):
+    """The service ended the mission (found, aborted, exhausted, failed)."""
+
+    def __init__(self, state: str, frame: Mapping[str, Any] | None = None) -> None:
+        super().__init__(state)
+        self.state = state
+        self.frame = dict(frame or {})
+
+
+class NotStarted(Exception):
+    """The flight could not start (no vehicle, unhealthy, link refused...): nothing was flown."""
+
+
+class Watchdog:
+    """A thread that calls `on_trip` once if not kicked for `timeout_s` while active.
+
+    It is a thread, not a task, on purpose: what it guards against is the event
+    loop itself not running.
+    """
+
+    def __init__(self, timeout_s: float, on_trip: Callable[[], None]) -> None:
+        self.timeout_s = timeout_s
+        self.on_trip = on_trip
+        self.tripped = threading.Event()
+        self._active = False
+        self._last_kick = time.monotonic()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="agent-watchdog", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+            self._thread = None
+
+    def kick(self) -> None:
+        self._last_kick = time.monotonic()
+
+    def activate(self, active: bool) -> None:
+        self.kick()
+        self._active = active
+
+    def _run(self) -> None:
+        while not self._stop.wait(min(0.1, self.timeout_s / 4)):
+            if self._active and not self.tripped.is_set() and time.monotonic() - self._last_kick > self.timeout_s:
+                stalled = time.monotonic() - self._last_kick
+                logger.error("watchdog: the agent loop has not run for %.1f s: stopping setpoints, holding", stalled)
+                self.tripped.set()
+                try:
+                    self.on_trip()
+                except Exception:  # the watchdog must survive a failing vehicle to log it
+                    logger.exception("watchdog: the emergency hold failed")
+
+
+class Agent:
+    """Flies one mission. `run()` returns an `AgentResult` and never raises for a flight fault."""
+
+    def __init__(
+        self,
+        *,
+        vehicle: Vehicle,
+        detector: Detector,
+        link: LinkClient,
+        grid: GridMapping,
+        start: Cell,
+        config: AgentConfig | None = None,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.detector = detector
+        self.link = link
+        self.grid = grid
+        self.start = grid.check_cell(start, "start")
+        self.config = config or AgentConfig()
+        self.on_step = on_step
+        self.result = AgentResult(outcome="not_started")
+        self.watchdog = Watchdog(self.config.watchdog_s, self._emergency_hold)
+        self.cell: Cell | None = None
+        self._airborne = False  # armed by the agent: every end must leave it safe
+        self._offboard_owned = False  # the agent has the vehicle in offboard
+        self._offboard_confirmed = False
+        self._offboard_started_at = 0.0
+        self._events: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=100)
+
+    # -- the whole flight ---------------------------------------------------------------------
+
+    async def run(self) -> AgentResult:
+        self.watchdog.start()
+        try:
+            async with asyncio.TaskGroup() as services:
+                link_task = services.create_task(self.link.run(), name="link")
+                telemetry_task = services.create_task(self._telemetry_loop(), name="telemetry")
+                try:
+                    await self._supervised_flight()
+                finally:
+                    telemetry_task.cancel()
+                    await self._flush_events()
+                    link_task.cancel()
+        finally:
+            self.watchdog.stop()
+            await self._make_safe()
+        return self.result
+
+    async def _supervised_flight(self) -> None:
+        ending: BaseException | None = None
+        try:
+            async with asyncio.TaskGroup() as flight:
+                flight.create_task(self._supervise(), name="supervisor")
+                flight.create_task(self._fly(), name="flight")
+        except* (Failsafe, MissionOver, NotStarted) as group:
+            failsafes = [e for e in group.exceptions if isinstance(e, Failsafe)]
+            ending = failsafes[0] if failsafes else group.exceptions[0]
+        except* (VehicleError, DetectorError, LinkRejected, ValueError, TimeoutError) as group:
+            ending = group.exceptions[0]
+        await self._finish(ending)
+
+    async def _finish(self, ending: BaseException | None) -> None:
+        config = self.config
+        result = self.result
+        if isinstance(ending, NotStarted):
+            result.outcome, result.reason = "not_started", str(ending)
+            logger.error("agent: not started: %s", ending)
+            if self._airborne:
+                await self._end_with(config.on_fault)
+            return
+        if isinstance(ending, MissionOver):
+            result.final_state = ending.state
+            result.outcome = ending.state
+            action = {
+                "found": config.on_found,
+                "aborted": config.on_abort,
+                "exhausted": config.on_exhausted,
+            }.get(ending.state, config.on_fault)
+            result.reason = f"the service ended the mission: {ending.state}"
+            if ending.state == "found" and self.cell is not None:
+                result.target = self._target(self.cell)
+                logger.info("agent: target found at %s", result.target.to_dict())
+                self._event("target", f"target found under cell ({self.cell.x}, {self.cell.y})",
+                            target=result.target.to_dict())
+        elif isinstance(ending, Failsafe):
+            result.outcome, result.reason, action = ending.outcome, ending.reason, ending.action
+            logger.warning("agent: failsafe %s: %s -> %s", ending.outcome, ending.reason, ending.action)
+        else:
+            result.outcome = "watchdog" if self.watchdog.tripped.is_set() else "fault"
+            result.reason = f"{type(ending).__name__}: {ending}"
+            action = config.on_fault
+            logger.error("agent: flight fault: %s -> %s", result.reason, action)
+        self._event("end", f"{result.outcome}: {result.reason}", outcome=result.outcome, end_action=action)
+        await self._end_with(action)
+
+    async def _end_with(self, action: str) -> None:
+        self.result.end_action = action
+        self.watchdog.activate(False)
+        if action == "release":
+            # A pilot (or PX4's own failsafe) has the vehicle: stop setpoints, command nothing.
+            self._offboard_owned = False
+            await self._quietly(self.vehicle.release_offboard())
+            return
+        if not self.vehicle.status().armed and not self._airborne:
+            return
+        attempts = {"hold": ("hold", "land"), "return": ("return", "land", "hold"), "land": ("land", "hold")}[action]
+        for attempt in attempts:
+            try:
+                if attempt == "hold":
+                    if self._offboard_owned:
+                        await self.vehicle.stop_offboard()
+                    else:
+                        await self.vehicle.hold()
+                elif attempt == "return":
+                    await self.vehicle.return_to_launch()
+                else:
+                    await self.vehicle.land()
+                self._offboard_owned = False
+                self._airborne = attempt == "hold"
+                if attempt != action:
+                    self.result.end_action = attempt
+                    logger.error("agent: %s was refused; the vehicle is told to %s instead", action, attempt)
+                break
+            except VehicleError as error:
+                logger.error("agent: end action %s failed: %s", attempt, error)
+        if self.result.end_action in ("return", "land") and self.config.wait_landed_s > 0:
+            await self._wait_landed()
+
+    async def _wait_landed(self) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.wait_landed_s
+        while loop.time() < deadline:
+            status = self.vehicle.status()
+            if not status.armed:
+                logger.info("agent: landed and disarmed")
+                return
+            await asyncio.sleep(self.config.poll_s)
+        logger.warning("agent: still armed %.0f s after %s", self.config.wait_landed_s, self.result.end_action)
+
+    async def _make_safe(self) -> None:
+        # The last line: an exception nobody expected, or a cancelled agent (Ctrl-C).
+        if self._offboard_owned:
+            logger.warning("agent: leaving with the vehicle in offboard: holding")
+            self._offboard_owned = False
+            with contextlib.suppress(VehicleError):
+                await asyncio.shield(self.vehicle.stop_offboard())
+
+    async def _quietly(self, command: Any) -> None:
+        try:
+            await command
+        except VehicleError as error:
+            logger.error("agent: %s", error)
+
+    # -- the flight itself -----------------------------------------------------------------------
+
+    async def _fly(self) -> None:
+        config = self.config
+        vehicle = self.vehicle
+        try:
+            await vehicle.connect(config.connect_timeout_s)
+            await vehicle.wait_healthy(config.health_timeout_s)
+            await self.link.wait_connected(config.link_connect_timeout_s)
+        except (VehicleError, LinkRejected) as error:
+            raise NotStarted(str(error)) from error
+        except TimeoutError:
+            raise NotStarted(f"no link to the service within {config.link_connect_timeout_s} s") from None
+        status = vehicle.status()
+        if status.position is None or not self.grid.fence.contains_horizontal(
+            status.position.north_m, status.position.east_m
+        ):
+            raise NotStarted(
+                f"the vehicle stands at {status.position} outside the field's geofence: launch from "
+                "inside the field (or move field.origin_ned_m)"
+            )
+        if status.battery_percent is not None and status.battery_percent <= config.low_battery_percent:
+            raise NotStarted(f"battery at {status.battery_percent:.0f}%, not above {config.low_battery_percent}%")
+        takeoff_alt = config.takeoff_alt_m or self.grid.altitudes_m[0]
+        try:
+            await vehicle.arm()
+            self._airborne = True
+            await vehicle.takeoff(takeoff_alt)
+        except VehicleError as error:
+            raise NotStarted(f"arm/takeoff refused: {error}") from error
+        await self._wait_airborne(takeoff_alt)
+        here = vehicle.status().position
+        assert here is not None
+        await self._start_offboard(here)
+        self._event("offboard", "offboard started; climbing to the start cell")
+        await self._fly_to_cell(self.start)
+        cell = self._read_cell(self.start)
+        if cell != self.start:
+            raise Failsafe("fault", config.on_fault, f"could not reach the start cell {self.start.to_dict()}")
+        await self._step_loop(cell)
+
+    async def _wait_airborne(self, altitude_m: float) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.takeoff_timeout_s
+        while True:
+            status = self.vehicle.status()
+            if status.in_air and status.position is not None and -status.position.down_m >= 0.9 * altitude_m:
+                return
+            if loop.time() > deadline:
+                raise Failsafe("fault", "land", f"takeoff did not reach {altitude_m:.1f} m in time")
+            await asyncio.sleep(self.config.poll_s)
+
+    async def _start_offboard(self, point: NedPoint) -> None:
+        self._check_fence(point)
+        self._offboard_confirmed = False
+        self._offboard_started_at = time.monotonic()
+        await self.vehicle.start_offboard(point)
+        self._offboard_owned = True
+        self.watchdog.activate(True)
+
+    async def _step_loop(self, cell: Cell) -> None:
+        config = self.config
+        seq = 0
+        observation: dict[str, Any] = {**cell.to_dict(), "detection": None}
+        self.cell = cell
+        while True:
+            answer = await self._exchange(seq, observation)
+            kind = answer.get("type")
+            if kind == "error":
+                raise Failsafe("fault", config.on_fault, f"the service refused observation {seq}: {answer}")
+            if kind == "done" or answer.get("action") is None:
+                self._record(seq, observation, None, cell)
+                raise MissionOver(str(answer.get("state", "ended")), answer)
+            try:
+                action = action_index(answer["action"])
+            except (ValueError, KeyError) as error:
+                raise Failsafe("fault", config.on_fault, f"unusable decision {answer!r}: {error}") from None
+            self._record(seq, observation, ACTION_NAMES[action], cell)
+            if seq + 1 >= config.max_steps:
+                raise MissionOver("exhausted", {"reason": f"agent max_steps {config.max_steps}"})
+            cell, observation = await self._execute(cell, action)
+            self.cell = cell
+            seq += 1
+
+    def _record(self, seq: int, observation: dict[str, Any], action: str | None, cell: Cell) -> None:
+        record = StepRecord(seq=seq, observation=observation, action=action, cell=cell)
+        self.result.steps.append(record)
+        logger.info("step %d: at %s observed %s -> %s", seq, cell.to_dict(), observation, action)
+        if self.on_step is not None:
+            self.on_step(record)
+
+    async def _execute(self, cell: Cell, action: int) -> tuple[Cell, dict[str, Any]]:
+        if action == LOOK:
+            detection = await self.detector.detect(cell)
+            return cell, {**cell.to_dict(), "detection": bool(detection)}
+        commanded = self.grid.neighbour(cell, action)
+        assert commanded is not None
+        reason = None
+        if not self.grid.in_bounds(commanded):
+            reason = f"{ACTION_NAMES[action]} from {cell.to_dict()} would leave the field"
+        elif not self.grid.fence.contains(self.grid.setpoint(commanded)):
+            reason = f"{ACTION_NAMES[action]} from {cell.to_dict()}: the setpoint is outside the geofence"
+        if reason is not None:
+            # Refused: the drone stays, which is also the model's outcome of an out-of-bounds move.
+            logger.warning("agent: refused: %s", reason)
+            self.result.refusals.append(reason)
+            self._event("refused", reason, action=ACTION_NAMES[action], cell=cell.to_dict())
+            return cell, {**cell.to_dict(), "detection": None}
+        await self._fly_to_cell(commanded, moving_from=cell)
+        reached = self._read_cell(commanded)
+        if reached != commanded:
+            logger.info("agent: commanded %s, reached %s", commanded.to_dict(), reached.to_dict())
+        # Fly the centre of the cell actually reached, so that what PX4 flies and what we report agree.
+        position = self.vehicle.status().position
+        if position is not None and position.distance_to(self.grid.setpoint(reached)) > self.config.settle_tolerance_m:
+            await self._fly_to_cell(reached)
+        observation: dict[str, Any] = {**reached.to_dict(), "detection": None}
+        if reached.z == 1:
+            # At level 1 the camera sees one cell and is never wrong (the model): this is
+            # how reaching the target, the model's terminal state, is observed.
+            if await self.detector.detect(reached):
+                observation = {**reached.to_dict(), "found": True}
+        return reached, observation
+
+    async def _fly_to_cell(self, cell: Cell, moving_from: Cell | None = None) -> None:
+        setpoint = self.grid.setpoint(cell)
+        await self._set_setpoint(setpoint)
+        await self._settle(setpoint, moving_from)
+
+    async def _set_setpoint(self, setpoint: NedPoint) -> None:
+        """The one way to a setpoint: fenced, and never after the watchdog or a takeover."""
+        self._check_fence(setpoint)
+        if self.watchdog.tripped.is_set():
+            raise Failsafe("watchdog", self.config.on_fault, "the agent loop stalled")
+        if not self._offboard_owned:
+            raise Failsafe("fault", self.config.on_fault, "not in offboard: no setpoint sent")
+        await self.vehicle.set_setpoint(setpoint)
+
+    def _check_fence(self, point: NedPoint) -> None:
+        if not self.grid.fence.contains(point):
+            raise Failsafe("fence", "hold", f"setpoint {point.to_dict()} is outside the geofence: refused")
+
+    async def _settle(self, setpoint: NedPoint, moving_from: Cell | None) -> None:
+        """Wait until at the setpoint, or still at a cell centre other than the start, or timeout."""
+        config = self.config
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + config.settle_timeout_s
+        still_since: float | None = None
+        while True:
+            status = self.vehicle.status()
+            position = status.position
+            now = loop.time()
+            if position is not None:
+                if position.distance_to(setpoint) <= config.settle_tolerance_m:
+                    return
+                speed = status.speed_m_s
+                nearest = self.grid.nearest_cell(position)
+                at_centre = position.distance_to(self.grid.setpoint(nearest)) <= config.settle_tolerance_m
+                if speed is not None and speed <= config.still_speed_m_s and at_centre and nearest != moving_from:
+                    still_since = now if still_since is None else still_since
+                    if now - still_since >= config.settle_still_s:
+                        return
+                else:
+                    still_since = None
+            if now >= deadline:
+                logger.warning("agent: not settled at %s after %.0f s", setpoint.to_dict(), config.settle_timeout_s)
+                return
+            await asyncio.sleep(config.poll_s)
+
+    def _read_cell(self, expected: Cell) -> Cell:
+        position = self.vehicle.status().position
+        if position is None:
+            raise Failsafe("fault", self.config.on_fault, "no position telemetry")
+        return self.grid.nearest_cell(position)
+
+    async def _exchange(self, seq: int, observation: dict[str, Any]) -> dict[str, Any]:
+        config = self.config
+        loop = asyncio.get_running_loop()
+        holding_since: float | None = None
+        while True:
+            try:
+                async with asyncio.timeout(config.answer_timeout_s):
+                    answer = await self.link.exchange(seq, observation)
+            except TimeoutError:
+                answer = None
+            except LinkRejected as error:
+                if holding_since is None:
+                    await self._hold_for_link(seq)
+                raise Failsafe("link_lost", config.link_lost_action, str(error)) from None
+            if answer is not None:
+                if holding_since is not None:
+                    logger.info("agent: link back after %.1f s of hold; resuming", loop.time() - holding_since)
+                    self._event("link", f"link back after {loop.time() - holding_since:.1f} s; resuming")
+                    await self._resume_offboard()
+                return answer
+            if holding_since is None:
+                holding_since = loop.time()
+                await self._hold_for_link(seq)
+            elif loop.time() - holding_since >= config.link_lost_s:
+                raise Failsafe(
+                    "link_lost", config.link_lost_action,
+                    f"no answer to observation {seq} for {config.answer_timeout_s + config.link_lost_s:.0f} s",
+                )
+
+    async def _hold_for_link(self, seq: int) -> None:
+        logger.warning("agent: no answer to observation %d in %.1f s: holding", seq, self.config.answer_timeout_s)
+        self._event("link", f"no answer to observation {seq}: holding")
+        self._offboard_owned = False
+        self.watchdog.activate(False)
+        await self.vehicle.stop_offboard()
+
+    async def _resume_offboard(self) -> None:
+        cell = self.cell
+        assert cell is not None
+        await self._start_offboard(self.grid.setpoint(cell))
+
+    # -- the supervisor ------------------------------------------------------------------------------
+
+    async def _supervise(self) -> None:
+        config = self.config
+        while True:
+            self.watchdog.kick()
+            if self.watchdog.tripped.is_set():
+                raise Failsafe("watchdog", config.on_fault, "the agent loop stalled; the watchdog held the vehicle")
+            if self.link.ended.is_set() and self.link.end_frame is not None:
+                state = str(self.link.end_frame.get("state", "ended"))
+                if state != "found":  # found is the answer to an observation: the flight loop ends it
+                    raise MissionOver(state, self.link.end_frame)
+            status = self.vehicle.status()
+            if self._airborne and status.in_air:
+                if status.battery_percent is not None and status.battery_percent < config.low_battery_percent:
+                    raise Failsafe(
+                        "low_battery", config.on_low_battery,
+                        f"battery at {status.battery_percent:.0f}% < {config.low_battery_percent}%",
+                    )
+                if status.position is not None and not self.grid.fence.contains(status.position):
+                    raise Failsafe("fence", config.on_fault, f"the vehicle is outside the geofence at {status.position}")
+            if self._offboard_owned:
+                if status.flight_mode == "offboard":
+                    self._offboard_confirmed = True
+                elif self._offboard_confirmed:
+                    raise Failsafe(
+                        "pilot_takeover", "release",
+                        f"the vehicle left offboard for {status.flight_mode} (RC takeover or PX4 failsafe)",
+                    )
+                elif time.monotonic() - self._offboard_started_at > config.offboard_confirm_s:
+                    raise Failsafe("fault", config.on_fault, "the vehicle did not enter offboard")
+            await asyncio.sleep(config.poll_s)
+
+    def _emergency_hold(self) -> None:
+        self.vehicle.emergency_hold()
+
+    # -- reporting -------------------------------------------------------------------------------------
+
+    def _target(self, cell: Cell) -> Target:
+        centre = self.grid.setpoint(cell)
+        ground = NedPoint(centre.north_m, centre.east_m, 0.0)
+        home = self.vehicle.status().home
+        lat = lon = None
+        if home is not None and math.isfinite(home.latitude_deg):
+            lat, lon = self.grid.to_geodetic(ground, home.latitude_deg, home.longitude_deg)
+        return Target(cell=cell, ned=ground, latitude_deg=lat, longitude_deg=lon)
+
+    def _event(self, event: str, message: str, **extra: Any) -> None:
+        frame = {"event": event, "message": message, **extra}
+        with contextlib.suppress(asyncio.QueueFull):
+            self._events.put_nowait(frame)
+
+    def telemetry_frame(self) -> dict[str, Any]:
+        status = self.vehicle.status()
+        frame: dict[str, Any] = {
+            "flight_mode": status.flight_mode,
+            "armed": status.armed,
+            "in_air": status.in_air,
+            "battery_percent": status.battery_percent,
+            "cell": None if self.cell is None else self.cell.to_dict(),
+        }
+        if status.position is not None:
+            frame["position"] = status.position.to_dict()
+            if status.global_position is not None:
+                frame["position"]["latitude_deg"] = status.global_position.latitude_deg
+                frame["position"]["longitude_deg"] = status.global_position.longitude_deg
+        return frame
+
+    async def _telemetry_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_at = loop.time()
+        while True:
+            try:
+                async with asyncio.timeout(max(0.0, next_at - loop.time())):
+                    event = await self._events.get()
+                await self.link.send_telemetry({**self.telemetry_frame(), **event})
+            except TimeoutError:
+                await self.link.send_telemetry(self.telemetry_frame())
+                next_at = loop.time() + self.config.telemetry_interval_s
+
+    async def _flush_events(self) -> None:
+        while not self._events.empty():
+            await self.link.send_telemetry({**self.telemetry_frame(), **self._events.get_nowait()})

@@ -1,0 +1,222 @@
+"""A fake of the service's drone link, on 127.0.0.1, with the websockets library.
+
+It keeps the contract's rules (a decision per seq, a repeated seq gets the same
+answer, a seq ahead is an error) and lets a test break things on purpose: drop
+the connection before or after answering a seq, stop answering (a hung
+planner), refuse the handshake, or push an abort.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import urllib.parse
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from typing import Any
+
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.http11 import Request, Response
+
+from drone_agent.agent import Agent, AgentConfig
+from drone_agent.detectors import Detector, SimulatedDetector
+from drone_agent.grid import Cell, FieldConfig, GridMapping
+from drone_agent.link import LinkClient
+from drone_agent.vehicle import SimulatedVehicle
+
+# decide(seq, observation) -> action name, or None to end the mission as `state`.
+Decide = Callable[[int, dict[str, Any]], str | None]
+
+
+def scripted(actions: list[str], end_state: str = "exhausted") -> Decide:
+    """Answer with `actions` in order; end (found when reported, else `end_state`) after them."""
+
+    def decide(seq: int, observation: dict[str, Any]) -> str | None:
+        return actions[seq] if seq < len(actions) else None
+
+    decide.end_state = end_state  # type: ignore[attr-defined]
+    return decide
+
+
+def homing(target: tuple[int, int]) -> Decide:
+    """An oracle that knows the target: fly over it, then down (moves may be noisy)."""
+
+    def decide(seq: int, observation: dict[str, Any]) -> str | None:
+        if observation.get("found"):
+            return None
+        x, y, z = observation["x"], observation["y"], observation["z"]
+        if x < target[0]:
+            return "east"
+        if x > target[0]:
+            return "west"
+        if y < target[1]:
+            return "north"
+        if y > target[1]:
+            return "south"
+        return "down" if z > 1 else "look"
+
+    return decide
+
+
+@dataclass
+class FakeLink:
+    decide: Decide
+    token: str = "mission-token"
+    mission_id: str = "m1"
+    drop_before_answer: set[int] = field(default_factory=set)  # close on receiving seq, once
+    drop_after_answer: set[int] = field(default_factory=set)  # answer seq, then close, once
+    silent_from_seq: int | None = None  # receive, never answer from this seq on (hung planner)
+    refuse_status: int | None = None  # refuse every handshake with this HTTP status
+    observations: list[tuple[int, dict[str, Any]]] = field(default_factory=list)  # every frame received
+    decisions: dict[int, dict[str, Any]] = field(default_factory=dict)
+    telemetry: list[dict[str, Any]] = field(default_factory=list)
+    connections: int = 0
+    state: str = "ready"
+    _server: Server | None = None
+    _current: ServerConnection | None = None
+
+    @property
+    def url(self) -> str:
+        assert self._server is not None
+        host, port = self._server.sockets[0].getsockname()[:2]
+        return f"http://{host}:{port}"
+
+    async def __aenter__(self) -> FakeLink:
+        self._server = await serve(self._handle, "127.0.0.1", 0, process_request=self._check)
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        assert self._server is not None
+        self._server.close()
+        await self._server.wait_closed()
+
+    def _check(self, connection: ServerConnection, request: Request) -> Response | None:
+        if self.refuse_status is not None:
+            return connection.respond(HTTPStatus(self.refuse_status), "refused\n")
+        parts = urllib.parse.urlsplit(request.path)
+        if parts.path != f"/api/v1/missions/{self.mission_id}/link":
+            return connection.respond(HTTPStatus.NOT_FOUND, "unknown mission\n")
+        token = urllib.parse.parse_qs(parts.query).get("token", [None])[0]
+        header = request.headers.get("Authorization", "")
+        if token != self.token and header != f"Bearer {self.token}":
+            return Response(401, "Unauthorized", Headers(), b"bad token\n")
+        return None
+
+    def _answer(self, seq: int, observation: dict[str, Any]) -> dict[str, Any]:
+        if seq in self.decisions:
+            return self.decisions[seq]
+        action = self.decide(seq, observation)
+        if action is None:
+            self.state = "found" if observation.get("found") else getattr(self.decide, "end_state", "exhausted")
+            frame = {"type": "action", "seq": seq, "action": None, "action_index": None, "state": self.state}
+        else:
+            self.state = "flying"
+            frame = {"type": "action", "seq": seq, "action": action, "state": "flying", "stats": {}}
+        self.decisions[seq] = frame
+        return frame
+
+    async def _handle(self, ws: ServerConnection) -> None:
+        self.connections += 1
+        self._current = ws
+        await ws.send(json.dumps({"type": "hello", "next_seq": len(self.decisions), "state": self.state}))
+        async for message in ws:
+            frame = json.loads(message)
+            if frame["type"] == "telemetry":
+                self.telemetry.append(frame)
+                continue
+            seq, observation = frame["seq"], frame["observation"]
+            self.observations.append((seq, observation))
+            if seq in self.drop_before_answer:
+                self.drop_before_answer.discard(seq)
+                await ws.close(1011, "test: dropped before answering")
+                return
+            if self.silent_from_seq is not None and seq >= self.silent_from_seq:
+                continue
+            if seq > len(self.decisions):
+                await ws.send(json.dumps({"type": "error", "status": 409, "seq": seq,
+                                          "expected": len(self.decisions)}))
+                continue
+            answer = self._answer(seq, observation)
+            await ws.send(json.dumps(answer))
+            if answer["action"] is None:
+                await ws.send(json.dumps({"type": "done", "state": self.state}))
+            if seq in self.drop_after_answer:
+                self.drop_after_answer.discard(seq)
+                await ws.close(1011, "test: dropped after answering")
+                return
+
+    async def abort(self) -> None:
+        self.state = "aborted"
+        assert self._current is not None
+        await self._current.send(json.dumps({"type": "done", "state": "aborted"}))
+
+    def decided_seqs(self) -> list[int]:
+        return sorted(self.decisions)
+
+    def events(self, name: str) -> list[dict[str, Any]]:
+        return [t for t in self.telemetry if t.get("event") == name]
+
+
+async def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while True:
+            if predicate():
+                return
+            await asyncio.sleep(0.01)
+
+
+START = Cell(2, 2, 3)
+
+# Fast but not instant: every wait of the agent is a short real wait.
+FAST = dict(
+    connect_timeout_s=5.0,
+    health_timeout_s=5.0,
+    link_connect_timeout_s=5.0,
+    takeoff_timeout_s=5.0,
+    settle_still_s=0.05,
+    settle_timeout_s=5.0,
+    answer_timeout_s=0.5,
+    link_lost_s=1.0,
+    offboard_confirm_s=2.0,
+    watchdog_s=0.5,
+    poll_s=0.02,
+    telemetry_interval_s=0.2,
+)
+
+
+def fast_config(**changes: Any) -> AgentConfig:
+    return AgentConfig(**{**FAST, **changes})
+
+
+def small_grid() -> GridMapping:
+    return GridMapping(FieldConfig(cell_m=10.0, camera_hfov_deg=70.0, min_alt_m=5.0), n=5)
+
+
+def make_vehicle(grid: GridMapping, p_move: float = 1.0, seed: int = 1, **kwargs: Any) -> SimulatedVehicle:
+    return SimulatedVehicle(grid, p_move, seed=seed, speed_m_s=2000.0, tick_s=0.01, **kwargs)
+
+
+def make_agent(
+    grid: GridMapping,
+    link_url: str,
+    *,
+    vehicle: SimulatedVehicle | None = None,
+    detector: Detector | None = None,
+    start: Cell = START,
+    target: tuple[int, int] = (0, 0),
+    token: str = "mission-token",
+    mission_id: str = "m1",
+    **config: Any,
+) -> Agent:
+    link = LinkClient(link_url, mission_id, token, backoff_initial_s=0.05, backoff_max_s=0.2,
+                      open_timeout_s=2.0, resend_interval_s=0.3)
+    return Agent(
+        vehicle=vehicle or make_vehicle(grid),
+        detector=detector or SimulatedDetector(target, obs_accuracy=1.0, seed=1),
+        link=link,
+        grid=grid,
+        start=start,
+        config=fast_config(**config),
+    )

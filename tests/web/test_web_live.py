@@ -1,0 +1,115 @@
+"""The live search in the browser: create from the form, fly from the test, watch it change."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from playwright.sync_api import Page, expect
+from web_helpers import Flight, Service
+
+from planner.config import ModelConfig
+from planner.world import SearchWorld
+
+DRONE_BLUE = (11, 79, 156)
+
+
+def canvas_png(page: Page, selector: str) -> str:
+    return page.eval_on_selector(selector, "canvas => canvas.toDataURL('image/png')")
+
+
+def overlay_pixel_at_drone(page: Page) -> tuple[int, int, int]:
+    """The overlay's colour at the centre of the drone's cell, as the page placed it."""
+    return tuple(page.evaluate(
+        """() => {
+          const canvas = document.getElementById('overlay-layer');
+          const [x, y] = canvas.dataset.drone.split(',').map(Number);
+          const n = Number(document.getElementById('belief-layer').dataset.n);
+          const ratio = canvas.width / canvas.clientWidth;
+          const margin = { left: 26, bottom: 22, top: 8, right: 8 };
+          const size = Math.min(canvas.clientWidth - margin.left - margin.right,
+                                canvas.clientHeight - margin.top - margin.bottom);
+          const cell = size / n;
+          const px = (margin.left + (x + 0.5) * cell) * ratio;
+          // Just off the centre, away from the level digit drawn there.
+          const py = (margin.top + (n - 1 - y + 0.5) * cell - cell * 0.18) * ratio;
+          const data = canvas.getContext('2d').getImageData(Math.round(px), Math.round(py), 1, 1).data;
+          return [data[0], data[1], data[2]];
+        }"""
+    ))
+
+
+def fill_form(page: Page, values: dict[str, str]) -> None:
+    for control_id, value in values.items():
+        control = page.locator(f"#{control_id}")
+        if control.evaluate("e => e.tagName") == "SELECT":
+            control.select_option(value)
+        else:
+            control.fill(value)
+
+
+def test_live_mission_from_form_to_found(page: Page, service: Service, console_errors: list[str],
+                                         artifacts: Any) -> None:
+    page.goto(service.page_url(token=service.token))
+    expect(page.locator("#service-status")).to_have_text("connected")
+    # The token left the address bar, and the session keeps it.
+    assert "token=" not in page.url
+
+    # A small POMCP budget keeps the test fast and deterministic.
+    fill_form(page, {"f-model-variant": "field", "f-model-n": "7", "f-planner-algorithm": "pomcp",
+                     "f-planner-time_ms": "", "f-planner-simulations": "300", "f-planner-seed": "3",
+                     "f-start-x": "1", "f-start-y": "1", "f-start-z": "4"})
+    page.click("#create-submit")
+    expect(page.locator("#create-result")).to_contain_text("created")
+    mission_token = page.locator("#created-token").inner_text()
+    mission_id = page.evaluate("() => decodeURIComponent(location.hash.split('=')[1])")
+    expect(page.locator("#mission-state")).to_have_text("ready")
+    row = page.locator(f"#missions-body tr[data-mission-id='{mission_id}']")
+    expect(row).to_contain_text("ready")
+    expect(row).to_contain_text("pomcp")
+
+    config = service.mission(mission_id)["config"]
+    assert config["planner"]["simulations"] == 300
+    assert config["start"] == {"x": 1, "y": 1, "z": 4}
+    model = ModelConfig.from_dict(config["model"])
+    world = SearchWorld(model, seed=5, start=config["start"], target=(5, 4))
+    flight = Flight(service, {"id": mission_id, "token": mission_token}, world)
+
+    flight.step()
+    expect(page.locator("#mission-step")).to_have_text("1")
+    expect(page.locator("#mission-state")).to_have_text("flying")
+    expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", "1,1,4")
+    expect(page.locator("#belief-layer")).to_have_attribute("data-belief-seq", "0")
+    assert overlay_pixel_at_drone(page) == DRONE_BLUE
+    heat_before = canvas_png(page, "#belief-layer")
+    overlay_before = canvas_png(page, "#overlay-layer")
+    drone_before = page.locator("#overlay-layer").get_attribute("data-drone")
+
+    # Fly until the drone has moved and looked: the heat map, the marker and the count change.
+    while not flight.ended and (flight.seq < 6 or not any(d["action"] == "look" for d in flight.decisions)):
+        flight.step()
+    last_seq = len(flight.decisions) - 1
+    expect(page.locator("#mission-step")).to_have_text(str(last_seq + 1))
+    expect(page.locator("#belief-layer")).to_have_attribute("data-belief-seq", str(last_seq))
+    last_obs = flight.observations[-1]
+    expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", f"{last_obs['x']},{last_obs['y']},{last_obs['z']}")
+    assert canvas_png(page, "#belief-layer") != heat_before
+    assert canvas_png(page, "#overlay-layer") != overlay_before
+    if page.locator("#overlay-layer").get_attribute("data-drone") != drone_before:
+        assert overlay_pixel_at_drone(page) == DRONE_BLUE
+    # The planner's mind: seven root actions with visit counts that add up to the simulations.
+    expect(page.locator("#mind-body tr")).to_have_count(7)
+    visits = [int(v.replace(",", "")) for v in page.locator("#mind-body tr td:nth-child(3)").all_inner_texts()]
+    last_stats = flight.decisions[-1]["stats"]
+    assert visits == last_stats["visit_counts"]
+    expect(page.locator("#mind-simulations")).to_have_text(f"{last_stats['simulations']:,}")
+    page.screenshot(path=str(artifacts / "mission-in-flight.png"), full_page=True)
+
+    flight.fly(400)
+    assert flight.ended, "the simulated mission did not end within 400 steps"
+    final = flight.decisions[-1]
+    assert final["state"] == "found"
+    expect(page.locator("#mission-state")).to_have_text("found")
+    expect(page.locator("#overlay-layer")).to_have_attribute("data-target", "5,4")
+    expect(page.locator("#abort-button")).to_be_disabled()
+    page.screenshot(path=str(artifacts / "mission-found.png"), full_page=True)
+    assert console_errors == []

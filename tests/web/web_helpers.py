@@ -1,0 +1,101 @@
+"""Helpers of the browser tests: the service as the tests drive it, a simulated flight."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+
+@dataclass
+class Service:
+    """The running service: its address, the operator's token, an HTTP client."""
+
+    base_url: str
+    token: str
+    client: httpx.Client
+    log_path: Path
+    missions: list[str] = field(default_factory=list)
+
+    def page_url(self, token: str | None = None, mission_id: str | None = None) -> str:
+        url = f"{self.base_url}/"
+        if token is not None:
+            url += f"?token={token}"
+        if mission_id is not None:
+            url += f"#mission={mission_id}"
+        return url
+
+    def create(self, model: dict[str, Any], planner: dict[str, Any] | None = None,
+               **extra: Any) -> dict[str, Any]:
+        body: dict[str, Any] = {"model": model, **extra}
+        if planner is not None:
+            body["planner"] = planner
+        response = self.client.post("/api/v1/missions", json=body)
+        assert response.status_code == 201, response.text
+        created = response.json()
+        self.missions.append(created["id"])
+        return created
+
+    def mission(self, mission_id: str) -> dict[str, Any]:
+        response = self.client.get(f"/api/v1/missions/{mission_id}")
+        assert response.status_code == 200, response.text
+        return response.json()
+
+    def belief(self, mission_id: str) -> dict[str, Any]:
+        response = self.client.get(f"/api/v1/missions/{mission_id}/belief")
+        assert response.status_code == 200, response.text
+        return response.json()
+
+    def step(self, mission_id: str, mission_token: str, seq: int,
+             observation: dict[str, Any]) -> dict[str, Any]:
+        # As the drone does: the mission's own token, not the operator's.
+        response = self.client.post(
+            f"/api/v1/missions/{mission_id}/steps",
+            json={"seq": seq, "observation": {k: v for k, v in observation.items() if v is not None}},
+            headers={"Authorization": f"Bearer {mission_token}"},
+        )
+        assert response.status_code == 200, response.text
+        return response.json()
+
+
+class Flight:
+    """A mission flown through a simulated world, one step at a time, over REST."""
+
+    def __init__(self, service: Service, created: dict[str, Any], world: Any) -> None:
+        self.service = service
+        self.mission_id: str = created["id"]
+        self.mission_token: str = created["token"]
+        self.world = world
+        self.observation: dict[str, Any] = world.start_observation()
+        self.seq = 0
+        self.decisions: list[dict[str, Any]] = []
+        self.observations: list[dict[str, Any]] = []
+        self.beliefs: list[list[list[float]]] = []  # the service's belief for each seq
+        self.ended = False
+
+    def step(self, *, record_belief: bool = False) -> dict[str, Any]:
+        """Report the current observation, get the decision, execute it in the world."""
+        assert not self.ended, "the mission has ended"
+        decision = self.service.step(self.mission_id, self.mission_token, self.seq, self.observation)
+        assert decision["seq"] == self.seq
+        self.observations.append(self.observation)
+        self.decisions.append(decision)
+        if record_belief:
+            belief = self.service.belief(self.mission_id)
+            assert belief["seq"] == self.seq
+            self.beliefs.append(belief["grid"])
+        if decision["action"] is None:
+            self.ended = True
+        else:
+            self.observation, _reward, _done = self.world.step(decision["action"])
+            self.seq += 1
+        return decision
+
+    def fly(self, max_steps: int, *, record_belief: bool = False) -> None:
+        """Step until the mission ends or `max_steps` decisions were made."""
+        for _ in range(max_steps):
+            if self.ended:
+                return
+            self.step(record_belief=record_belief)

@@ -1,0 +1,139 @@
+// The REST side of the ground-station contract (shared/spec/api.md), for the operator.
+// Every call carries `Authorization: Bearer <operator token>`; every failure becomes an
+// ApiError with the HTTP status and the service's own message, so that the page can
+// tell "wrong token" from "bad input" from "service down".
+
+const BASE = "api/v1";
+
+export class ApiError extends Error {
+  constructor(status, message, body) {
+    super(message);
+    this.name = "ApiError";
+    this.status = status; // 0: the service could not be reached
+    this.body = body;
+  }
+
+  get isAuth() {
+    return this.status === 401 || this.status === 403;
+  }
+}
+
+/** The service's message from an error body, whatever its shape (FastAPI's or our own). */
+export function errorMessage(body, fallback) {
+  if (!body || typeof body !== "object") return fallback;
+  const detail = body.detail ?? body.error ?? body.message;
+  if (typeof detail === "string") return detail;
+  if (Array.isArray(detail)) {
+    // FastAPI validation errors: [{loc: [...], msg: "..."}]; name the field.
+    return detail
+      .map((item) => {
+        if (!item || typeof item !== "object") return String(item);
+        const loc = Array.isArray(item.loc) ? item.loc.filter((p) => p !== "body").join(".") : "";
+        return loc ? `${loc}: ${item.msg}` : String(item.msg ?? JSON.stringify(item));
+      })
+      .join("\n");
+  }
+  if (detail && typeof detail === "object") {
+    if (typeof detail.message === "string") {
+      // The service's shape: {"error": {"code", "message", "field"}}; the message names the field.
+      const named = !detail.field || detail.message.startsWith(detail.field);
+      return named ? detail.message : `${detail.field}: ${detail.message}`;
+    }
+    return JSON.stringify(detail);
+  }
+  return fallback;
+}
+
+export class Api {
+  /** `baseUrl`: the page's own address (the service serves the page and the API). */
+  constructor(baseUrl, token, fetchImpl = globalThis.fetch.bind(globalThis)) {
+    this.baseUrl = new URL(".", baseUrl);
+    this.token = token;
+    this.fetchImpl = fetchImpl;
+  }
+
+  url(path) {
+    return new URL(`${BASE}/${path}`, this.baseUrl);
+  }
+
+  async request(method, path, body, { lines = false } = {}) {
+    const headers = { Accept: "application/json" };
+    if (this.token) headers.Authorization = `Bearer ${this.token}`;
+    if (body !== undefined) headers["Content-Type"] = "application/json";
+    let response;
+    try {
+      response = await this.fetchImpl(this.url(path), {
+        method,
+        headers,
+        body: body === undefined ? undefined : JSON.stringify(body),
+        cache: "no-store",
+      });
+    } catch (error) {
+      throw new ApiError(0, `The service cannot be reached (${error.message}).`, null);
+    }
+    const text = await response.text();
+    let data = null;
+    if (lines && response.ok) {
+      // JSON lines (the log): one object a line; a torn last line is left out.
+      data = [];
+      for (const line of text.split("\n")) {
+        if (!line.trim()) continue;
+        try {
+          data.push(JSON.parse(line));
+        } catch {
+          break;
+        }
+      }
+      return data;
+    }
+    if (text) {
+      try {
+        data = JSON.parse(text);
+      } catch {
+        data = { detail: text };
+      }
+    }
+    if (!response.ok) {
+      throw new ApiError(response.status, errorMessage(data, `${response.status} ${response.statusText}`), data);
+    }
+    return data;
+  }
+
+  /** The missions, as a list, whatever envelope the service wraps them in. */
+  async listMissions() {
+    const data = await this.request("GET", "missions");
+    if (Array.isArray(data)) return data;
+    if (data && Array.isArray(data.missions)) return data.missions;
+    if (data && Array.isArray(data.items)) return data.items;
+    return [];
+  }
+
+  getMission(id) {
+    return this.request("GET", `missions/${encodeURIComponent(id)}`);
+  }
+
+  createMission(body) {
+    return this.request("POST", "missions", body);
+  }
+
+  abortMission(id) {
+    return this.request("POST", `missions/${encodeURIComponent(id)}/abort`);
+  }
+
+  getBelief(id) {
+    return this.request("GET", `missions/${encodeURIComponent(id)}/belief`);
+  }
+
+  /** The mission's log as read from the service's database: a list of records, JSON lines. */
+  getLog(id) {
+    return this.request("GET", `missions/${encodeURIComponent(id)}/log`, undefined, { lines: true });
+  }
+
+  /** The events websocket's address; a browser cannot set headers there, so the token rides along. */
+  eventsUrl(id) {
+    const url = this.url(`missions/${encodeURIComponent(id)}/events`);
+    url.protocol = url.protocol === "https:" ? "wss:" : "ws:";
+    if (this.token) url.searchParams.set("token", this.token);
+    return url.toString();
+  }
+}

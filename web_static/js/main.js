@@ -1,0 +1,849 @@
+// The operator's page: wires the document to the API client, the events feed, the
+// mission timeline and the drawing modules. Everything that touches the DOM is here.
+
+import { Api, ApiError } from "./api.js";
+import { drawChart } from "./chart.js";
+import { drawLegend } from "./colormap.js";
+import { EventFeed } from "./events.js";
+import { drawBeliefLayer, drawOverlay, gridLayout } from "./field_view.js";
+import { FIELD_GROUPS, buildMissionRequest, defaultValues, fieldId, fieldVisible } from "./mission_form.js";
+import { drawSideView } from "./side_view.js";
+import { ACTION_NAMES, FINAL_STATES, Timeline, levelAltitude } from "./timeline.js";
+import { forgetToken, saveToken, takeToken } from "./token.js";
+
+const LIST_POLL_MS = 2000;
+const MISSION_POLL_MS = 1500;
+const ABORT_CONFIRM_MS = 5000;
+
+const $ = (id) => document.getElementById(id);
+
+const page = {
+  api: null,
+  missions: [],
+  selectedId: null,
+  mission: null, // the last GET /missions/{id} answer (its summary fields kept fresh)
+  timeline: null,
+  feed: null,
+  feedStatus: "–",
+  followLive: true,
+  shownSeq: null,
+  telemetry: null,
+  beliefRequest: null,
+  beliefWanted: false,
+  listTimer: null,
+  missionTimer: null,
+  abortArmedUntil: 0,
+  abortTimer: null,
+  drawScheduled: false,
+  beliefDrawnFor: null, // {belief, width, height}: what the belief layer shows now
+  logLoadedFor: null,
+  listedOnce: false,
+};
+
+// ---------------------------------------------------------------- token and errors
+
+function showAuthProblem(kind, detail) {
+  const banner = $("auth-banner");
+  const message =
+    kind === "missing"
+      ? "No operator token. Open the address the service printed when it started (http://HOST:PORT/?token=…), or paste the token below."
+      : `The service refused the operator token${detail ? ` (${detail})` : ""}. Check the address the service printed when it started, or paste the right token below.`;
+  $("auth-message").textContent = message;
+  banner.hidden = false;
+  banner.dataset.kind = kind;
+  setServiceStatus("error", kind === "missing" ? "no token" : "token refused");
+  stopPolling();
+  stopFeed();
+}
+
+function hideAuthProblem() {
+  $("auth-banner").hidden = true;
+}
+
+function setServiceStatus(kind, text) {
+  const pill = $("service-status");
+  pill.dataset.kind = kind;
+  pill.textContent = text;
+}
+
+/** Route an API failure to the right place: the token banner, or the status pill. */
+function reportApiError(error, where) {
+  if (error instanceof ApiError && error.isAuth) {
+    forgetToken(sessionStorage);
+    showAuthProblem("refused", `${error.status}`);
+    return true;
+  }
+  setServiceStatus("error", error instanceof ApiError && error.status === 0 ? "service unreachable" : `error ${where}`);
+  return false;
+}
+
+// ---------------------------------------------------------------- missions list
+
+function startPolling() {
+  stopPolling();
+  refreshMissions();
+  page.listTimer = setInterval(refreshMissions, LIST_POLL_MS);
+}
+
+function stopPolling() {
+  clearInterval(page.listTimer);
+  page.listTimer = null;
+  clearInterval(page.missionTimer);
+  page.missionTimer = null;
+}
+
+let listInFlight = false;
+async function refreshMissions() {
+  if (!page.api || listInFlight) return;
+  listInFlight = true;
+  try {
+    const missions = await page.api.listMissions();
+    if (!page.listedOnce && missions.length > 0) $("create-details").open = false;
+    page.listedOnce = true;
+    page.missions = missions;
+    hideAuthProblem();
+    setServiceStatus("ok", "connected");
+    renderMissionList();
+    const summary = missions.find((m) => m.id === page.selectedId);
+    if (summary && page.mission) mergeSummary(summary);
+  } catch (error) {
+    reportApiError(error, "listing missions");
+  } finally {
+    listInFlight = false;
+  }
+}
+
+function renderMissionList() {
+  const body = $("missions-body");
+  const rows = [...page.missions].sort((a, b) => (b.created_at ?? 0) - (a.created_at ?? 0));
+  $("missions-empty").hidden = rows.length > 0;
+  const fragment = document.createDocumentFragment();
+  for (const mission of rows) {
+    const tr = document.createElement("tr");
+    tr.dataset.missionId = mission.id;
+    tr.tabIndex = 0;
+    tr.setAttribute("aria-selected", String(mission.id === page.selectedId));
+    const cells = [
+      shortId(mission.id),
+      null,
+      String(mission.step ?? "–"),
+      mission.algorithm ?? mission.config?.planner?.algorithm ?? "–",
+    ];
+    cells.forEach((text, i) => {
+      const td = document.createElement("td");
+      if (i === 1) td.append(stateBadge(mission.state));
+      else td.textContent = text;
+      if (i === 0) td.title = mission.id;
+      tr.append(td);
+    });
+    fragment.append(tr);
+  }
+  body.replaceChildren(fragment);
+}
+
+function shortId(id) {
+  return String(id).length > 12 ? `${String(id).slice(0, 10)}…` : String(id);
+}
+
+function stateBadge(state) {
+  const span = document.createElement("span");
+  span.className = "state-badge";
+  span.dataset.state = state ?? "none";
+  span.textContent = state ?? "–";
+  return span;
+}
+
+function onMissionRowActivated(event) {
+  const row = event.target.closest("tr[data-mission-id]");
+  if (!row) return;
+  if (event.type === "keydown" && event.key !== "Enter" && event.key !== " ") return;
+  event.preventDefault();
+  selectMission(row.dataset.missionId);
+}
+
+// ---------------------------------------------------------------- create form
+
+function renderCreateForm() {
+  const container = $("create-fields");
+  container.replaceChildren();
+  for (const group of FIELD_GROUPS) {
+    const fieldset = document.createElement(group.collapsed ? "details" : "fieldset");
+    fieldset.dataset.group = group.key;
+    if (group.variants) fieldset.dataset.variants = group.variants.join(" ");
+    const legend = document.createElement(group.collapsed ? "summary" : "legend");
+    legend.textContent = group.legend;
+    fieldset.append(legend);
+    for (const field of group.fields) {
+      const id = fieldId(group, field);
+      const row = document.createElement("div");
+      row.className = "field-row";
+      row.dataset.fieldId = id;
+      const label = document.createElement("label");
+      label.htmlFor = id;
+      label.textContent = field.label;
+      let control;
+      if (field.kind === "select") {
+        control = document.createElement("select");
+        for (const option of field.options) {
+          const element = document.createElement("option");
+          element.value = option;
+          element.textContent = option === "" ? "(default)" : option;
+          control.append(element);
+        }
+      } else if (field.kind === "list" && field.name === "prior") {
+        control = document.createElement("textarea");
+        control.rows = 2;
+      } else {
+        control = document.createElement("input");
+        control.type = "text";
+        control.inputMode = field.kind === "list" ? "text" : "decimal";
+        control.autocomplete = "off";
+        if (field.optional) control.placeholder = "default";
+      }
+      control.id = id;
+      control.name = id;
+      row.append(label, control);
+      const help = document.createElement("div");
+      help.className = "field-help";
+      help.id = `${id}-help`;
+      help.textContent = field.help ?? "";
+      help.hidden = !field.help;
+      control.setAttribute("aria-describedby", help.id);
+      row.append(help);
+      fieldset.append(row);
+    }
+    container.append(fieldset);
+  }
+  fillForm(defaultValues());
+}
+
+function fillForm(values) {
+  for (const [id, value] of Object.entries(values)) {
+    const control = $(id);
+    if (control) control.value = value;
+  }
+  clearFormErrors();
+  applyVariant();
+}
+
+function formValues() {
+  const values = {};
+  for (const group of FIELD_GROUPS) {
+    for (const field of group.fields) {
+      const id = fieldId(group, field);
+      values[id] = $(id)?.value ?? "";
+    }
+  }
+  return values;
+}
+
+function applyVariant() {
+  const variant = $("f-model-variant").value;
+  for (const group of FIELD_GROUPS) {
+    const groupVisible = !group.variants || group.variants.includes(variant);
+    for (const field of group.fields) {
+      const row = document.querySelector(`[data-field-id="${fieldId(group, field)}"]`);
+      if (row) row.hidden = !groupVisible || !fieldVisible(group, field, variant);
+    }
+  }
+  for (const fieldset of document.querySelectorAll("#create-fields [data-variants]")) {
+    fieldset.hidden = !fieldset.dataset.variants.split(" ").includes(variant);
+  }
+}
+
+function clearFormErrors() {
+  for (const control of document.querySelectorAll("#create-fields [aria-invalid]")) {
+    control.removeAttribute("aria-invalid");
+  }
+  for (const help of document.querySelectorAll("#create-fields .field-help")) {
+    const field = help.dataset.original;
+    if (field !== undefined) {
+      help.textContent = field;
+      help.hidden = field === "";
+      delete help.dataset.original;
+      help.classList.remove("form-error");
+    }
+  }
+  $("create-error").hidden = true;
+}
+
+function markFieldError(id, message) {
+  const control = $(id);
+  const help = $(`${id}-help`);
+  if (!control || !help) return;
+  control.setAttribute("aria-invalid", "true");
+  if (help.dataset.original === undefined) help.dataset.original = help.textContent;
+  help.textContent = message;
+  help.hidden = false;
+  help.classList.add("form-error");
+}
+
+/** The form control a service error names (`model.n` -> f-model-n), if any. */
+function controlForField(field) {
+  if (!field) return null;
+  const [section, name] = String(field).split(/[.[]/);
+  const id = `f-${section}-${name}`;
+  return $(id) ? id : null;
+}
+
+async function onCreateSubmit(event) {
+  event.preventDefault();
+  clearFormErrors();
+  $("create-result").hidden = true;
+  const { body, errors } = buildMissionRequest(formValues());
+  const ids = Object.keys(errors);
+  if (ids.length > 0) {
+    for (const id of ids) markFieldError(id, errors[id]);
+    showCreateError(`Check ${ids.length === 1 ? "the marked field" : `the ${ids.length} marked fields`}.`);
+    $(ids[0])?.focus();
+    return;
+  }
+  const button = $("create-submit");
+  button.disabled = true;
+  try {
+    const created = await page.api.createMission(body);
+    const result = $("create-result");
+    result.replaceChildren(
+      document.createTextNode(`Mission ${created.id} created. Drone token (shown only now): `),
+      Object.assign(document.createElement("code"), { id: "created-token", textContent: created.token ?? "–" }),
+    );
+    result.hidden = false;
+    // Room for the mission view; the result stays readable above the collapsed form.
+    $("create-details").open = false;
+    await refreshMissions();
+    selectMission(created.id);
+  } catch (error) {
+    if (reportApiError(error, "creating the mission")) return;
+    const field = error instanceof ApiError ? error.body?.error?.field : null;
+    const id = controlForField(field);
+    if (id) markFieldError(id, error.message);
+    showCreateError(error.message || "The mission could not be created.");
+  } finally {
+    button.disabled = false;
+  }
+}
+
+function showCreateError(message) {
+  const element = $("create-error");
+  element.textContent = message;
+  element.hidden = false;
+}
+
+// ---------------------------------------------------------------- one mission
+
+function missionIdFromHash() {
+  const match = /mission=([^&]+)/.exec(location.hash);
+  return match ? decodeURIComponent(match[1]) : null;
+}
+
+async function selectMission(id) {
+  if (!id) return;
+  if (id !== page.selectedId) {
+    stopFeed();
+    page.selectedId = id;
+    page.mission = null;
+    page.timeline = null;
+    page.telemetry = null;
+    page.followLive = true;
+    page.shownSeq = null;
+    page.logLoadedFor = null;
+    page.beliefDrawnFor = null;
+    disarmAbort();
+    history.replaceState(null, "", `${location.pathname}${location.search}#mission=${encodeURIComponent(id)}`);
+  }
+  renderMissionList();
+  await loadMission(id);
+}
+
+async function loadMission(id) {
+  let mission;
+  try {
+    mission = await page.api.getMission(id);
+  } catch (error) {
+    if (reportApiError(error, "reading the mission")) return;
+    if (error instanceof ApiError && error.status === 404) {
+      $("mission-title").textContent = `Mission ${shortId(id)} not found`;
+      $("mission-summary").textContent = "It may belong to another service or database.";
+    }
+    return;
+  }
+  if (page.selectedId !== id) return;
+  applyMission(mission);
+  if (FINAL_STATES.has(mission.state)) {
+    stopFeed();
+    await loadLog(id);
+  } else if (!page.feed) {
+    startFeed(id);
+  }
+  ensureMissionPoll();
+  scheduleDraw();
+}
+
+/** Take in a mission as GET /missions/{id} (or the feed's snapshot) gives it. */
+function applyMission(mission) {
+  page.mission = mission;
+  if (!page.timeline) page.timeline = new Timeline(mission);
+  for (const record of mission.history ?? []) page.timeline.ingest(record);
+  if (mission.belief) page.timeline.setBelief(mission.belief.seq ?? page.timeline.lastSeq, mission.belief);
+  if (mission.telemetry) page.telemetry = mission.telemetry;
+  scheduleDraw();
+}
+
+/** The log of an ended mission, for the replay (it has every step, the history may not). */
+async function loadLog(id) {
+  if (page.logLoadedFor === id) return;
+  try {
+    const log = await page.api.getLog(id);
+    // Records: {"type": "mission"}, then {"type": "step", ...} for each step, then {"type": "end"}.
+    for (const row of log) {
+      if (row?.type === "step") page.timeline.ingest(row);
+      if (row?.belief && Number.isInteger(row.seq)) page.timeline.setBelief(row.seq, row.belief);
+    }
+    page.logLoadedFor = id;
+    scheduleDraw();
+  } catch (error) {
+    if (reportApiError(error, "reading the log")) return;
+    // Without the log the replay covers the history the mission gave.
+    page.logLoadedFor = id;
+    $("replay-status").textContent = "The log could not be read; replaying the mission's history.";
+  }
+}
+
+function mergeSummary(summary) {
+  const before = page.mission.state;
+  Object.assign(page.mission, summary);
+  if (before !== summary.state && FINAL_STATES.has(summary.state)) {
+    // Ended while we watched: fetch the final steps and the log.
+    loadMission(page.selectedId);
+  }
+  scheduleDraw();
+}
+
+/** A slow safety net beside the feed: the summary is re-read while the feed is not open. */
+function ensureMissionPoll() {
+  if (page.missionTimer) return;
+  page.missionTimer = setInterval(() => {
+    if (!page.selectedId || !page.mission) return;
+    if (FINAL_STATES.has(page.mission.state)) return;
+    if (page.feedStatus !== "open") loadMission(page.selectedId);
+  }, MISSION_POLL_MS);
+}
+
+// ---------------------------------------------------------------- live feed
+
+function startFeed(id) {
+  stopFeed();
+  const feed = new EventFeed(page.api.eventsUrl(id), {
+    onFrame: (frame) => {
+      if (page.selectedId === id) handleFrame(frame);
+    },
+    onStatus: (status, detail) => {
+      if (page.feed !== feed) return;
+      page.feedStatus = status;
+      $("feed-status").textContent = { open: "live", connecting: "connecting…", retrying: detail ?? "retrying", closed: "closed", auth: "token refused" }[status] ?? status;
+      $("feed-status").dataset.status = status;
+      if (status === "auth") showAuthProblem("refused", detail);
+
+    },
+    shouldReconnect: () => page.selectedId === id && page.mission && !FINAL_STATES.has(page.mission.state),
+  });
+  page.feed = feed;
+  feed.start();
+}
+
+function stopFeed() {
+  if (page.feed) page.feed.stop();
+  page.feed = null;
+  page.feedStatus = "–";
+  $("feed-status").textContent = "–";
+}
+
+function handleFrame(frame) {
+  const timeline = page.timeline;
+  if (!timeline) return;
+  const type = frame.type;
+  let changed = false;
+  const record = frame.step ?? frame.record ?? (Number.isInteger(frame.seq) && (type === "step" || type === "decision" || frame.observation) ? frame : null);
+  if (record && timeline.ingest(record)) changed = true;
+  if (frame.belief && typeof frame.belief === "object") {
+    const belief = frame.belief;
+    const seq = Number.isInteger(belief.seq) ? belief.seq : Number.isInteger(frame.seq) ? frame.seq : timeline.lastSeq;
+    if (timeline.setBelief(seq, belief)) changed = true;
+  } else if (record) {
+    requestBelief();
+  }
+  if (type === "telemetry") {
+    page.telemetry = frame.telemetry ?? frame;
+    changed = true;
+  }
+  const state = frame.state ?? frame.mission?.state;
+  if (page.mission && typeof state === "string" && state !== page.mission.state) {
+    page.mission.state = state;
+    changed = true;
+    if (FINAL_STATES.has(state)) loadMission(page.selectedId);
+  }
+  if (record && page.mission) {
+    page.mission.step = Math.max(page.mission.step ?? 0, timeline.lastSeq + 1);
+    page.mission.next_action = timeline.records[timeline.lastSeq]?.action ?? null;
+  }
+  if (type === "snapshot" && frame.mission) {
+    // The feed's first frame: the mission as it is now, so nothing missed while away.
+    applyMission({ ...page.mission, ...frame.mission });
+  }
+  if (type === "link" && page.mission) {
+    page.mission.link_connected = Boolean(frame.connected);
+    changed = true;
+  }
+  if (changed) scheduleDraw();
+}
+
+/** The current belief, when a step frame came without one (one request at a time). */
+function requestBelief() {
+  page.beliefWanted = true;
+  if (page.beliefRequest) return;
+  const id = page.selectedId;
+  page.beliefWanted = false;
+  page.beliefRequest = page.api
+    .getBelief(id)
+    .then((belief) => {
+      if (page.selectedId === id && page.timeline && belief) {
+        const seq = Number.isInteger(belief.seq) ? belief.seq : page.timeline.lastSeq;
+        if (page.timeline.setBelief(seq, belief)) scheduleDraw();
+      }
+    })
+    .catch((error) => {
+      if (!(error instanceof ApiError && error.status === 404)) reportApiError(error, "reading the belief");
+    })
+    .finally(() => {
+      page.beliefRequest = null;
+      if (page.beliefWanted) requestBelief();
+    });
+}
+
+// ---------------------------------------------------------------- abort
+
+function onAbortClick() {
+  if (!page.selectedId || !page.mission || FINAL_STATES.has(page.mission.state)) return;
+  const button = $("abort-button");
+  if (Date.now() > page.abortArmedUntil) {
+    // Two presses, no modal: a stray tap on a tablet must not end a search.
+    page.abortArmedUntil = Date.now() + ABORT_CONFIRM_MS;
+    button.textContent = "Press again to abort";
+    button.dataset.armed = "true";
+    clearTimeout(page.abortTimer);
+    page.abortTimer = setTimeout(disarmAbort, ABORT_CONFIRM_MS);
+    return;
+  }
+  disarmAbort();
+  abortMission(page.selectedId);
+}
+
+function disarmAbort() {
+  page.abortArmedUntil = 0;
+  clearTimeout(page.abortTimer);
+  const button = $("abort-button");
+  button.textContent = "Abort mission";
+  delete button.dataset.armed;
+}
+
+async function abortMission(id) {
+  const button = $("abort-button");
+  button.disabled = true;
+  try {
+    const answer = await page.api.abortMission(id);
+    if (page.mission && page.selectedId === id && answer?.state) page.mission.state = answer.state;
+    await loadMission(id);
+    await refreshMissions();
+  } catch (error) {
+    if (!reportApiError(error, "aborting")) $("mission-summary").textContent = `Abort failed: ${error.message}`;
+  } finally {
+    scheduleDraw();
+  }
+}
+
+// ---------------------------------------------------------------- replay slider
+
+function onSliderInput() {
+  const slider = $("step-slider");
+  const value = Number(slider.value);
+  page.followLive = value >= Number(slider.max) && !isFinal();
+  page.shownSeq = value;
+  scheduleDraw();
+}
+
+function onLiveClick() {
+  page.followLive = true;
+  page.shownSeq = null;
+  scheduleDraw();
+}
+
+function isFinal() {
+  return page.mission ? FINAL_STATES.has(page.mission.state) : false;
+}
+
+// ---------------------------------------------------------------- drawing
+
+function scheduleDraw() {
+  if (page.drawScheduled) return;
+  page.drawScheduled = true;
+  requestAnimationFrame(() => {
+    page.drawScheduled = false;
+    draw();
+  });
+}
+
+/** Size a canvas's backing store to its box at the screen's pixel ratio; CSS pixels out. */
+function fitCanvas(canvas) {
+  const ratio = window.devicePixelRatio || 1;
+  const width = Math.max(1, Math.round(canvas.clientWidth));
+  const height = Math.max(1, Math.round(canvas.clientHeight));
+  if (canvas.width !== Math.round(width * ratio) || canvas.height !== Math.round(height * ratio)) {
+    canvas.width = Math.round(width * ratio);
+    canvas.height = Math.round(height * ratio);
+  }
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+  return { ctx, width, height };
+}
+
+function draw() {
+  const mission = page.mission;
+  const timeline = page.timeline;
+  drawHeader(mission, timeline);
+  if (!timeline) return;
+  const last = timeline.lastSeq;
+  const slider = $("step-slider");
+  slider.max = String(Math.max(0, last));
+  slider.disabled = last < 0;
+  let seq = page.followLive || page.shownSeq === null ? last : Math.min(page.shownSeq, last);
+  if (seq < 0) seq = 0;
+  slider.value = String(seq);
+  $("slider-value").textContent = last < 0 ? "–" : `${seq} / ${last}`;
+  $("live-button").disabled = page.followLive || isFinal();
+  $("replay-status").textContent =
+    last < 0 ? "Waiting for the first observation." : isFinal() ? "Replay of the finished mission." : page.followLive ? "Following live." : "Replaying an earlier step.";
+
+  const snapshot = timeline.snapshot(seq);
+  const config = timeline.config;
+  drawField(config, snapshot);
+  drawSide(config, snapshot);
+  drawMind(snapshot);
+  drawSeries(timeline, seq);
+  drawTelemetry();
+}
+
+function drawHeader(mission, timeline) {
+  $("abort-button").disabled = !mission || FINAL_STATES.has(mission.state);
+  if (!mission) return;
+  $("mission-title").textContent = `Mission ${shortId(mission.id)}`;
+  $("mission-title").title = mission.id;
+  const config = timeline?.config;
+  const planner = config?.planner ?? {};
+  const budget = [planner.time_ms ? `${planner.time_ms} ms` : null, planner.simulations ? `${planner.simulations} simulations` : null]
+    .filter(Boolean)
+    .join(" or ");
+  $("mission-summary").textContent = config
+    ? `${config.variant} ${config.n}×${config.n}, ${config.levels} levels · ${planner.algorithm ?? mission.algorithm}${budget ? ` (${budget})` : ""}${mission.end_reason ? ` · ${mission.end_reason}` : ""}`
+    : "";
+  const badge = $("mission-state");
+  badge.dataset.state = mission.state;
+  badge.textContent = mission.state;
+  $("mission-step").textContent = String(mission.step ?? "–");
+  $("mission-action").textContent = mission.next_action ?? (FINAL_STATES.has(mission.state) ? "none (ended)" : "–");
+  $("link-status").textContent = mission.link_connected ? "connected" : "not connected";
+  $("link-status").dataset.connected = String(Boolean(mission.link_connected));
+}
+
+function drawField(config, snapshot) {
+  const beliefCanvas = $("belief-layer");
+  const { ctx, width, height } = fitCanvas(beliefCanvas);
+  const layout = gridLayout(width, height, config.n);
+  const drawn = page.beliefDrawnFor;
+  // The belief layer is redrawn only when the belief or the size changed.
+  if (!drawn || drawn.belief !== snapshot.belief || drawn.width !== width || drawn.height !== height || drawn.n !== config.n) {
+    const { max, total } = drawBeliefLayer(ctx, layout, snapshot.belief, { variant: config.variant });
+    page.beliefDrawnFor = { belief: snapshot.belief, width, height, n: config.n };
+    beliefCanvas.dataset.beliefSeq = snapshot.beliefSeq ?? "";
+    beliefCanvas.dataset.n = String(config.n);
+    beliefCanvas.dataset.beliefSource = snapshot.beliefSource ?? "";
+    $("legend-text").textContent = snapshot.belief
+      ? `0 … ${(100 * (max / (total || 1))).toFixed(1)}% (most likely cell)${snapshot.beliefSeq !== snapshot.seq ? ` · belief of step ${snapshot.beliefSeq}` : ""}${snapshot.beliefSource === "page" ? " · recomputed from the log" : ""}`
+      : "belief not known yet";
+  }
+  const overlay = fitCanvas($("overlay-layer"));
+  drawOverlay(overlay.ctx, layout, {
+    variant: config.variant,
+    pose: snapshot.pose,
+    path: snapshot.path,
+    looks: snapshot.looks,
+    target: snapshot.target,
+  });
+  const pose = snapshot.pose ?? {};
+  const overlayCanvas = $("overlay-layer");
+  overlayCanvas.dataset.drone = config.variant === "field" ? `${pose.x},${pose.y},${pose.z}` : `?,?,${pose.z}`;
+  overlayCanvas.dataset.looks = String(snapshot.looks.length);
+  overlayCanvas.dataset.target = snapshot.target ? `${snapshot.target.x},${snapshot.target.y}` : "";
+  const seen = snapshot.looks.filter((l) => l.detection).length;
+  $("field-caption").textContent =
+    config.variant === "field"
+      ? `x east →, y north ↑ · ${snapshot.looks.length} looks (${seen} seen)${snapshot.target ? ` · target at (${snapshot.target.x}, ${snapshot.target.y})` : ""}`
+      : `centred on the drone: where the target lies from it${snapshot.target ? " · target found" : ""}`;
+}
+
+function drawSide(config, snapshot) {
+  const { ctx, width, height } = fitCanvas($("side-canvas"));
+  drawSideView(ctx, width, height, { variant: config.variant, n: config.n, levels: config.levels, pose: snapshot.pose });
+  const z = snapshot.pose?.z;
+  if (!Number.isInteger(z)) {
+    $("level-text").textContent = "level unknown";
+    return;
+  }
+  const altitude = levelAltitude(config, z);
+  const span = 2 * z - 1;
+  $("level-text").textContent = `level ${z} of ${config.levels}${altitude !== null ? ` · ${altitude.toFixed(1)} m` : ""} · sees ${span}×${span} cells`;
+}
+
+function drawMind(snapshot) {
+  let record = snapshot.record;
+  let ended = false;
+  if (record && record.action === null && record.seq > 0) {
+    // The final record carries no decision: show the last one the planner made.
+    const before = page.timeline.records[record.seq - 1];
+    if (before) {
+      record = before;
+      ended = true;
+    }
+  }
+  const stats = record?.stats ?? {};
+  $("mind-seq").textContent = record ? `decision ${record.seq}: ${record.action ?? "none (ended)"}` : "";
+  $("mind-simulations").textContent = Number.isFinite(stats.simulations) ? stats.simulations.toLocaleString("en") : "–";
+  $("mind-time").textContent = Number.isFinite(stats.elapsed_ms) ? `${stats.elapsed_ms.toFixed(1)} ms` : "–";
+  $("mind-value").textContent = Number.isFinite(stats.value) ? stats.value.toFixed(3) : "–";
+  $("mind-tree").textContent = Number.isFinite(stats.tree_size)
+    ? `${stats.tree_size.toLocaleString("en")} nodes${Number.isFinite(stats.max_depth) ? `, depth ${stats.max_depth}` : ""}${stats.tree_full ? " (full)" : ""}`
+    : "–";
+  const values = Array.isArray(stats.action_values) ? stats.action_values : null;
+  const visits = Array.isArray(stats.visit_counts) ? stats.visit_counts : null;
+  const body = $("mind-body");
+  const rows = [];
+  if (values || visits) {
+    const totalVisits = visits ? visits.reduce((a, b) => a + (Number(b) || 0), 0) : 0;
+    let best = -1;
+    if (values) {
+      let bestValue = -Infinity;
+      values.forEach((v, i) => {
+        if (Number.isFinite(v) && v > bestValue) {
+          bestValue = v;
+          best = i;
+        }
+      });
+    }
+    ACTION_NAMES.forEach((name, i) => {
+      const tr = document.createElement("tr");
+      tr.dataset.action = name;
+      tr.dataset.best = String(i === best);
+      tr.dataset.chosen = String(record?.action === name);
+      const value = values?.[i];
+      const count = Number(visits?.[i] ?? 0);
+      const tdName = Object.assign(document.createElement("td"), { textContent: name });
+      const tdValue = Object.assign(document.createElement("td"), { textContent: Number.isFinite(value) ? value.toFixed(3) : "–" });
+      const tdVisits = Object.assign(document.createElement("td"), { textContent: visits ? count.toLocaleString("en") : "–" });
+      const tdBar = document.createElement("td");
+      const bar = document.createElement("div");
+      bar.className = "bar";
+      bar.style.width = `${totalVisits > 0 ? (100 * count) / totalVisits : 0}%`;
+      tdBar.append(bar);
+      tr.append(tdName, tdValue, tdVisits, tdBar);
+      rows.push(tr);
+    });
+  }
+  body.replaceChildren(...rows);
+  $("mind-table").hidden = rows.length === 0;
+  const algorithm = page.timeline?.config.planner.algorithm ?? page.mission?.algorithm;
+  const note = !record
+    ? "No decision yet."
+    : record.action === null
+      ? "The mission ended before any decision."
+      : rows.length === 0
+        ? `No search tree: the ${algorithm ?? "planner"} policy decides by rule.`
+        : "Root of the search tree: mean return and visits of each action.";
+  $("mind-note").textContent = ended ? `${note} The mission ended after this decision.` : note;
+}
+
+function drawSeries(timeline, seq) {
+  const { ctx, width, height } = fitCanvas($("chart-canvas"));
+  const { entropy, latency } = timeline.series();
+  const cells = timeline.config.variant === "field" ? timeline.n * timeline.n : timeline.n * timeline.n;
+  drawChart(ctx, width, height, { entropy, latency, cursor: timeline.lastSeq >= 0 ? seq : null, maxEntropy: Math.log2(cells) });
+}
+
+function drawTelemetry() {
+  const t = page.telemetry;
+  if (!t) {
+    $("telemetry-text").textContent = "No telemetry from the drone yet.";
+    return;
+  }
+  const parts = [];
+  const battery = t.battery ?? t.battery_percent ?? t.battery_remaining;
+  if (typeof battery === "number") parts.push(`battery ${battery <= 1 ? Math.round(battery * 100) : Math.round(battery)}%`);
+  else if (battery && typeof battery === "object" && Number.isFinite(battery.remaining_percent)) parts.push(`battery ${Math.round(battery.remaining_percent)}%`);
+  const mode = t.flight_mode ?? t.mode;
+  if (mode) parts.push(`mode ${mode}`);
+  const position = t.position ?? t.position_ned_m ?? null;
+  if (Array.isArray(position)) parts.push(`NED ${position.map((v) => Number(v).toFixed(1)).join(", ")} m`);
+  else if (position && typeof position === "object") {
+    const ned = ["north_m", "east_m", "down_m"].map((k) => position[k]).filter(Number.isFinite);
+    if (ned.length === 3) parts.push(`NED ${ned.map((v) => v.toFixed(1)).join(", ")} m`);
+  }
+  $("telemetry-text").textContent = parts.length ? `Drone: ${parts.join(" · ")}` : "Telemetry received.";
+}
+
+// ---------------------------------------------------------------- start
+
+function start() {
+  const { token, cleanedHref } = takeToken(location.href, sessionStorage);
+  if (cleanedHref !== null) history.replaceState(null, "", cleanedHref);
+  renderCreateForm();
+  const legend = $("legend-canvas");
+  drawLegend(legend.getContext("2d"), legend.width, legend.height);
+
+  $("token-form").addEventListener("submit", (event) => {
+    event.preventDefault();
+    const value = $("token-input").value.trim();
+    if (!value) return;
+    saveToken(sessionStorage, value);
+    $("token-input").value = "";
+    connect(value);
+  });
+  $("missions-body").addEventListener("click", onMissionRowActivated);
+  $("missions-body").addEventListener("keydown", onMissionRowActivated);
+  $("refresh-missions").addEventListener("click", refreshMissions);
+  $("create-form").addEventListener("submit", onCreateSubmit);
+  $("create-reset").addEventListener("click", () => fillForm(defaultValues()));
+  $("f-model-variant").addEventListener("change", applyVariant);
+  $("abort-button").addEventListener("click", onAbortClick);
+  $("step-slider").addEventListener("input", onSliderInput);
+  $("live-button").addEventListener("click", onLiveClick);
+  window.addEventListener("hashchange", () => selectMission(missionIdFromHash()));
+  new ResizeObserver(() => {
+    page.beliefDrawnFor = null;
+    scheduleDraw();
+  }).observe($("field-stack"));
+
+  if (!token) {
+    showAuthProblem("missing");
+    return;
+  }
+  connect(token);
+}
+
+function connect(token) {
+  page.api = new Api(location.href, token);
+  hideAuthProblem();
+  setServiceStatus("idle", "connecting…");
+  startPolling();
+  const id = missionIdFromHash();
+  if (id) selectMission(id);
+}
+
+start();

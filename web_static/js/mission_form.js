@@ -1,0 +1,182 @@
+// The create-mission form as data: every model and planner parameter of the contract
+// (shared/spec/api.md, model.md), with the model's defaults, and the function that turns
+// the form's strings into the request body. main.js renders these and reads them back;
+// the service checks everything again and its 422 message is shown as it is.
+
+// kind: int | float | select | bool | list | text. `optional`: blank means "not sent"
+// (the service's default applies). `variants`: shown only for those model variants.
+export const FIELD_GROUPS = [
+  {
+    key: "model",
+    legend: "Search model",
+    fields: [
+      { name: "variant", label: "Variant", kind: "select", options: ["field", "paper"], default: "field",
+        help: "field: what flies (absolute cells); paper: the article's relative model" },
+      { name: "n", label: "Grid size n", kind: "int", default: 7, min: 3, max: 101,
+        help: "cells a side (paper: odd)" },
+      { name: "levels", label: "Flight levels", kind: "int", optional: true, min: 1, max: 101, variants: ["field"],
+        help: "blank: n levels" },
+      { name: "p_move", label: "p_move", kind: "float", default: 0.88, min: 0, max: 1, step: 0.01,
+        help: "chance a move goes as commanded" },
+      { name: "obs_accuracy", label: "obs_accuracy", kind: "float", default: 0.88, min: 0.5, max: 1, step: 0.01,
+        help: "detector accuracy base O_A" },
+      { name: "r_found", label: "r_found", kind: "float", default: 10, step: 1 },
+      { name: "r_out", label: "r_out", kind: "float", default: -1, step: 1 },
+      { name: "discount", label: "Discount γ", kind: "float", default: 0.95, min: 0, max: 1, step: 0.01 },
+      { name: "max_steps", label: "max_steps", kind: "int", default: 1000, min: 1 },
+      { name: "p_target_move", label: "p_target_move", kind: "float", default: 0, min: 0, max: 1, step: 0.01,
+        variants: ["field"], help: "chance the target walks to a neighbour cell each step" },
+      { name: "prior", label: "Prior (n×n)", kind: "list", optional: true, variants: ["field"],
+        help: "blank: uniform; else n*n weights, row by row from y = 0" },
+    ],
+  },
+  {
+    key: "planner",
+    legend: "Planner",
+    fields: [
+      { name: "algorithm", label: "Algorithm", kind: "select", options: ["pomcp", "heuristic", "random"], default: "pomcp" },
+      { name: "time_ms", label: "Time per decision (ms)", kind: "float", default: 100, optional: true, min: 0, step: 10,
+        help: "blank: no time limit" },
+      { name: "simulations", label: "Simulations per decision", kind: "int", optional: true, min: 1,
+        help: "blank: no count limit; either budget ends a decision" },
+      { name: "seed", label: "Seed", kind: "int", default: 1, min: 0 },
+    ],
+  },
+  {
+    key: "planner",
+    legend: "Planner, advanced (blank: the planner's default)",
+    collapsed: true,
+    fields: [
+      { name: "exploration", label: "UCB exploration", kind: "float", optional: true, min: 0 },
+      { name: "max_nodes", label: "Tree nodes, max", kind: "int", optional: true, min: 16 },
+      { name: "max_depth", label: "Search depth, max", kind: "int", optional: true, min: 1 },
+      { name: "leaf", label: "Leaf value", kind: "select", optional: true, options: ["", "belief", "mdp", "rollout", "rollout-policy"] },
+      { name: "reuse_tree", label: "Reuse tree", kind: "select", optional: true, options: ["", "true", "false"] },
+      { name: "belief", label: "Belief", kind: "select", optional: true, options: ["", "exact", "particle"] },
+      { name: "particles", label: "Particles", kind: "int", optional: true, min: 10 },
+    ],
+  },
+  {
+    key: "start",
+    legend: "Start (blank: the model's default)",
+    fields: [
+      { name: "x", label: "Start x", kind: "int", optional: true, min: 0, variants: ["field"], help: "blank: centre" },
+      { name: "y", label: "Start y", kind: "int", optional: true, min: 0, variants: ["field"], help: "blank: centre" },
+      { name: "z", label: "Start level z", kind: "int", optional: true, min: 1, help: "blank: top level (field)" },
+    ],
+  },
+  {
+    key: "field",
+    legend: "Mapping to the world",
+    variants: ["field"],
+    fields: [
+      { name: "origin_ned_m", label: "Origin N, E (m)", kind: "list", default: "0, 0", length: 2,
+        help: "the grid's corner in the local NED frame, from home" },
+      { name: "heading_deg", label: "Heading (°)", kind: "float", default: 0, step: 1 },
+      { name: "cell_m", label: "Cell size (m)", kind: "float", default: 10, min: 0, step: 1 },
+      { name: "altitudes_m", label: "Altitudes (m)", kind: "list", optional: true,
+        help: "blank: from the camera; else one altitude per level" },
+      { name: "camera_hfov_deg", label: "Camera HFOV (°)", kind: "float", default: 70, min: 1, max: 179, step: 1 },
+      { name: "min_alt_m", label: "Minimum altitude (m)", kind: "float", default: 5, min: 0, step: 1 },
+    ],
+  },
+];
+
+/** Form control id of a field (the same name may appear in two groups' keys only once). */
+export function fieldId(group, field) {
+  return `f-${group.key}-${field.name}`;
+}
+
+export function fieldVisible(group, field, variant) {
+  const variants = field.variants ?? group.variants;
+  return !variants || variants.includes(variant);
+}
+
+export function defaultValues() {
+  const values = {};
+  for (const group of FIELD_GROUPS) {
+    for (const field of group.fields) {
+      values[fieldId(group, field)] = field.default === undefined ? "" : String(field.default);
+    }
+  }
+  return values;
+}
+
+function parseNumber(text, integer) {
+  if (!/^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$/.test(text)) return null;
+  const value = Number(text);
+  if (!Number.isFinite(value)) return null;
+  if (integer && !Number.isInteger(value)) return null;
+  return value;
+}
+
+function parseField(field, text) {
+  switch (field.kind) {
+    case "int":
+    case "float": {
+      const value = parseNumber(text, field.kind === "int");
+      if (value === null) return { error: field.kind === "int" ? "expected a whole number" : "expected a number" };
+      if (field.min !== undefined && value < field.min) return { error: `must be at least ${field.min}` };
+      if (field.max !== undefined && value > field.max) return { error: `must be at most ${field.max}` };
+      return { value };
+    }
+    case "list": {
+      const parts = text.split(/[\s,;]+/).filter(Boolean);
+      const numbers = parts.map((part) => parseNumber(part, false));
+      if (numbers.some((value) => value === null)) return { error: "expected numbers separated by commas or spaces" };
+      if (field.length && numbers.length !== field.length) return { error: `expected ${field.length} numbers` };
+      return { value: numbers };
+    }
+    case "select":
+      if (field.name === "reuse_tree") return { value: text === "true" };
+      return { value: text };
+    default:
+      return { value: text };
+  }
+}
+
+/**
+ * Turn the form's strings (keyed by `fieldId`) into the POST /missions body.
+ * Returns `{body, errors}`: `errors` maps field ids to messages (empty when the body is good).
+ */
+export function buildMissionRequest(values) {
+  const variantText = values[fieldId(FIELD_GROUPS[0], FIELD_GROUPS[0].fields[0])] || "field";
+  const body = {};
+  const errors = {};
+  for (const group of FIELD_GROUPS) {
+    for (const field of group.fields) {
+      if (!fieldVisible(group, field, variantText)) continue;
+      const id = fieldId(group, field);
+      const text = String(values[id] ?? "").trim();
+      if (text === "") {
+        if (field.optional) continue;
+        errors[id] = "required";
+        continue;
+      }
+      const parsed = parseField(field, text);
+      if (parsed.error) {
+        errors[id] = parsed.error;
+        continue;
+      }
+      body[group.key] = body[group.key] ?? {};
+      body[group.key][field.name] = parsed.value;
+    }
+  }
+  const model = body.model ?? {};
+  if (model.prior && Number.isInteger(model.n) && model.prior.length !== model.n * model.n) {
+    errors[fieldId(FIELD_GROUPS[0], FIELD_GROUPS[0].fields.find((f) => f.name === "prior"))] =
+      `expected ${model.n * model.n} weights (n×n), got ${model.prior.length}`;
+  }
+  const planner = body.planner ?? {};
+  // The contract's "no limit" is null, sent explicitly so that the service's default
+  // budget does not silently apply when the operator cleared it.
+  if (body.planner) {
+    if (planner.time_ms === undefined) planner.time_ms = null;
+    if (planner.simulations === undefined) planner.simulations = null;
+    if (planner.algorithm === "pomcp" && planner.time_ms === null && planner.simulations === null) {
+      errors[fieldId(FIELD_GROUPS[1], FIELD_GROUPS[1].fields[1])] = "POMCP needs a budget: a time, a number of simulations, or both";
+    }
+  }
+  if (body.start && Object.keys(body.start).length === 0) delete body.start;
+  return { body, errors };
+}

@@ -67,7 +67,7 @@ def belief_grid(belief: np.ndarray) -> list[list[float]]:
     return [[float(p) for p in row] for row in belief]
 
 
-@dataclass
+@dataclass(eq=False)
 class Subscriber:
     """One watcher of a mission's events (the page's websocket)."""
 
@@ -75,7 +75,7 @@ class Subscriber:
     dropped: bool = False
 
 
-@dataclass
+@dataclass(eq=False)
 class Link:
     """The drone's websocket: frames to send go through `outbox` (one writer)."""
 

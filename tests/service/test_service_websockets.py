@@ -1,0 +1,219 @@
+"""The drone's link and the page's events websocket, against a real uvicorn."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import OPERATOR_TOKEN
+from service_helpers import FIELD, PAPER, create, error_of, frames, mission_body, world_for
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect
+
+
+def link(service, mission, token=None, query=False):
+    url = f"{service.ws_url}/api/v1/missions/{mission['id']}/link"
+    token = token or mission["token"]
+    if query:
+        return connect(f"{url}?token={token}", open_timeout=10)
+    return connect(url, additional_headers={"Authorization": f"Bearer {token}"}, open_timeout=10)
+
+
+def events(service, mission_id, token=OPERATOR_TOKEN):
+    return connect(f"{service.ws_url}/api/v1/missions/{mission_id}/events?token={token}",
+                   open_timeout=10)
+
+
+def send_observation(ws, seq, observation):
+    ws.send(json.dumps({"type": "observation", "seq": seq, "observation": observation}))
+
+
+def fly_link(ws, world, first_seq=0, observation=None, max_steps=400):
+    """Fly over the link until the service ends the mission; return the action frames."""
+    actions = []
+    observation = observation if observation is not None else world.start_observation()
+    for seq in range(first_seq, first_seq + max_steps):
+        send_observation(ws, seq, observation)
+        if seq % 3 == 0:  # telemetry whenever it likes; it gets no answer
+            ws.send(json.dumps({"type": "telemetry", "position": world.drone, "battery": 0.9}))
+        frame = json.loads(ws.recv(timeout=60))
+        assert frame["type"] == "action" and frame["seq"] == seq, frame
+        actions.append(frame)
+        if frame["action"] is None:
+            done = json.loads(ws.recv(timeout=60))
+            assert done == {"type": "done", "state": frame["state"]}
+            return actions
+        observation, _, _ = world.step(frame["action"])
+    raise AssertionError("mission did not end")
+
+
+def test_paper_mission_over_the_link_until_found(service, api):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    world = world_for(mission, seed=13)
+    with link(service, mission) as ws:
+        hello = json.loads(ws.recv(timeout=30))
+        assert hello == {**hello, "type": "hello", "next_seq": 0, "state": "ready",
+                         "last_decision": None}
+        actions = fly_link(ws, world)
+    assert world.done and actions[-1]["state"] == "found"
+    detail = api.get(f"/api/v1/missions/{mission['id']}").json()
+    assert detail["state"] == "found"
+    assert [s["seq"] for s in detail["history"]] == list(range(len(actions)))
+    assert detail["telemetry"]["battery"] == 0.9
+
+
+def test_field_mission_over_the_link(service, api):
+    mission = create(api, mission_body(FIELD, start={"x": 0, "y": 0, "z": 3}))
+    world = world_for(mission, seed=2, target=(5, 3))
+    with link(service, mission, query=True) as ws:
+        assert json.loads(ws.recv(timeout=30))["type"] == "hello"
+        actions = fly_link(ws, world)
+    assert world.done and actions[-1]["state"] == "found"
+
+
+def test_link_survives_a_reconnect_with_no_step_lost_or_doubled(service, api):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    world = world_for(mission, seed=17)
+    observation = world.start_observation()
+    with link(service, mission) as ws:
+        frames(ws, "hello")
+        for seq in range(3):
+            send_observation(ws, seq, observation)
+            last = json.loads(ws.recv(timeout=60))
+            assert last["seq"] == seq
+            observation, _, _ = world.step(last["action"])
+        # The agent sends seq 3 and the link drops before it reads the answer.
+        send_observation(ws, 3, observation)
+    with link(service, mission, query=True) as ws:
+        hello = json.loads(ws.recv(timeout=30))
+        assert hello["type"] == "hello"
+        # The service may or may not have planned seq 3 before the drop; either way it is once.
+        assert hello["next_seq"] in (3, 4)
+        send_observation(ws, 2, {"z": 1})  # a resent old seq: the logged answer, nothing changes
+        again = json.loads(ws.recv(timeout=60))
+        assert again == last
+        actions = fly_link(ws, world, first_seq=3, observation=observation)
+    history = api.get(f"/api/v1/missions/{mission['id']}").json()["history"]
+    assert [s["seq"] for s in history] == list(range(3 + len(actions)))
+    assert history[2]["action"] == last["action"]
+
+
+def test_bad_frames_get_error_frames_and_change_nothing(service, api):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    with link(service, mission) as ws:
+        frames(ws, "hello")
+        bad = [
+            ("{not json", 422, "frame"),
+            ("[1, 2]", 422, "frame"),
+            (json.dumps({"type": "selfie"}), 422, "type"),
+            (json.dumps({"type": "observation", "seq": "0", "observation": {}}), 422, "seq"),
+            (json.dumps({"type": "observation", "seq": 0, "observation": {"z": "4"}}), 422,
+             "observation.z"),
+            (json.dumps({"type": "observation", "seq": 0, "observation": {"z": 2}}), 422,
+             "observation.z"),
+            (json.dumps({"type": "observation", "seq": 5, "observation": {"z": 4}}), 409, "seq"),
+        ]
+        for text, status, field in bad:
+            ws.send(text)
+            frame = json.loads(ws.recv(timeout=30))
+            assert frame["type"] == "error" and frame["status"] == status, (text, frame)
+            assert frame["field"] == field, (text, frame)
+        ws.send(b"\x00\x01binary")
+        assert json.loads(ws.recv(timeout=30))["field"] == "frame"
+        ws.send(json.dumps({"type": "observation", "seq": 5, "observation": {"z": 4}}))
+        assert json.loads(ws.recv(timeout=30))["expected_seq"] == 0
+        assert api.get(f"/api/v1/missions/{mission['id']}").json()["next_seq"] == 0
+        send_observation(ws, 0, {"z": 4})
+        assert json.loads(ws.recv(timeout=60))["type"] == "action"
+
+
+def test_frames_over_the_cap_are_refused(service, api):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    with link(service, mission) as ws:
+        frames(ws, "hello")
+        ws.send(json.dumps({"type": "telemetry", "blob": "x" * 2_000_000}))
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.recv(timeout=30)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009  # message too big
+    assert api.get(f"/api/v1/missions/{mission['id']}").json()["telemetry"] is None
+
+
+@pytest.mark.parametrize(("who", "status"), [("none", 401), ("wrong", 401), ("other", 403),
+                                              ("unknown-mission", 404)])
+def test_link_refuses_bad_tokens_with_http_status(service, api, who, status):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    other = create(api, mission_body(PAPER, start={"z": 4}))
+    url = f"{service.ws_url}/api/v1/missions/{mission['id']}/link"
+    if who == "none":
+        target = url
+    elif who == "wrong":
+        target = f"{url}?token=not-a-token"
+    elif who == "other":
+        target = f"{url}?token={other['token']}"
+    else:
+        target = f"{service.ws_url}/api/v1/missions/nope/link?token={OPERATOR_TOKEN}"
+    with pytest.raises(InvalidStatus) as refused:
+        connect(target, open_timeout=10)
+    assert refused.value.response.status_code == status
+    body = json.loads(refused.value.response.body)
+    assert body["error"]["code"] in ("unauthorized", "forbidden", "not_found")
+    assert api.get(f"/api/v1/missions/{mission['id']}").json()["link_connected"] is False
+
+
+def test_events_push_steps_telemetry_link_and_state(service, api):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    with pytest.raises(InvalidStatus) as refused:
+        connect(f"{service.ws_url}/api/v1/missions/{mission['id']}/events?token={mission['token']}")
+    assert refused.value.response.status_code == 403  # the drone's token does not watch
+    with events(service, mission["id"]) as watch:
+        snapshot = json.loads(watch.recv(timeout=30))
+        assert snapshot["type"] == "snapshot" and snapshot["mission"]["id"] == mission["id"]
+        assert snapshot["mission"]["belief"]["n"] == 7
+        with link(service, mission) as ws:
+            frames(ws, "hello")
+            send_observation(ws, 0, {"z": 4})
+            action = json.loads(ws.recv(timeout=60))
+            ws.send(json.dumps({"type": "telemetry", "flight_mode": "OFFBOARD"}))
+            seen = frames(watch, "telemetry")
+            kinds = [f["type"] for f in seen]
+            assert kinds == ["link", "step", "telemetry"], kinds
+            step = seen[1]
+            assert step["seq"] == 0 and step["action"] == action["action"]
+            assert step["observation"] == {"z": 4, "detection": None, "found": False}
+            assert len(step["belief"]) == 7
+            assert seen[2]["flight_mode"] == "OFFBOARD" and seen[2]["mission_id"] == mission["id"]
+            api.post(f"/api/v1/missions/{mission['id']}/abort")
+            state = frames(watch, "state")[-1]
+            assert state["state"] == "aborted"
+            # The drone is told too, and holds.
+            assert frames(ws, "done")[-1] == {"type": "done", "state": "aborted",
+                                              "reason": state["reason"]}
+        assert frames(watch, "link")[-1]["connected"] is False
+
+
+def test_a_new_link_replaces_the_old_one(service, api):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    with link(service, mission) as first:
+        frames(first, "hello")
+        with link(service, mission) as second:
+            frames(second, "hello")
+            with pytest.raises(ConnectionClosed) as closed:
+                first.recv(timeout=30)
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 4409
+            send_observation(second, 0, {"z": 4})
+            assert json.loads(second.recv(timeout=60))["type"] == "action"
+        detail = api.get(f"/api/v1/missions/{mission['id']}").json()
+        assert detail["link_connected"] is False and detail["next_seq"] == 1
+
+
+def test_link_to_an_ended_mission_says_done(service, api):
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    assert api.post(f"/api/v1/missions/{mission['id']}/abort").status_code == 200
+    with link(service, mission) as ws:
+        got = frames(ws, "done")
+        assert [f["type"] for f in got] == ["hello", "done"] and got[1]["state"] == "aborted"
+        send_observation(ws, 0, {"z": 4})
+        error = json.loads(ws.recv(timeout=30))
+        assert error["type"] == "error" and error["code"] == "mission_ended"
+    response = api.post(f"/api/v1/missions/{mission['id']}/steps", json={"seq": 0, "observation": {}})
+    assert response.status_code == 409 and error_of(response)["state"] == "aborted"

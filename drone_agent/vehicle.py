@@ -129,7 +129,7 @@ class SimulatedVehicle:
     and then holds, land descends and disarms, return climbs to `rtl_alt_m`, flies
     home and lands, offboard flies the setpoint.
 
-    Fault injection for tests: `rc_takeover()`, `set_battery()`,
+    Fault injection for tests: `rc_takeover()`, `set_battery()`, `displace()`,
     `refuse(command)`, `set_connected(False)`; `commands` records every call.
     """
 
@@ -196,6 +196,12 @@ class SimulatedVehicle:
     def set_battery(self, percent: float) -> None:
         with self._lock:
             self._battery = percent
+
+    def displace(self, north_m: float, east_m: float, down_m: float = 0.0) -> None:
+        """A gust: move the vehicle by this much at once (it then flies back to its target)."""
+        with self._lock:
+            p = self._position
+            self._position = NedPoint(p.north_m + north_m, p.east_m + east_m, p.down_m + down_m)
 
     def refuse(self, command: str) -> None:
         """Make `command` (a method name) fail from now on."""

@@ -195,7 +195,8 @@ def small_grid() -> GridMapping:
 
 
 def make_vehicle(grid: GridMapping, p_move: float = 1.0, seed: int = 1, **kwargs: Any) -> SimulatedVehicle:
-    return SimulatedVehicle(grid, p_move, seed=seed, speed_m_s=2000.0, tick_s=0.01, **kwargs)
+    options = {"speed_m_s": 2000.0, "tick_s": 0.01, **kwargs}
+    return SimulatedVehicle(grid, p_move, seed=seed, **options)
 
 
 def make_agent(

@@ -67,6 +67,8 @@ _SENSORS = (
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
 _EARTH_RADIUS_M = 6_371_000.0
+# PX4's COM_OBL_RC_ACT values for the offboard-loss modes this fake knows.
+_OBL_VALUES = {"posctl": 0, "return": 3, "land": 4, "hold": 5}
 
 
 @dataclass
@@ -123,7 +125,7 @@ class FakePx4:
             "MIS_TAKEOFF_ALT": (takeoff_alt_m, mavlink.MAV_PARAM_TYPE_REAL32),
             "RTL_RETURN_ALT": (rtl_alt_m, mavlink.MAV_PARAM_TYPE_REAL32),
             "COM_OF_LOSS_T": (offboard_loss_s, mavlink.MAV_PARAM_TYPE_REAL32),
-            "COM_OBL_RC_ACT": (1.0, mavlink.MAV_PARAM_TYPE_INT32),
+            "COM_OBL_RC_ACT": (float(_OBL_VALUES[offboard_loss_mode]), mavlink.MAV_PARAM_TYPE_INT32),
             "MPC_XY_CRUISE": (speed_m_s, mavlink.MAV_PARAM_TYPE_REAL32),
         }
         self._lock = threading.Lock()

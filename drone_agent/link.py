@@ -24,6 +24,7 @@ or, with `token_in="header"`, as `Authorization: Bearer ...`.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import urllib.parse
@@ -114,9 +115,16 @@ class LinkClient:
                     self.connected.set()
                     backoff = self.backoff_initial_s
                     logger.info("link: connected to %s (connection %d)", self._redacted(), self.connects)
-                    await self._resend_pending(ws)
-                    async for message in ws:
-                        self._on_frame(message)
+                    try:
+                        await self._resend_pending(ws)
+                        async for message in ws:
+                            self._on_frame(message)
+                    except asyncio.CancelledError:
+                        # The agent is done: say goodbye properly rather than drop the socket.
+                        with contextlib.suppress(ConnectionClosed, TimeoutError, OSError):
+                            async with asyncio.timeout(1.0):
+                                await ws.close(1000, "agent finished")
+                        raise
             except InvalidStatus as error:
                 status = error.response.status_code
                 if status in (401, 403, 404):

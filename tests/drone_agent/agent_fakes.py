@@ -9,6 +9,7 @@ planner), refuse the handshake, or push an abort.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import urllib.parse
 from collections.abc import Callable
@@ -18,6 +19,7 @@ from typing import Any
 
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from drone_agent.agent import Agent, AgentConfig
@@ -118,6 +120,10 @@ class FakeLink:
         return frame
 
     async def _handle(self, ws: ServerConnection) -> None:
+        with contextlib.suppress(ConnectionClosed):
+            await self._serve(ws)
+
+    async def _serve(self, ws: ServerConnection) -> None:
         self.connections += 1
         self._current = ws
         await ws.send(json.dumps({"type": "hello", "next_seq": len(self.decisions), "state": self.state}))

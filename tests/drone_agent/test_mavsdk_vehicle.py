@@ -1,0 +1,206 @@
+"""The MAVSDK path: the real MAVSDK 4.x core on loopback, talking to the pymavlink PX4 fake.
+
+Each test takes a fresh UDP port (two processes can bind one UDP port without
+error and split the traffic). MAVSDK's timeouts are wall-clock, so these take
+seconds each: keep them few.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+import time
+
+import pytest
+from agent_fakes import FakeLink, fast_config, homing, scripted, wait_for
+
+pytest.importorskip("mavsdk")
+pytest.importorskip("pymavlink")
+
+from drone_agent.agent import Agent  # noqa: E402
+from drone_agent.detectors import SimulatedDetector  # noqa: E402
+from drone_agent.fake_px4 import FakePx4  # noqa: E402
+from drone_agent.grid import Cell, FieldConfig, GridMapping, NedPoint  # noqa: E402
+from drone_agent.link import LinkClient  # noqa: E402
+from drone_agent.mavsdk_vehicle import MavsdkVehicle  # noqa: E402
+from drone_agent.vehicle import VehicleError  # noqa: E402
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+MAVSDK_CONFIG = dict(
+    connect_timeout_s=10.0,
+    health_timeout_s=10.0,
+    takeoff_timeout_s=15.0,
+    settle_tolerance_m=0.5,
+    settle_still_s=0.5,
+    settle_timeout_s=15.0,
+    answer_timeout_s=5.0,
+    offboard_confirm_s=5.0,
+    watchdog_s=1.0,
+    poll_s=0.05,
+)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def small_field() -> GridMapping:
+    return GridMapping(FieldConfig(cell_m=10.0, camera_hfov_deg=70.0, min_alt_m=5.0), n=3)
+
+
+def mavsdk_agent(grid: GridMapping, link: FakeLink, vehicle: MavsdkVehicle, target: tuple[int, int],
+                 **config) -> Agent:
+    return Agent(
+        vehicle=vehicle,
+        detector=SimulatedDetector(target, obs_accuracy=1.0, seed=1),
+        link=LinkClient(link.url, link.mission_id, link.token, backoff_initial_s=0.05),
+        grid=grid,
+        start=Cell(1, 1, 2),
+        config=fast_config(**{**MAVSDK_CONFIG, **config}),
+    )
+
+
+def test_a_short_mission_through_mavsdk_until_found_then_return_and_land():
+    grid = small_field()
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, speed_m_s=20.0) as px4:
+            async with FakeLink(homing((2, 1))) as link, MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
+                agent = mavsdk_agent(grid, link, vehicle, (2, 1), on_found="return", wait_landed_s=20.0)
+                result = await agent.run()
+                status = vehicle.status()
+            return result, px4.snapshot(), link, status
+
+    result, px4, link, status = asyncio.run(main())
+    assert result.outcome == "found", result.reason
+    assert [s.action for s in result.steps] == ["east", "down", None]
+    assert link.observations[-1][1] == {"x": 2, "y": 1, "z": 1, "found": True}
+    assert result.target is not None and result.target.cell == Cell(2, 1, 1)
+    # The fake's home is the default of FakePx4: the target's latitude is north of it.
+    assert result.target.latitude_deg == pytest.approx(47.397742 + 15.0 / 111_194.9, abs=1e-6)
+    assert result.end_action == "return"
+    assert not px4.armed and px4.mode in ("hold", "land")  # landed at home and disarmed
+    assert abs(px4.north_m) < 0.5 and abs(px4.east_m) < 0.5
+    assert 400 in px4.commands and 22 in px4.commands and 176 in px4.commands  # arm, takeoff, set mode
+    assert status.home is not None
+
+
+def test_rc_takeover_through_mavsdk_stops_the_setpoints():
+    grid = small_field()
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, speed_m_s=20.0) as px4:
+            async with FakeLink(scripted(["look"] * 1000)) as link, \
+                    MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
+                agent = mavsdk_agent(grid, link, vehicle, (0, 0))
+                task = asyncio.create_task(agent.run())
+                await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
+                px4.rc_takeover()
+                result = await task
+                # MAVSDK stops repeating the last setpoint about 3 s after offboard was left.
+                await asyncio.sleep(4.0)
+                first = px4.snapshot().setpoints_received
+                await asyncio.sleep(1.5)
+                second = px4.snapshot().setpoints_received
+            return result, px4.snapshot(), first, second
+
+    result, px4, first, second = asyncio.run(main())
+    assert result.outcome == "pilot_takeover"
+    assert result.end_action == "release"
+    assert px4.mode == "posctl"  # nobody took it back from the pilot
+    assert px4.armed
+    assert second == first, "setpoints still streamed after the takeover"
+
+
+def test_watchdog_through_mavsdk_holds_a_hung_agent_that_mavsdk_keeps_alive():
+    """The agent's loop blocks: MAVSDK's own thread keeps streaming the setpoint, so
+    PX4's offboard-loss failsafe never fires; the watchdog thread must hold."""
+    grid = small_field()
+    port = free_udp_port()
+
+    stall: list[float] = []
+
+    class StallingDetector(SimulatedDetector):
+        async def detect(self, cell):
+            stall.append(time.monotonic())
+            threading.Event().wait(4.0)  # a camera hook that blocks the event loop
+            stall.append(time.monotonic())
+            return await super().detect(cell)
+
+    async def main():
+        with FakePx4(port, speed_m_s=20.0) as px4:
+            async with FakeLink(scripted(["look"] * 5)) as link, \
+                    MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
+                agent = mavsdk_agent(grid, link, vehicle, (0, 0))
+                agent.detector = StallingDetector((0, 0), obs_accuracy=1.0)
+                modes = []
+                stop = threading.Event()
+
+                def sample() -> None:  # from a thread: the loop is blocked
+                    while not stop.wait(0.1):
+                        modes.append((time.monotonic(), px4.snapshot().mode))
+
+                sampler = threading.Thread(target=sample)
+                sampler.start()
+                try:
+                    result = await agent.run()
+                finally:
+                    stop.set()
+                    sampler.join()
+            return result, modes
+
+    result, modes = asyncio.run(main())
+    assert result.outcome == "watchdog"
+    begin, end = stall[0], stall[1]
+    during = [mode for at, mode in modes if begin <= at <= end]
+    # offboard when the loop stalled, hold while it was still stalled: the watchdog's doing
+    # (MAVSDK kept streaming the setpoint, so the fake PX4 alone would have stayed in offboard)
+    assert during[0] == "offboard"
+    assert "hold" in during
+    assert result.end_action == "return"
+
+
+def test_px4_offboard_loss_failsafe_catches_a_dead_agent():
+    """When the agent process dies, MAVSDK's setpoint stream stops with it and PX4 holds."""
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, speed_m_s=20.0, offboard_loss_mode="hold") as px4:
+            vehicle = MavsdkVehicle(f"udpin://127.0.0.1:{port}")
+            await vehicle.connect(10.0)
+            await vehicle.wait_healthy(10.0)
+            await vehicle.arm()
+            await vehicle.takeoff(5.0)
+            await wait_for(lambda: px4.snapshot().down_m < -4.9, timeout_s=15)
+            await vehicle.start_offboard(NedPoint(0.0, 0.0, -5.0))
+            await vehicle.set_setpoint(NedPoint(5.0, 5.0, -8.0))
+            await wait_for(lambda: px4.snapshot().mode == "offboard", timeout_s=5)
+            await vehicle.close()  # the agent is gone: nothing streams setpoints any more
+            died = time.monotonic()
+            await wait_for(lambda: px4.snapshot().mode != "offboard", timeout_s=10)
+            return px4.snapshot(), time.monotonic() - died
+
+    px4, after = asyncio.run(main())
+    assert px4.mode == "hold"
+    assert 0.5 < after < 3.0
+    assert px4.armed and px4.in_air
+
+
+def test_connect_times_out_cleanly_without_a_vehicle():
+    port = free_udp_port()
+
+    async def main():
+        vehicle = MavsdkVehicle(f"udpin://127.0.0.1:{port}")
+        started = time.monotonic()
+        with pytest.raises(VehicleError, match="no autopilot"):
+            await vehicle.connect(1.0)
+        await vehicle.close()
+        return time.monotonic() - started
+
+    assert asyncio.run(main()) < 5.0

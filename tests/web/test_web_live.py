@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import re
 from typing import Any
 
 from playwright.sync_api import Page, expect
 from web_helpers import Flight, Service
+from websockets.sync.client import connect
 
 from planner.config import ModelConfig
 from planner.world import SearchWorld
@@ -54,6 +57,9 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     # The token left the address bar, and the session keeps it.
     assert "token=" not in page.url
 
+    # The form folds away once there are missions to watch; the operator unfolds it.
+    if not page.locator("#create-details").evaluate("d => d.open"):
+        page.click("#create-details > summary")
     # A small POMCP budget keeps the test fast and deterministic.
     fill_form(page, {"f-model-variant": "field", "f-model-n": "7", "f-planner-algorithm": "pomcp",
                      "f-planner-time_ms": "", "f-planner-simulations": "300", "f-planner-seed": "3",
@@ -74,6 +80,8 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     world = SearchWorld(model, seed=5, start=config["start"], target=(5, 4))
     flight = Flight(service, {"id": mission_id, "token": mission_token}, world)
 
+    # The page watches the mission's events websocket, not a poll.
+    expect(page.locator("#feed-status")).to_have_text("live")
     flight.step()
     expect(page.locator("#mission-step")).to_have_text("1")
     expect(page.locator("#mission-state")).to_have_text("flying")
@@ -102,7 +110,26 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     last_stats = flight.decisions[-1]["stats"]
     assert visits == last_stats["visit_counts"]
     expect(page.locator("#mind-simulations")).to_have_text(f"{last_stats['simulations']:,}")
-    page.screenshot(path=str(artifacts / "mission-in-flight.png"), full_page=True)
+    expect(page.locator("#feed-status")).to_have_text("live")
+
+    # The drone's link: its telemetry and its own events reach the page.
+    link_url = (service.base_url.replace("http", "ws", 1)
+                + f"/api/v1/missions/{mission_id}/link?token={mission_token}")
+    with connect(link_url, open_timeout=10) as link:
+        expect(page.locator("#link-status")).to_have_text("connected")
+        link.send(json.dumps({"type": "telemetry", "flight_mode": "OFFBOARD", "armed": True,
+                              "in_air": True, "battery_percent": 81.0,
+                              "cell": {"x": last_obs["x"], "y": last_obs["y"], "z": last_obs["z"]},
+                              "position": {"north_m": 12.5, "east_m": -3.0, "down_m": -36.0}}))
+        expect(page.locator("#telemetry-text")).to_contain_text("battery 81%")
+        expect(page.locator("#telemetry-text")).to_contain_text("mode OFFBOARD")
+        expect(page.locator("#telemetry-text")).to_contain_text("36.0 m up")
+        link.send(json.dumps({"type": "telemetry", "flight_mode": "HOLD", "battery_percent": 80.0,
+                              "event": "link", "message": "no answer to observation 9: holding"}))
+        expect(page.locator("#drone-events li")).to_have_text(
+            [re.compile(r"link: no answer to observation 9: holding$")])
+        page.screenshot(path=str(artifacts / "mission-in-flight.png"), full_page=True)
+    expect(page.locator("#link-status")).to_have_text("not connected")
 
     flight.fly(400)
     assert flight.ended, "the simulated mission did not end within 400 steps"

@@ -164,15 +164,15 @@ export function drawOverlay(ctx, layout, view) {
     const [left, top] = cellOrigin(layout, x0, y1);
     const w = (x1 - x0 + 1) * cell;
     const hgt = (y1 - y0 + 1) * cell;
-    ctx.fillStyle = "rgba(11, 79, 156, 0.10)";
-    ctx.fillRect(left, top, w, hgt);
     ctx.setLineDash([8, 5]);
-    ctx.lineWidth = 3;
+    // Outline only, so that the heat map's colours under it stay true; white under blue
+    // reads over both ends of the scale.
+    ctx.lineWidth = 5;
     ctx.strokeStyle = "#ffffff";
-    ctx.strokeRect(left + 1.5, top + 1.5, w - 3, hgt - 3);
+    ctx.strokeRect(left + 2.5, top + 2.5, w - 5, hgt - 5);
     ctx.strokeStyle = DRONE;
-    ctx.lineWidth = 2;
-    ctx.strokeRect(left + 1.5, top + 1.5, w - 3, hgt - 3);
+    ctx.lineWidth = 3;
+    ctx.strokeRect(left + 2.5, top + 2.5, w - 5, hgt - 5);
     ctx.setLineDash([]);
   }
 
@@ -207,13 +207,14 @@ export function drawOverlay(ctx, layout, view) {
     const latest = new Map();
     for (const look of view.looks) {
       const key = `${look.x},${look.y}`;
-      const entry = latest.get(key) ?? { look, count: 0 };
+      const entry = latest.get(key) ?? { look, count: 0, seen: 0 };
       entry.look = look;
       entry.count += 1;
+      if (look.detection) entry.seen += 1;
       latest.set(key, entry);
     }
     const r = Math.max(4, Math.min(10, cell * 0.16));
-    for (const { look, count } of latest.values()) {
+    for (const { look, count, seen } of latest.values()) {
       const [left, top] = cellOrigin(layout, look.x, look.y);
       const cx = left + r + 3;
       const cy = top + cell - r - 3;
@@ -223,7 +224,12 @@ export function drawOverlay(ctx, layout, view) {
         ctx.font = `bold ${Math.round(r * 1.2)}px system-ui, sans-serif`;
         ctx.textAlign = "left";
         ctx.textBaseline = "middle";
-        ctx.fillText(`×${count}`, cx + r + 2, cy);
+        // Several looks from one cell: how many of them saw the target.
+        const label = `${seen}/${count}`;
+        ctx.lineWidth = 3;
+        ctx.strokeStyle = "#ffffff";
+        ctx.strokeText(label, cx + r + 2, cy);
+        ctx.fillText(label, cx + r + 2, cy);
       }
     }
   }

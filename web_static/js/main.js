@@ -38,6 +38,7 @@ const page = {
   beliefDrawnFor: null, // {belief, width, height}: what the belief layer shows now
   logLoadedFor: null,
   listedOnce: false,
+  droneEvents: [],
 };
 
 // ---------------------------------------------------------------- token and errors
@@ -118,7 +119,10 @@ function renderMissionList() {
   const rows = [...page.missions].sort((a, b) => (b.created_at ?? 0) - (a.created_at ?? 0));
   $("missions-empty").hidden = rows.length > 0;
   const fragment = document.createDocumentFragment();
-  for (const mission of rows) {
+  for (const listed of rows) {
+    // The selected mission's row shows what the live feed knows, if that is newer.
+    const live = listed.id === page.selectedId && page.mission && (page.mission.step ?? 0) >= (listed.step ?? 0);
+    const mission = live ? { ...listed, state: page.mission.state, step: page.mission.step } : listed;
     const tr = document.createElement("tr");
     tr.dataset.missionId = mission.id;
     tr.tabIndex = 0;
@@ -344,6 +348,7 @@ async function selectMission(id) {
     page.mission = null;
     page.timeline = null;
     page.telemetry = null;
+    page.droneEvents = [];
     page.followLive = true;
     page.shownSeq = null;
     page.logLoadedFor = null;
@@ -410,7 +415,11 @@ async function loadLog(id) {
 }
 
 function mergeSummary(summary) {
+  // The list is polled, the feed is live: a summary older than what the feed brought
+  // (fewer steps) must not take the view back.
   const before = page.mission.state;
+  if ((summary.step ?? 0) < (page.mission.step ?? 0)) return;
+  if (summary.step === page.mission.step && !FINAL_STATES.has(summary.state) && FINAL_STATES.has(before)) return;
   Object.assign(page.mission, summary);
   if (before !== summary.state && FINAL_STATES.has(summary.state)) {
     // Ended while we watched: fetch the final steps and the log.
@@ -473,7 +482,9 @@ function handleFrame(frame) {
     requestBelief();
   }
   if (type === "telemetry") {
-    page.telemetry = frame.telemetry ?? frame;
+    page.telemetry = frame;
+    // The drone's own events (failsafes, refusals, the end): the last few, newest first.
+    if (typeof frame.event === "string") page.droneEvents = [frame, ...page.droneEvents].slice(0, 6);
     changed = true;
   }
   const state = frame.state ?? frame.mission?.state;
@@ -634,6 +645,11 @@ function draw() {
 
 function drawHeader(mission, timeline) {
   $("abort-button").disabled = !mission || FINAL_STATES.has(mission.state);
+  const row = mission && document.querySelector(`#missions-body tr[data-mission-id="${CSS.escape(mission.id)}"]`);
+  if (row) {
+    row.cells[1].replaceChildren(stateBadge(mission.state));
+    row.cells[2].textContent = String(mission.step ?? "–");
+  }
   if (!mission) return;
   $("mission-title").textContent = `Mission ${shortId(mission.id)}`;
   $("mission-title").title = mission.id;
@@ -781,21 +797,30 @@ function drawTelemetry() {
   const t = page.telemetry;
   if (!t) {
     $("telemetry-text").textContent = "No telemetry from the drone yet.";
-    return;
+  } else {
+    const parts = [];
+    if (t.flight_mode) parts.push(`mode ${t.flight_mode}`);
+    if (typeof t.armed === "boolean") parts.push(t.armed ? (t.in_air ? "armed, in the air" : "armed, on the ground") : "disarmed");
+    if (Number.isFinite(t.battery_percent)) parts.push(`battery ${Math.round(t.battery_percent)}%`);
+    const p = t.position;
+    if (p && ["north_m", "east_m", "down_m"].every((k) => Number.isFinite(p[k]))) {
+      parts.push(`NED ${p.north_m.toFixed(1)} N, ${p.east_m.toFixed(1)} E, ${(-p.down_m).toFixed(1)} m up`);
+    }
+    if (t.cell && Number.isInteger(t.cell.x)) parts.push(`cell (${t.cell.x}, ${t.cell.y}, ${t.cell.z})`);
+    const at = Number.isFinite(t.received_at) ? ` at ${new Date(t.received_at * 1000).toLocaleTimeString("en-GB")}` : "";
+    $("telemetry-text").textContent = `Drone${at}: ${parts.length ? parts.join(" · ") : "telemetry received"}`;
   }
-  const parts = [];
-  const battery = t.battery ?? t.battery_percent ?? t.battery_remaining;
-  if (typeof battery === "number") parts.push(`battery ${battery <= 1 ? Math.round(battery * 100) : Math.round(battery)}%`);
-  else if (battery && typeof battery === "object" && Number.isFinite(battery.remaining_percent)) parts.push(`battery ${Math.round(battery.remaining_percent)}%`);
-  const mode = t.flight_mode ?? t.mode;
-  if (mode) parts.push(`mode ${mode}`);
-  const position = t.position ?? t.position_ned_m ?? null;
-  if (Array.isArray(position)) parts.push(`NED ${position.map((v) => Number(v).toFixed(1)).join(", ")} m`);
-  else if (position && typeof position === "object") {
-    const ned = ["north_m", "east_m", "down_m"].map((k) => position[k]).filter(Number.isFinite);
-    if (ned.length === 3) parts.push(`NED ${ned.map((v) => v.toFixed(1)).join(", ")} m`);
-  }
-  $("telemetry-text").textContent = parts.length ? `Drone: ${parts.join(" · ")}` : "Telemetry received.";
+  const list = $("drone-events");
+  list.replaceChildren(
+    ...page.droneEvents.map((e) => {
+      const li = document.createElement("li");
+      li.dataset.event = e.event;
+      const time = Number.isFinite(e.received_at) ? `${new Date(e.received_at * 1000).toLocaleTimeString("en-GB")} ` : "";
+      li.textContent = `${time}${e.event}: ${e.message ?? ""}`;
+      return li;
+    }),
+  );
+  list.hidden = page.droneEvents.length === 0;
 }
 
 // ---------------------------------------------------------------- start

@@ -1,0 +1,121 @@
+"""Missions on the page: the list, the create form and its errors, the abort button."""
+
+from __future__ import annotations
+
+from playwright.sync_api import Page, expect
+from web_helpers import Flight, Service
+
+from planner.config import ModelConfig, PlannerConfig
+from planner.world import SearchWorld
+
+# Every parameter of the contract (api.md) and of the planner's config, as form controls.
+MODEL_FIELDS = ["variant", "n", "levels", "p_move", "obs_accuracy", "r_found", "r_out", "discount",
+                "max_steps", "p_target_move", "prior"]
+PLANNER_FIELDS = ["algorithm", "time_ms", "simulations", "seed", "exploration", "max_nodes",
+                  "max_depth", "leaf", "reuse_tree", "belief", "particles"]
+START_FIELDS = ["x", "y", "z"]
+FIELD_FIELDS = ["origin_ned_m", "heading_deg", "cell_m", "altitudes_m", "camera_hfov_deg",
+                "min_alt_m"]
+
+
+def open_page(page: Page, service: Service) -> None:
+    page.goto(service.page_url(token=service.token))
+    expect(page.locator("#service-status")).to_have_text("connected")
+    page.locator("#create-details").evaluate("d => { d.open = true; }")
+
+
+def test_form_offers_every_parameter_with_the_models_defaults(page: Page, service: Service,
+                                                              console_errors: list[str]) -> None:
+    open_page(page, service)
+    for section, names in (("model", MODEL_FIELDS), ("planner", PLANNER_FIELDS),
+                           ("start", START_FIELDS), ("field", FIELD_FIELDS)):
+        for name in names:
+            assert page.locator(f"#f-{section}-{name}").count() == 1, f"{section}.{name} is missing"
+    model, planner = ModelConfig(), PlannerConfig()
+    for name in ("n", "p_move", "obs_accuracy", "r_found", "r_out", "discount", "max_steps"):
+        assert float(page.input_value(f"#f-model-{name}")) == getattr(model, name), name
+    assert page.input_value("#f-planner-algorithm") == planner.algorithm
+    assert float(page.input_value("#f-planner-time_ms")) == planner.time_ms
+    assert int(page.input_value("#f-planner-seed")) == planner.seed
+    assert page.input_value("#f-field-cell_m") == "10"
+    assert page.input_value("#f-field-camera_hfov_deg") == "70"
+    # The field-only parameters go away for the paper variant.
+    expect(page.locator("#f-model-prior")).to_be_visible()
+    page.select_option("#f-model-variant", "paper")
+    expect(page.locator("#f-model-prior")).to_be_hidden()
+    expect(page.locator("#f-field-cell_m")).to_be_hidden()
+    expect(page.locator("#f-start-x")).to_be_hidden()
+    expect(page.locator("#f-start-z")).to_be_visible()
+    assert console_errors == []
+
+
+def test_bad_input_is_explained_and_creates_nothing(page: Page, service: Service,
+                                                   console_errors: list[str]) -> None:
+    open_page(page, service)
+    before = len(service.client.get("/api/v1/missions").json()["missions"])
+    # Caught on the page: not a number.
+    page.fill("#f-model-p_move", "lots")
+    page.click("#create-submit")
+    expect(page.locator("#f-model-p_move")).to_have_attribute("aria-invalid", "true")
+    expect(page.locator("#f-model-p_move-help")).to_have_text("expected a number")
+    expect(page.locator("#create-error")).to_be_visible()
+    # Caught by the service: the paper variant needs an odd n; its message names the field.
+    page.click("#create-reset")
+    page.select_option("#f-model-variant", "paper")
+    page.fill("#f-model-n", "8")
+    page.click("#create-submit")
+    expect(page.locator("#create-error")).to_contain_text("model.n")
+    expect(page.locator("#f-model-n")).to_have_attribute("aria-invalid", "true")
+    # A prior of the wrong length, caught on the page.
+    page.click("#create-reset")
+    page.fill("#f-model-prior", "1 2 3")
+    page.click("#create-submit")
+    expect(page.locator("#f-model-prior-help")).to_contain_text("expected 49 weights")
+    after = len(service.client.get("/api/v1/missions").json()["missions"])
+    assert after == before
+    # A 422 is the browser reporting the service's answer, not an error of the page.
+    unexpected = [e for e in console_errors if "status of 422" not in e]
+    assert unexpected == []
+
+
+def test_list_shows_state_step_and_algorithm(page: Page, service: Service,
+                                             console_errors: list[str]) -> None:
+    created = service.create({"variant": "field", "n": 5}, {"algorithm": "random", "seed": 4})
+    flight = Flight(service, created, SearchWorld(ModelConfig(variant="field", n=5), seed=1,
+                                                  target=(0, 0)))
+    flight.fly(3)
+    open_page(page, service)
+    row = page.locator(f"#missions-body tr[data-mission-id='{created['id']}']")
+    expect(row.locator("td").nth(1)).to_have_text("flying")
+    expect(row.locator("td").nth(2)).to_have_text("3")
+    expect(row.locator("td").nth(3)).to_have_text("random")
+    # The list follows the service without a reload.
+    flight.fly(2)
+    expect(row.locator("td").nth(2)).to_have_text("5")
+    row.click()
+    expect(page.locator("#mission-step")).to_have_text("5")
+    assert console_errors == []
+
+
+def test_abort_button_ends_the_mission(page: Page, service: Service,
+                                       console_errors: list[str]) -> None:
+    created = service.create({"variant": "field", "n": 7},
+                             {"algorithm": "pomcp", "time_ms": None, "simulations": 100})
+    flight = Flight(service, created, SearchWorld(ModelConfig(variant="field", n=7), seed=2,
+                                                  target=(6, 6)))
+    flight.fly(2)
+    page.goto(service.page_url(token=service.token) + f"#mission={created['id']}")
+    expect(page.locator("#mission-state")).to_have_text("flying")
+    button = page.locator("#abort-button")
+    expect(button).to_be_enabled()
+    # One press arms it (a stray tap on a tablet must not end a search), the second aborts.
+    button.click()
+    expect(button).to_have_text("Press again to abort")
+    assert service.mission(created["id"])["state"] == "flying"
+    button.click()
+    expect(page.locator("#mission-state")).to_have_text("aborted")
+    expect(button).to_be_disabled()
+    assert service.mission(created["id"])["state"] == "aborted"
+    row = page.locator(f"#missions-body tr[data-mission-id='{created['id']}']")
+    expect(row.locator("td").nth(1)).to_have_text("aborted")
+    assert console_errors == []

@@ -1,0 +1,126 @@
+"""Replaying a mission from its log with the step slider, and the beliefs the replay shows."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+from playwright.sync_api import Page, expect
+from web_helpers import Flight, Service
+
+from planner.config import ModelConfig
+from planner.world import SearchWorld
+
+# The page's modules run in the browser over the service's own log: the beliefs the
+# replay draws must be the ones the planner had, step by step.
+PAGE_BELIEFS = """async (missionId) => {
+  const { Api } = await import('./js/api.js');
+  const { Timeline } = await import('./js/timeline.js');
+  const api = new Api(location.href, sessionStorage.getItem('uav-search.operator-token'));
+  const mission = await api.getMission(missionId);
+  const timeline = new Timeline(mission);
+  for (const row of await api.getLog(missionId)) if (row.type === 'step') timeline.ingest(row);
+  const out = [];
+  for (let k = 0; k <= timeline.lastSeq; k += 1) {
+    const snap = timeline.snapshot(k);
+    out.push({ seq: snap.beliefSeq, source: snap.beliefSource, belief: Array.from(snap.belief) });
+  }
+  return out;
+}"""
+
+
+def fly_to_the_end(service: Service, model: dict[str, Any], planner: dict[str, Any],
+                   start: dict[str, Any], seed: int, target: tuple[int, int] | None) -> Flight:
+    created = service.create(model, planner, start=start)
+    world = SearchWorld(ModelConfig.from_dict(model), seed=seed, start=start, target=target)
+    flight = Flight(service, created, world)
+    flight.fly(300, record_belief=True)
+    assert flight.ended, "the simulated mission did not end within 300 steps"
+    return flight
+
+
+def open_mission(page: Page, service: Service, mission_id: str) -> None:
+    page.goto(service.page_url(token=service.token))
+    expect(page.locator("#service-status")).to_have_text("connected")
+    page.goto(service.page_url(mission_id=mission_id))
+
+
+def test_slider_replays_step_k_of_a_finished_mission(page: Page, service: Service,
+                                                     console_errors: list[str]) -> None:
+    flight = fly_to_the_end(service, {"variant": "field", "n": 6},
+                            {"algorithm": "pomcp", "time_ms": None, "simulations": 200, "seed": 7},
+                            {"x": 0, "y": 5, "z": 3}, seed=11, target=(4, 1))
+    last = len(flight.decisions) - 1
+    open_mission(page, service, flight.mission_id)
+    expect(page.locator("#mission-state")).to_have_text("found")
+    expect(page.locator("#replay-status")).to_have_text("Replay of the finished mission.")
+    expect(page.locator("#slider-value")).to_have_text(f"{last} / {last}")
+    slider = page.locator("#step-slider")
+    overlay = page.locator("#overlay-layer")
+    for k in (0, 3, last // 2, last - 1):
+        slider.fill(str(k))
+        expect(page.locator("#slider-value")).to_have_text(f"{k} / {last}")
+        obs = flight.observations[k]
+        expect(overlay).to_have_attribute("data-drone", f"{obs['x']},{obs['y']},{obs['z']}")
+        decision = flight.decisions[k]
+        expect(page.locator("#mind-seq")).to_have_text(f"decision {k}: {decision['action']}")
+        expect(page.locator("#mind-simulations")).to_have_text(f"{decision['stats']['simulations']:,}")
+        looks_so_far = sum(1 for d in flight.decisions[:k] if d["action"] == "look")
+        expect(overlay).to_have_attribute("data-looks", str(looks_so_far))
+        expect(overlay).to_have_attribute("data-target", "")
+        # The log has no beliefs: the page recomputed this one, and says so.
+        expect(page.locator("#belief-layer")).to_have_attribute("data-belief-seq", str(k))
+        expect(page.locator("#legend-text")).to_contain_text("recomputed from the log")
+    slider.fill(str(last))
+    expect(overlay).to_have_attribute("data-target", "4,1")
+    # The keyboard steps through the replay too.
+    slider.focus()
+    page.keyboard.press("ArrowLeft")
+    expect(page.locator("#slider-value")).to_have_text(f"{last - 1} / {last}")
+    assert console_errors == []
+
+
+@pytest.mark.parametrize("variant", ["field", "paper"])
+def test_replayed_beliefs_are_the_planners(page: Page, service: Service, console_errors: list[str],
+                                           variant: str) -> None:
+    if variant == "field":
+        model = {"variant": "field", "n": 7, "p_target_move": 0.1, "obs_accuracy": 0.8}
+        start, target = {"x": 3, "y": 3, "z": 5}, (1, 5)
+    else:
+        model = {"variant": "paper", "n": 7, "p_move": 0.8}
+        start, target = {"z": 4}, None
+    planner = {"algorithm": "pomcp", "time_ms": None, "simulations": 300, "seed": 2}
+    flight = fly_to_the_end(service, model, planner, start, seed=5, target=target)
+    open_mission(page, service, flight.mission_id)
+    expect(page.locator("#mission-state")).to_have_text("found")
+    replayed = page.evaluate(PAGE_BELIEFS, flight.mission_id)
+    assert len(replayed) == len(flight.beliefs)
+    for k, (mine, theirs) in enumerate(zip(replayed, flight.beliefs, strict=True)):
+        assert mine["seq"] == k
+        flat = [p for row in theirs for p in row]
+        worst = max(abs(a - b) for a, b in zip(mine["belief"], flat, strict=True))
+        assert worst < 1e-9, f"step {k}: the page's belief differs from the planner's by {worst}"
+    # At least one look carried information, so the comparison was not of priors alone.
+    assert any(d["action"] == "look" for d in flight.decisions)
+    assert console_errors == []
+
+
+def test_slider_on_a_live_mission_goes_back_and_follows_again(page: Page, service: Service,
+                                                              console_errors: list[str]) -> None:
+    created = service.create({"variant": "field", "n": 7}, {"algorithm": "heuristic"})
+    flight = Flight(service, created, SearchWorld(ModelConfig(variant="field", n=7), seed=3,
+                                                  target=(0, 6)))
+    flight.fly(6)
+    open_mission(page, service, created["id"])
+    expect(page.locator("#slider-value")).to_have_text("5 / 5")
+    page.locator("#step-slider").fill("2")
+    expect(page.locator("#replay-status")).to_have_text("Replaying an earlier step.")
+    flight.fly(2)
+    # New steps arrive, the view stays on the step the operator chose.
+    expect(page.locator("#slider-value")).to_have_text("2 / 7")
+    obs = flight.observations[2]
+    expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", f"{obs['x']},{obs['y']},{obs['z']}")
+    page.click("#live-button")
+    expect(page.locator("#slider-value")).to_have_text("7 / 7")
+    expect(page.locator("#replay-status")).to_have_text("Following live.")
+    assert console_errors == []

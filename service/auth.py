@@ -71,23 +71,31 @@ class RedactTokensFilter(logging.Filter):
     """A logging filter that blanks tokens out of a record before any handler sees it."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        try:
-            message = record.getMessage()
-        except Exception:  # a malformed record is not ours to fix; let logging report it
-            return True
-        cleaned = redact(message)
-        if cleaned != message:
-            record.msg = cleaned
-            record.args = None
+        # Clean the arguments one by one rather than the formatted message: uvicorn's
+        # access formatter reads `record.args` as a tuple.
+        if isinstance(record.msg, str):
+            record.msg = redact(record.msg)
+        if isinstance(record.args, tuple):
+            record.args = tuple(redact(a) if isinstance(a, str) else a for a in record.args)
+        elif isinstance(record.args, dict):
+            record.args = {k: redact(v) if isinstance(v, str) else v
+                           for k, v in record.args.items()}
         return True
 
 
-REDACTED_LOGGERS = ("uvicorn", "uvicorn.access", "uvicorn.error", "service", "fastapi")
+REDACTED_LOGGERS = ("", "uvicorn", "uvicorn.access", "uvicorn.error", "service", "fastapi")
+
+
+def _add_filter(target: logging.Filterer) -> None:
+    if not any(isinstance(f, RedactTokensFilter) for f in target.filters):
+        target.addFilter(RedactTokensFilter())
 
 
 def install_log_redaction() -> None:
-    """Attach the filter to the loggers that may see request lines (idempotent)."""
+    """Attach the filter to the loggers that see request lines and to their handlers, so
+    that records from child loggers are cleaned too (idempotent)."""
     for name in REDACTED_LOGGERS:
         logger = logging.getLogger(name)
-        if not any(isinstance(f, RedactTokensFilter) for f in logger.filters):
-            logger.addFilter(RedactTokensFilter())
+        _add_filter(logger)
+        for handler in logger.handlers:
+            _add_filter(handler)

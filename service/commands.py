@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 from pathlib import Path
@@ -52,6 +53,10 @@ def serve(args: argparse.Namespace) -> int:
     else:
         print(f"uav-search: the operator page is at {address} (token from UAV_SEARCH_TOKEN: "
               f"open {address}?token=<token>)", file=sys.stderr, flush=True)
+    # Our own records (warm-up, rebuilds, missions) beside uvicorn's; tokens are
+    # filtered out of both by the app (service.auth.install_log_redaction).
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     app = create_app(settings)
     config = uvicorn.Config(
         app, host=settings.host, port=settings.port, log_level=args.log_level,

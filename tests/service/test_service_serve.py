@@ -1,0 +1,59 @@
+"""`uav-search serve`: the printed page address, and no token in the logs."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+
+import httpx
+from conftest import OPERATOR_TOKEN
+from service_helpers import PAPER, create, mission_body
+from websockets.sync.client import connect
+
+
+def _use_tokens_everywhere(service, token):
+    """Requests that put tokens where a careless log would show them."""
+    with service.client(token=token) as api:
+        mission = create(api, mission_body(PAPER, start={"z": 4}))
+        httpx.get(f"{service.url}/?token={token}")
+        base = f"{service.ws_url}/api/v1/missions/{mission['id']}"
+        with connect(f"{base}/link?token={mission['token']}", open_timeout=10) as ws:
+            json.loads(ws.recv(timeout=30))
+            ws.send(json.dumps({"type": "observation", "seq": 0, "observation": {"z": 4}}))
+            assert json.loads(ws.recv(timeout=60))["type"] == "action"
+        with connect(f"{base}/events?token={token}", open_timeout=10) as ws:
+            assert json.loads(ws.recv(timeout=30))["type"] == "snapshot"
+        api.get("/api/v1/missions", headers={"Authorization": "Bearer wrong-token-123"})
+    return mission
+
+
+def test_serve_without_a_token_makes_one_and_prints_the_page_address(make_service):
+    service = make_service(token=None).start()
+    printed = re.findall(r"http://127\.0\.0\.1:(\d+)/\?token=(\S+)", service.output())
+    assert len(printed) == 1, service.output()
+    port, token = printed[0]
+    assert int(port) == service.port and len(token) >= 32
+    with service.client(token=token) as api:
+        assert api.get("/api/v1/missions").status_code == 200
+    with service.client(token=OPERATOR_TOKEN) as api:
+        assert api.get("/api/v1/missions").status_code == 401
+    mission = _use_tokens_everywhere(service, token)
+    service.stop()
+    output = service.output()
+    assert output.count(token) == 1, "the operator token appears beyond the printed address"
+    assert mission["token"] not in output
+    assert "[redacted]" in output  # the websocket lines were logged, without their tokens
+    assert "Logging error" not in output
+
+
+def test_no_token_reaches_the_log_when_it_comes_from_the_environment(make_service):
+    service = make_service().start()
+    mission = _use_tokens_everywhere(service, OPERATOR_TOKEN)
+    time.sleep(0.2)
+    service.stop()
+    output = service.output()
+    assert "WebSocket" in output and "/link" in output  # uvicorn did log the connections
+    assert OPERATOR_TOKEN not in output
+    assert mission["token"] not in output and "wrong-token-123" not in output
+    assert "the operator page is at http://127.0.0.1" in output

@@ -1,0 +1,182 @@
+"""`uav-search agent` and `uav-search demo`. Nothing heavy is imported until a command runs."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import sys
+from typing import Any
+
+EXIT_OK, EXIT_FLIGHT_ENDED, EXIT_USAGE = 0, 1, 2
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    agent = subparsers.add_parser(
+        "agent",
+        help="fly a mission: the drone agent (on the drone's companion computer)",
+        description="Connect to the vehicle (MAVSDK) and to the mission's link on the service, and fly "
+        "the planner's actions until found, aborted or out of steps. Every option can also come from "
+        "--config (JSON or TOML, same names with underscores, and an [agent] table of failsafe settings).",
+    )
+    agent.add_argument("--config", help="a JSON or TOML file with any of these options")
+    agent.add_argument("--service", help="the service's address, e.g. http://10.0.0.2:8765")
+    agent.add_argument("--mission", help="the mission id")
+    agent.add_argument("--token", help="the mission token (or UAV_SEARCH_MISSION_TOKEN)")
+    agent.add_argument("--token-in", choices=("query", "header"), help="how the token is sent (default query)")
+    agent.add_argument("--vehicle", help="MAVSDK address (default udpin://0.0.0.0:14540; serial:///dev/ttyAMA0:921600), "
+                       "or 'sim' for the in-process simulated vehicle")
+    agent.add_argument("--mission-config", help="the mission's JSON body (model, start, field); "
+                       "else read from the service with --operator-token")
+    agent.add_argument("--operator-token", help="operator token to read the mission's config (or UAV_SEARCH_TOKEN)")
+    agent.add_argument("--detector", help="sim:X,Y | file:PATH | follow:PATH | camera:module:Class")
+    agent.add_argument("--seed", type=int, help="seed of the simulated vehicle and detector")
+    agent.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+    agent.set_defaults(func=run_agent)
+
+    demo = subparsers.add_parser(
+        "demo",
+        help="start the service and fly a simulated search end to end, printing each step",
+        description="Start the service on loopback, create a field mission, fly it with a simulated "
+        "vehicle and detector over the real websocket until the target is found. The operator page "
+        "at the printed address shows it live.",
+    )
+    demo.add_argument("--target", help="the hidden target's cell X,Y (default: drawn from the seed)")
+    demo.add_argument("--seed", type=int, default=1, help="seed of the planner, the vehicle and the detector")
+    demo.add_argument("--n", type=int, default=7, help="cells a side (and levels), default 7")
+    demo.add_argument("--p-move", type=float, default=0.88, help="probability a move goes as commanded")
+    demo.add_argument("--obs-accuracy", type=float, default=0.88, help="the detector's accuracy base")
+    demo.add_argument("--simulations", type=int, default=3000, help="POMCP simulations per decision")
+    demo.add_argument("--speed", type=float, default=15.0, help="the vehicle's speed, m/s")
+    demo.add_argument("--mavlink", action="store_true",
+                      help="fly through MAVSDK against the PX4-like MAVLink fake instead of in process")
+    demo.add_argument("--port", type=int, help="the service's port (default: a free one)")
+    demo.add_argument("--keep-serving", action="store_true", help="keep the service running afterwards")
+    demo.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+    demo.set_defaults(func=run_demo)
+
+
+def _setup_logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level.upper()), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def _fail(message: str) -> int:
+    print(f"uav-search: {message}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def _pick(args: argparse.Namespace, file: dict[str, Any], name: str, env: str | None = None,
+          default: Any = None) -> Any:
+    value = getattr(args, name, None)
+    if value is None:
+        value = file.get(name)
+    if value is None and env is not None:
+        value = os.environ.get(env)
+    return default if value is None else value
+
+
+def run_agent(args: argparse.Namespace) -> int:
+    _setup_logging(args.log_level)
+    try:
+        import websockets  # noqa: F401
+    except ModuleNotFoundError:
+        return _fail("the agent needs its extra: pip install 'uav-search[agent]'")
+    from drone_agent.agent import Agent, AgentConfig
+    from drone_agent.link import LinkClient
+    from drone_agent.runner import (
+        MissionSpec,
+        fetch_mission_config,
+        load_config_file,
+        make_detector,
+    )
+
+    try:
+        file = load_config_file(args.config) if args.config else {}
+        service = _pick(args, file, "service")
+        mission_id = _pick(args, file, "mission")
+        token = _pick(args, file, "token", "UAV_SEARCH_MISSION_TOKEN")
+        missing = [name for name, value in (("--service", service), ("--mission", mission_id), ("--token", token))
+                   if not value]
+        if missing:
+            return _fail(f"agent: missing {', '.join(missing)}")
+        mission_config = _pick(args, file, "mission_config")
+        if isinstance(mission_config, str):
+            mission_config = load_config_file(mission_config)
+        if mission_config is None:
+            operator = _pick(args, file, "operator_token", "UAV_SEARCH_TOKEN")
+            if not operator:
+                return _fail("agent: give --mission-config FILE (the mission's body) or --operator-token "
+                             "to read it from the service")
+            mission_config = fetch_mission_config(service, str(mission_id), operator)
+        spec = MissionSpec.from_config(mission_config, file.get("field"))
+        config = AgentConfig.from_dict(file.get("agent"))
+        seed = _pick(args, file, "seed")
+        detector_spec = _pick(args, file, "detector")
+        if not detector_spec:
+            return _fail("agent: missing --detector (sim:X,Y, file:PATH, follow:PATH or camera:module:Class)")
+        detector = make_detector(detector_spec, spec, seed)
+        address = _pick(args, file, "vehicle", default="udpin://0.0.0.0:14540")
+        link = LinkClient(service, str(mission_id), token, token_in=_pick(args, file, "token_in", default="query"))
+    except ValueError as error:
+        return _fail(str(error))
+    if address == "sim":
+        from drone_agent.vehicle import SimulatedVehicle
+
+        vehicle: Any = SimulatedVehicle(spec.grid, spec.p_move, seed=seed)
+    else:
+        try:
+            from drone_agent.mavsdk_vehicle import MavsdkVehicle
+        except ModuleNotFoundError as error:
+            return _fail(f"the agent needs mavsdk 4.x: pip install 'uav-search[agent]' ({error})")
+        vehicle = MavsdkVehicle(address, yaw_deg=spec.grid.field.heading_deg)
+    agent = Agent(vehicle=vehicle, detector=detector, link=link, grid=spec.grid, start=spec.start, config=config)
+
+    async def fly() -> Any:
+        async with vehicle:
+            return await agent.run()
+
+    try:
+        result = asyncio.run(fly())
+    except KeyboardInterrupt:
+        print("uav-search agent: interrupted; the vehicle was told to hold", file=sys.stderr)
+        return EXIT_FLIGHT_ENDED
+    summary = f"uav-search agent: {result.outcome}: {result.reason}; end action {result.end_action}"
+    if result.target is not None:
+        summary += f"; target {result.target.to_dict()}"
+    print(summary, file=sys.stderr)
+    return EXIT_OK if result.outcome == "found" else EXIT_FLIGHT_ENDED
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    _setup_logging(args.log_level)
+    try:
+        import fastapi  # noqa: F401
+        import websockets  # noqa: F401
+
+        import service.main  # noqa: F401
+    except ModuleNotFoundError as error:
+        return _fail(f"the demo needs the service and the agent: pip install 'uav-search[all]' ({error.name})")
+    from drone_agent.demo import DemoOptions
+    from drone_agent.demo import run_demo as fly_demo
+
+    target = None
+    if args.target:
+        try:
+            x, y = (int(v) for v in args.target.split(","))
+        except ValueError:
+            return _fail(f"demo: --target {args.target!r}: expected X,Y (two integers)")
+        if not (0 <= x < args.n and 0 <= y < args.n):
+            return _fail(f"demo: --target {x},{y} is outside the {args.n}x{args.n} field")
+        target = (x, y)
+    options = DemoOptions(n=args.n, p_move=args.p_move, obs_accuracy=args.obs_accuracy, target=target,
+                          seed=args.seed, simulations=args.simulations, speed_m_s=args.speed,
+                          mavlink=args.mavlink, port=args.port, keep_serving=args.keep_serving)
+    try:
+        result = fly_demo(options, lambda line: print(line, flush=True))
+    except (RuntimeError, ValueError) as error:
+        return _fail(f"demo: {error}")
+    except KeyboardInterrupt:
+        return EXIT_FLIGHT_ENDED
+    return EXIT_OK if result.outcome == "found" else EXIT_FLIGHT_ENDED

@@ -1,0 +1,226 @@
+"""`uav-search demo`: a whole search, end to end, on this machine.
+
+Starts the service (`uav-search serve`, a child process, on a free loopback
+port, with a throw-away SQLite log), creates a `field` mission through its HTTP
+API, and flies it with an agent over the real websocket: a `SimulatedVehicle`
+whose moves go astray with the model's `p_move` and a simulated detector with
+the model's accuracy (or, with `mavlink=True`, `MavsdkVehicle` through the real
+MAVSDK core against the PX4-like fake on a loopback UDP port). The operator
+page at the printed address shows the flight live.
+
+A flight is repeatable with `target` and `seed`: the planner runs on a
+simulation budget (not a time budget), and the vehicle's and detector's noise
+are seeded from `seed`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import random
+import secrets
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from drone_agent.agent import Agent, AgentConfig, AgentResult, StepRecord
+from drone_agent.detectors import SimulatedDetector
+from drone_agent.link import LinkClient
+from drone_agent.runner import MissionSpec
+from drone_agent.vehicle import SimulatedVehicle
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    n: int = 7
+    p_move: float = 0.88
+    obs_accuracy: float = 0.88
+    target: tuple[int, int] | None = None
+    seed: int = 1
+    simulations: int = 3000
+    max_steps: int = 300
+    speed_m_s: float = 15.0
+    mavlink: bool = False
+    port: int | None = None
+    keep_serving: bool = False
+    ready_timeout_s: float = 120.0
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class ServiceProcess:
+    """`uav-search serve` as a child process on loopback, stopped on exit."""
+
+    def __init__(self, port: int, token: str, db: Path) -> None:
+        self.port = port
+        self.token = token
+        self.url = f"http://127.0.0.1:{port}"
+        env = {**os.environ, "UAV_SEARCH_TOKEN": token}
+        command = [sys.executable, "-m", "uav_search", "serve", "--host", "127.0.0.1", "--port", str(port),
+                   "--db", str(db), "--log-level", "warning"]
+        self.process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL)
+
+    def request(self, method: str, path: str, body: Any = None, timeout_s: float = 10.0) -> tuple[int, Any]:
+        data = None if body is None else json.dumps(body).encode()
+        request = urllib.request.Request(
+            self.url + path, data=data, method=method,
+            headers={"Authorization": f"Bearer {self.token}", "Content-Type": "application/json"},
+        )
+        try:
+            with urllib.request.urlopen(request, timeout=timeout_s) as response:
+                return response.status, json.loads(response.read() or b"null")
+        except urllib.error.HTTPError as error:
+            payload = error.read()
+            try:
+                return error.code, json.loads(payload)
+            except json.JSONDecodeError:
+                return error.code, payload.decode(errors="replace")
+
+    def wait_ready(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"the service exited with code {self.process.returncode} while starting")
+            with contextlib.suppress(urllib.error.URLError, ConnectionError, TimeoutError, OSError):
+                status, _ = self.request("GET", "/readyz", timeout_s=2.0)
+                if status == 200:
+                    return
+            time.sleep(0.2)  # plain blocking code: no event loop runs here yet
+        raise RuntimeError(f"the service was not ready within {timeout_s:.0f} s")
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=5)
+
+
+def mission_body(options: DemoOptions) -> dict[str, Any]:
+    n = options.n
+    return {
+        "model": {"variant": "field", "n": n, "p_move": options.p_move, "obs_accuracy": options.obs_accuracy,
+                  "max_steps": options.max_steps},
+        "planner": {"algorithm": "pomcp", "time_ms": None, "simulations": options.simulations,
+                    "seed": options.seed},
+        "start": {"x": n // 2, "y": n // 2, "z": n},
+        "field": {"origin_ned_m": [0, 0], "heading_deg": 0, "cell_m": 10, "altitudes_m": None,
+                  "camera_hfov_deg": 70, "min_alt_m": 5},
+    }
+
+
+def describe(record: StepRecord) -> str:
+    observation = record.observation
+    if observation.get("found"):
+        seen = "FOUND the target"
+    elif observation.get("detection") is True:
+        seen = "looked: seen"
+    elif observation.get("detection") is False:
+        seen = "looked: not seen"
+    else:
+        seen = "-"
+    cell = record.cell
+    action = record.action or "(end)"
+    return f"step {record.seq:3d}  at x={cell.x} y={cell.y} z={cell.z}  {seen:<18} -> {action}"
+
+
+@contextlib.contextmanager
+def _fake_px4(options: DemoOptions) -> Iterator[str | None]:
+    if not options.mavlink:
+        yield None
+        return
+    try:
+        from drone_agent.fake_px4 import FakePx4
+    except ModuleNotFoundError as error:
+        raise RuntimeError(f"--mavlink needs pymavlink and mavsdk: pip install pymavlink 'mavsdk==4.1.0' ({error})") from None
+    port = free_port(socket.SOCK_DGRAM)
+    with FakePx4(port, speed_m_s=options.speed_m_s, rtl_alt_m=30.0):
+        yield f"udpin://127.0.0.1:{port}"
+
+
+def run_demo(options: DemoOptions, out: Callable[[str], None]) -> AgentResult:
+    """Fly one demo search; `out` gets the lines to show the user."""
+    with contextlib.ExitStack() as stack:
+        workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="uav-search-demo-")))
+        port = options.port or free_port()
+        token = secrets.token_urlsafe(24)
+        service = ServiceProcess(port, token, workdir / "demo.sqlite3")
+        stack.callback(service.stop)
+        out(f"starting the service on {service.url} ...")
+        service.wait_ready(options.ready_timeout_s)
+        status, created = service.request("POST", "/api/v1/missions", mission_body(options))
+        if status != 201:
+            raise RuntimeError(f"creating the mission failed: HTTP {status}: {created}")
+        mission_id, mission_token = created["id"], created["token"]
+        out(f"operator page: {service.url}/?token={token}#mission={mission_id}")
+        spec = MissionSpec.from_config(mission_body(options))
+        rng = random.Random(options.seed)
+        target = options.target or (rng.randrange(options.n), rng.randrange(options.n))
+        out(f"mission {mission_id}: {options.n}x{options.n} field of 10 m cells, start {spec.start.to_dict()}, "
+            f"hidden target at x={target[0]} y={target[1]} (seed {options.seed})")
+        vehicle_address = stack.enter_context(_fake_px4(options))
+        started = time.monotonic()
+        result = asyncio.run(_fly(options, spec, service.url, mission_id, mission_token, target,
+                                  vehicle_address, out))
+        elapsed = time.monotonic() - started
+        moves = sum(1 for s in result.steps if s.action not in (None, "look"))
+        looks = sum(1 for s in result.steps if s.action == "look")
+        if result.outcome == "found" and result.target is not None:
+            t = result.target
+            out(f"found the target under cell x={t.cell.x} y={t.cell.y} after {len(result.steps) - 1} steps "
+                f"({moves} moves, {looks} looks) in {elapsed:.0f} s: latitude {t.latitude_deg:.6f}, "
+                f"longitude {t.longitude_deg:.6f}, NED north {t.ned.north_m:.1f} m east {t.ned.east_m:.1f} m; "
+                f"the drone holds over it")
+        else:
+            out(f"the flight ended without finding the target: {result.outcome} ({result.reason}); "
+                f"end action {result.end_action}")
+        if options.keep_serving:
+            out(f"the service keeps running at {service.url}/?token={token}#mission={mission_id}; Ctrl-C stops it")
+            with contextlib.suppress(KeyboardInterrupt):
+                service.process.wait()
+        return result
+
+
+async def _fly(options: DemoOptions, spec: MissionSpec, service_url: str, mission_id: str, token: str,
+               target: tuple[int, int], vehicle_address: str | None, out: Callable[[str], None]) -> AgentResult:
+    seed = options.seed
+    config = AgentConfig(settle_still_s=0.3, answer_timeout_s=15.0, link_lost_s=30.0,
+                         telemetry_interval_s=0.5, poll_s=0.05)
+    vehicle: Any
+    if vehicle_address is None:
+        vehicle = SimulatedVehicle(spec.grid, spec.p_move, seed=seed, speed_m_s=options.speed_m_s, tick_s=0.05)
+    else:
+        from drone_agent.mavsdk_vehicle import MavsdkVehicle
+
+        vehicle = MavsdkVehicle(vehicle_address, yaw_deg=spec.grid.field.heading_deg)
+        out(f"flying through MAVSDK against the PX4-like fake at {vehicle_address}")
+    agent = Agent(
+        vehicle=vehicle,
+        detector=SimulatedDetector(target, spec.obs_accuracy, seed=seed + 1),
+        link=LinkClient(service_url, mission_id, token),
+        grid=spec.grid,
+        start=spec.start,
+        config=config,
+        on_step=lambda record: out(describe(record)),
+    )
+    async with vehicle:
+        return await agent.run()

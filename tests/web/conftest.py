@@ -7,19 +7,12 @@ and a temporary mission log; the browser is /usr/bin/chromium driven by Playwrig
 
 from __future__ import annotations
 
-import contextlib
-import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
-from web_helpers import Service
+from web_helpers import OPERATOR_TOKEN, Service, free_port, running_service
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = [
@@ -31,10 +24,7 @@ CHROMIUM_FLAGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-REPO = Path(__file__).resolve().parents[2]
-ARTIFACTS = REPO / "artifacts" / "web"
-OPERATOR_TOKEN = "web-test-operator-token"
-START_TIMEOUT_S = 120.0  # the first start compiles the planner's kernels
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts" / "web"
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -68,51 +58,11 @@ def browser_context_args(browser_context_args: dict[str, Any]) -> dict[str, Any]
     return {**browser_context_args, "viewport": {"width": 1440, "height": 1000}}
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def _wait_ready(client: httpx.Client, process: subprocess.Popen[bytes], log_path: Path) -> None:
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"the service exited with {process.returncode}:\n{log_path.read_text()}")
-        with contextlib.suppress(httpx.TransportError):
-            if client.get("/readyz", timeout=2.0).status_code == 200:
-                return
-        time.sleep(0.2)
-    raise RuntimeError(f"the service was not ready in {START_TIMEOUT_S:.0f} s:\n{log_path.read_text()}")
-
-
 @pytest.fixture(scope="session")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     workdir = tmp_path_factory.mktemp("web-service")
-    port = free_port()
-    log_path = workdir / "service.log"
-    env = {**os.environ, "UAV_SEARCH_TOKEN": OPERATOR_TOKEN}
-    with log_path.open("wb") as log:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "uav_search", "serve", "--host", "127.0.0.1",
-             "--port", str(port), "--db", str(workdir / "missions.sqlite3"),
-             "--log-level", "warning"],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-        )
-    base_url = f"http://127.0.0.1:{port}"
-    client = httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {OPERATOR_TOKEN}"},
-                          timeout=30.0)
-    try:
-        _wait_ready(client, process, log_path)
-        yield Service(base_url=base_url, token=OPERATOR_TOKEN, client=client, log_path=log_path)
-    finally:
-        client.close()
-        process.terminate()
-        try:
-            process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=5)
+    with running_service(workdir, free_port(), OPERATOR_TOKEN) as running:
+        yield running
 
 
 @pytest.fixture

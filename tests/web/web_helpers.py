@@ -2,11 +2,28 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
+
+REPO = Path(__file__).resolve().parents[2]
+OPERATOR_TOKEN = "web-test-operator-token"
+START_TIMEOUT_S = 120.0  # the first start compiles the planner's kernels
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 @dataclass
@@ -99,3 +116,43 @@ class Flight:
             if self.ended:
                 return
             self.step(record_belief=record_belief)
+
+
+def _wait_ready(client: httpx.Client, process: subprocess.Popen[bytes], log_path: Path) -> None:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"the service exited with {process.returncode}:\n{log_path.read_text()}")
+        with contextlib.suppress(httpx.TransportError):
+            if client.get("/readyz", timeout=2.0).status_code == 200:
+                return
+        time.sleep(0.2)
+    raise RuntimeError(f"the service was not ready in {START_TIMEOUT_S:.0f} s:\n{log_path.read_text()}")
+
+
+@contextlib.contextmanager
+def running_service(workdir: Path, port: int, token: str) -> Iterator[Service]:
+    """`uav-search serve` on 127.0.0.1:port with the mission log in `workdir`, until the block ends."""
+    log_path = workdir / f"service-{port}-{time.monotonic_ns()}.log"
+    env = {**os.environ, "UAV_SEARCH_TOKEN": token}
+    with log_path.open("wb") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "uav_search", "serve", "--host", "127.0.0.1",
+             "--port", str(port), "--db", str(workdir / "missions.sqlite3"),
+             "--log-level", "warning"],
+            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+        )
+    base_url = f"http://127.0.0.1:{port}"
+    client = httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {token}"},
+                          timeout=30.0)
+    try:
+        _wait_ready(client, process, log_path)
+        yield Service(base_url=base_url, token=token, client=client, log_path=log_path)
+    finally:
+        client.close()
+        process.terminate()
+        try:
+            process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=5)

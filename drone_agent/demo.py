@@ -56,7 +56,7 @@ class DemoOptions:
     mavlink: bool = False
     port: int | None = None
     keep_serving: bool = False
-    ready_timeout_s: float = 120.0
+    ready_timeout_s: float = 600.0  # a cold numba cache compiles the planner first
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -165,7 +165,7 @@ def run_demo(options: DemoOptions, out: Callable[[str], None]) -> AgentResult:
         token = secrets.token_urlsafe(24)
         service = ServiceProcess(port, token, workdir / "demo.sqlite3")
         stack.callback(service.stop)
-        out(f"starting the service on {service.url} ...")
+        out(f"starting the service on {service.url} (the first run compiles the planner: a minute or two) ...")
         service.wait_ready(options.ready_timeout_s)
         status, created = service.request("POST", "/api/v1/missions", mission_body(options))
         if status != 201:

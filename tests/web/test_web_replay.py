@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import pytest
@@ -13,19 +14,22 @@ from planner.world import SearchWorld
 
 # The page's modules run in the browser over the service's own log: the beliefs the
 # replay draws must be the ones the planner had, step by step.
-PAGE_BELIEFS = """async (missionId) => {
+PAGE_BELIEFS = """async ([missionId, budget]) => {
   const { Api } = await import('./js/api.js');
   const { Timeline } = await import('./js/timeline.js');
   const api = new Api(location.href, sessionStorage.getItem('uav-search.operator-token'));
   const mission = await api.getMission(missionId);
-  const timeline = new Timeline(mission);
+  const timeline = new Timeline(mission, budget ? { beliefBudget: budget } : {});
   for (const row of await api.getLog(missionId)) if (row.type === 'step') timeline.ingest(row);
   const out = [];
+  // Out of order, as an operator drags the slider: the recomputation between checkpoints
+  // must not depend on the order of the questions.
+  for (const k of [timeline.lastSeq, 1, Math.floor(timeline.lastSeq / 2)]) timeline.snapshot(k);
   for (let k = 0; k <= timeline.lastSeq; k += 1) {
     const snap = timeline.snapshot(k);
     out.push({ seq: snap.beliefSeq, source: snap.beliefSource, belief: Array.from(snap.belief) });
   }
-  return out;
+  return { steps: out, stride: timeline.stride, entropy: timeline.series().entropy };
 }"""
 
 
@@ -93,13 +97,19 @@ def test_replayed_beliefs_are_the_planners(page: Page, service: Service, console
     flight = fly_to_the_end(service, model, planner, start, seed=5, target=target)
     open_mission(page, service, flight.mission_id)
     expect(page.locator("#mission-state")).to_have_text("found")
-    replayed = page.evaluate(PAGE_BELIEFS, flight.mission_id)
-    assert len(replayed) == len(flight.beliefs)
-    for k, (mine, theirs) in enumerate(zip(replayed, flight.beliefs, strict=True)):
-        assert mine["seq"] == k
-        flat = [p for row in theirs for p in row]
-        worst = max(abs(a - b) for a, b in zip(mine["belief"], flat, strict=True))
-        assert worst < 1e-9, f"step {k}: the page's belief differs from the planner's by {worst}"
+    # The whole budget, and one so small that the page keeps a belief every few steps only.
+    for budget, min_stride in ((None, 1), (49 * 8, 5)):
+        replayed = page.evaluate(PAGE_BELIEFS, [flight.mission_id, budget])
+        assert replayed["stride"] >= min_stride
+        steps = replayed["steps"]
+        assert len(steps) == len(flight.beliefs)
+        for k, (mine, theirs) in enumerate(zip(steps, flight.beliefs, strict=True)):
+            assert mine["seq"] == k
+            flat = [p for row in theirs for p in row]
+            worst = max(abs(a - b) for a, b in zip(mine["belief"], flat, strict=True))
+            assert worst < 1e-9, f"step {k}: the page's belief differs from the planner's by {worst}"
+            expected_entropy = -sum(p * math.log2(p) for p in flat if p > 0)
+            assert replayed["entropy"][k] == pytest.approx(expected_entropy, abs=1e-9)
     # At least one look carried information, so the comparison was not of priors alone.
     assert any(d["action"] == "look" for d in flight.decisions)
     assert console_errors == []

@@ -101,11 +101,29 @@ export function normaliseStep(raw, n) {
   };
 }
 
+// Beliefs kept in memory at most, in numbers (8 bytes each): 32 MB, whatever n and
+// the mission's length. Past it, the page keeps a belief every `stride` steps and
+// recomputes the ones between on demand (a few filter steps).
+const BELIEF_BUDGET = 4_000_000;
+const RECENT_KEPT = 8;
+
 export class Timeline {
-  constructor(mission) {
+  /** `beliefBudget`: numbers of belief kept in memory at most (tests make it small). */
+  constructor(mission, { beliefBudget = BELIEF_BUDGET } = {}) {
     this.config = missionConfig(mission);
     this.records = []; // by seq; holes stay undefined until filled
-    this.extraBeliefs = new Map(); // seq -> belief fetched apart from the record
+    this.filter = new SearchBeliefFilter(this.config);
+    const cells = this.n * this.n;
+    const maxSteps = Math.min(Number(this.config.model.max_steps ?? 1000) || 1000, 10_000_000);
+    this.maxServiceBeliefs = Math.max(16, Math.floor(beliefBudget / 2 / cells));
+    this.stride = Math.max(1, Math.ceil((maxSteps * cells) / (beliefBudget / 2)));
+    this.serviceBeliefs = new Map(); // seq -> the planner's own belief, as the service sent it
+    this.checkpoints = new Map(); // seq -> the page's belief, every `stride` steps
+    this.recent = new Map(); // seq -> recomputed beliefs between checkpoints, a few
+    this.entropy = []; // bits, by seq
+    this.beliefSource = []; // "service" | "page" | null, by seq
+    this.chainUpTo = -1; // beliefs are derived for seq <= chainUpTo
+    this.chainTail = null; // the belief at chainUpTo
     this.derived = null;
   }
 
@@ -118,31 +136,63 @@ export class Timeline {
     return this.records.length - 1;
   }
 
+  /** Forget what was derived from step `seq` on (a record or belief there changed). */
+  invalidateFrom(seq) {
+    this.derived = null;
+    if (seq > this.chainUpTo) return;
+    for (const map of [this.checkpoints, this.recent]) {
+      for (const key of [...map.keys()]) if (key >= seq) map.delete(key);
+    }
+    this.entropy.length = Math.min(this.entropy.length, seq);
+    this.beliefSource.length = Math.min(this.beliefSource.length, seq);
+    this.chainUpTo = seq - 1;
+    this.chainTail = undefined; // looked up (or recomputed) when the chain is extended
+    if (this.chainUpTo === -1) {
+      this.entropy.length = 0;
+      this.beliefSource.length = 0;
+      this.checkpoints.clear();
+      this.recent.clear();
+    }
+  }
+
   /** Add or refresh a decision record; returns true when something changed. */
   ingest(raw) {
     const record = normaliseStep(raw, this.n);
     if (!record) return false;
+    const belief = record.belief;
+    delete record.belief; // kept apart, and bounded
     const old = this.records[record.seq];
-    if (old) {
-      // A repeat (a reconnect's replay or a poll): keep what we had, add what is new.
-      if (!record.belief && old.belief) record.belief = old.belief;
-      if (old.action === record.action && old.state === record.state && old.belief === record.belief) return false;
+    let changed = !old || old.action !== record.action || old.state !== record.state
+      || JSON.stringify(old.observation) !== JSON.stringify(record.observation);
+    if (changed) {
+      this.records[record.seq] = record;
+      this.invalidateFrom(record.seq);
+    } else if (record.time !== null && old.time === null) {
+      old.time = record.time;
     }
-    this.records[record.seq] = record;
-    this.derived = null;
-    return true;
+    if (belief && !this.serviceBeliefs.has(record.seq)) {
+      this.storeServiceBelief(record.seq, belief);
+      changed = true;
+    }
+    return changed;
   }
 
   setBelief(seq, raw) {
     const belief = normaliseBelief(raw, this.n);
     if (!belief || !Number.isInteger(seq) || seq < 0) return false;
-    this.extraBeliefs.set(seq, belief);
-    this.derived = null;
+    this.storeServiceBelief(seq, belief);
     return true;
   }
 
-  beliefAt(seq) {
-    return this.records[seq]?.belief ?? this.extraBeliefs.get(seq) ?? null;
+  storeServiceBelief(seq, belief) {
+    this.serviceBeliefs.set(seq, belief);
+    // Past the budget the oldest go: the page can recompute them from the log.
+    while (this.serviceBeliefs.size > this.maxServiceBeliefs) {
+      const oldest = this.serviceBeliefs.keys().next().value; // insertion order: by age
+      if (oldest === seq) break;
+      this.serviceBeliefs.delete(oldest);
+    }
+    this.invalidateFrom(seq);
   }
 
   startPose() {
@@ -153,6 +203,64 @@ export class Timeline {
     const x = Number.isInteger(start.x) ? start.x : Math.floor(n / 2);
     const y = Number.isInteger(start.y) ? start.y : Math.floor(n / 2);
     return { x, y, z };
+  }
+
+  /** The belief decision `seq` was made on: the service's, else recomputed; null if unknown. */
+  beliefAt(seq) {
+    if (seq < 0 || seq > this.lastSeq) return null;
+    const known = this.serviceBeliefs.get(seq) ?? this.checkpoints.get(seq) ?? this.recent.get(seq);
+    if (known) return known;
+    if (seq > this.chainUpTo) return null;
+    // Between checkpoints: filter forward from the nearest belief before it.
+    let from = seq - 1;
+    while (from >= 0 && !this.serviceBeliefs.has(from) && !this.checkpoints.has(from) && !this.recent.has(from)) from -= 1;
+    let belief = from >= 0 ? this.serviceBeliefs.get(from) ?? this.checkpoints.get(from) ?? this.recent.get(from) : null;
+    const poses = this.derive().poses;
+    for (let k = from + 1; k <= seq; k += 1) {
+      belief = this.nextBelief(k, belief, poses);
+      if (!belief) return null;
+    }
+    this.recent.set(seq, belief);
+    while (this.recent.size > RECENT_KEPT) this.recent.delete(this.recent.keys().next().value);
+    return belief;
+  }
+
+  /** The page's belief at `seq` from the one at `seq - 1` (or the start). */
+  nextBelief(seq, previous, poses) {
+    if (!this.records[seq]) return null;
+    if (seq === 0) return this.filter.start(poses[0]);
+    if (!previous || !this.records[seq - 1]) return null;
+    return this.filter.update(previous, poses[seq - 1], this.records[seq - 1].action,
+      this.records[seq].observation, poses[seq]);
+  }
+
+  /** Extend the belief chain (entropy, sources, checkpoints) to the last step. */
+  extendChain(poses) {
+    if (this.chainUpTo >= 0 && this.chainTail === undefined) this.chainTail = this.beliefAt(this.chainUpTo);
+    if (this.chainUpTo >= 0 && !this.chainTail) {
+      // Cannot happen while the maps are consistent; start the chain over rather than stall.
+      this.chainUpTo = -1;
+      this.entropy.length = 0;
+      this.beliefSource.length = 0;
+      this.checkpoints.clear();
+      this.recent.clear();
+    }
+    for (let seq = this.chainUpTo + 1; seq <= this.lastSeq; seq += 1) {
+      let belief = this.serviceBeliefs.get(seq) ?? null;
+      let source = "service";
+      if (!belief) {
+        belief = this.nextBelief(seq, seq > 0 ? this.chainTail : null, poses);
+        source = "page";
+      }
+      if (!belief) break; // a hole in the log: the chain stops until it is filled
+      this.entropy[seq] = entropyBits(belief);
+      this.beliefSource[seq] = source;
+      if (source === "page" && (seq % this.stride === 0 || seq === this.lastSeq)) this.checkpoints.set(seq, belief);
+      // The previous tail is dropped unless it is a checkpoint: memory stays bounded.
+      if (this.chainUpTo >= 0 && this.chainUpTo % this.stride !== 0) this.checkpoints.delete(this.chainUpTo);
+      this.chainUpTo = seq;
+      this.chainTail = belief;
+    }
   }
 
   derive() {
@@ -188,31 +296,15 @@ export class Timeline {
       }
       previous = pose;
     }
-    const entropy = [];
     const latency = [];
-    const beliefFor = [];
-    const filter = new SearchBeliefFilter(this.config);
-    let lastBelief = null;
     for (let seq = 0; seq < this.records.length; seq += 1) {
-      let belief = this.beliefAt(seq);
-      let source = "service";
-      if (!belief && this.records[seq]) {
-        // Recompute from the step before (the service's belief where it sent one).
-        source = "page";
-        if (seq === 0) belief = filter.start(poses[0]);
-        else if (lastBelief && lastBelief.seq === seq - 1 && this.records[seq - 1]) {
-          belief = filter.update(lastBelief.belief, poses[seq - 1], this.records[seq - 1].action,
-            this.records[seq].observation, poses[seq]);
-        }
-      }
-      if (belief) lastBelief = { seq, belief, source };
-      beliefFor[seq] = lastBelief;
-      entropy[seq] = belief ? entropyBits(belief) : null;
       const elapsed = Number(this.records[seq]?.stats?.elapsed_ms);
       latency[seq] = this.records[seq] && Number.isFinite(elapsed) ? elapsed : null;
     }
-    this.derived = { poses, looks, target, foundSeq, entropy, latency, beliefFor };
-    return this.derived;
+    const derived = { poses, looks, target, foundSeq, latency };
+    this.derived = derived; // before the chain: recomputing a belief reads the poses
+    this.extendChain(poses);
+    return derived;
   }
 
   /** What the views draw at step k (clamped to the known steps). */
@@ -223,21 +315,30 @@ export class Timeline {
     }
     const seq = Math.max(0, Math.min(k, this.records.length - 1));
     const found = d.foundSeq !== null && d.foundSeq <= seq;
+    // The belief of this step, or of the last step before it that has one.
+    let beliefSeq = seq;
+    let belief = null;
+    for (; beliefSeq >= 0; beliefSeq -= 1) {
+      belief = this.beliefAt(beliefSeq);
+      if (belief) break;
+    }
     return {
       seq,
       record: this.records[seq] ?? null,
       pose: d.poses[seq],
       path: d.poses.slice(0, seq + 1).filter((p) => p && p.x !== null),
       looks: d.looks.filter((look) => look.resolvedAt <= seq),
-      belief: d.beliefFor[seq]?.belief ?? null,
-      beliefSeq: d.beliefFor[seq]?.seq ?? null,
-      beliefSource: d.beliefFor[seq]?.source ?? null,
+      belief,
+      beliefSeq: belief ? beliefSeq : null,
+      beliefSource: belief ? (this.serviceBeliefs.has(beliefSeq) ? "service" : "page") : null,
       target: found ? d.target : null,
     };
   }
 
   series() {
     const d = this.derive();
-    return { entropy: d.entropy, latency: d.latency };
+    const entropy = [];
+    for (let seq = 0; seq < this.records.length; seq += 1) entropy[seq] = this.entropy[seq] ?? null;
+    return { entropy, latency: d.latency };
   }
 }

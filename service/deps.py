@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.auth import Principal, tokens_equal
 from service.config import Settings
-from service.errors import ApiError
+from service.errors import ApiError, invalid
 from service.manager import Mission, MissionManager
 
 bearer_scheme = HTTPBearer(auto_error=False, description="the operator token, or a mission token "
@@ -85,3 +86,30 @@ def mission_for_operator(mission_id: str, manager: ManagerDep, _operator: Operat
 
 DroneMissionDep = Annotated[Mission, Depends(mission_for_drone)]
 OperatorMissionDep = Annotated[Mission, Depends(mission_for_operator)]
+
+
+_allowed_query: dict[int, frozenset[str]] = {}
+
+
+def _query_names(dependant: Any) -> set[str]:
+    names = {param.alias for param in dependant.query_params}
+    for sub in dependant.dependencies:
+        names |= _query_names(sub)
+    return names
+
+
+def forbid_unknown_query(request: Request) -> None:
+    """Refuse query parameters a route does not take, as bodies refuse unknown keys."""
+    route = request.scope.get("route")
+    if not isinstance(route, APIRoute):
+        return
+    allowed = _allowed_query.get(id(route))
+    if allowed is None:
+        allowed = frozenset(_query_names(route.dependant))
+        _allowed_query[id(route)] = allowed
+    for key in request.query_params:
+        if key not in allowed:
+            raise invalid(f"{key}: unknown query parameter", key)
+
+
+StrictQuery = Depends(forbid_unknown_query)

@@ -103,6 +103,11 @@ def install_error_handlers(app: FastAPI) -> None:
 
     async def http_error(_request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, StarletteHTTPException)
+        if exc.status_code == 400:
+            # FastAPI's "error parsing the body" (e.g. bytes that are not UTF-8): the
+            # contract calls malformed input 422.
+            error = invalid(f"body: malformed ({exc.detail})", "body")
+            return JSONResponse(error.body(), status_code=422)
         code = _STATUS_CODES.get(exc.status_code, "error")
         error = ApiError(exc.status_code, code, str(exc.detail))
         return JSONResponse(error.body(), status_code=exc.status_code,

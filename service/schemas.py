@@ -1,17 +1,20 @@
 """Pydantic schemas of the API contract (`shared/spec/api.md`).
 
-Input schemas check JSON types strictly (no "7" for 7, no 1 for true) and forbid
-unknown keys; ranges and cross-field rules are the planner's own (`ModelConfig`,
-`PlannerConfig`), whose `ValueError` becomes a 422 naming the field. Keeping one
-source of truth for the ranges means the service can never accept what the
-planner would refuse, or refuse what it accepts.
+Input schemas check JSON types strictly (no "7" for 7, no 1 for true, no NaN),
+forbid unknown keys, and carry the planner's simple ranges so that the OpenAPI
+document tells clients what is accepted. Cross-field rules (an odd n in `paper`,
+n*n prior weights, a level the drone can reach) stay the planner's own
+(`ModelConfig`, `PlannerConfig`, `policy.update`), whose `ValueError` becomes a
+422 naming the field, as a range error here does.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+
+from planner.config import MAX_N
 
 MissionState = Literal["ready", "flying", "found", "aborted", "failed", "exhausted"]
 ActionName = Literal["north", "south", "east", "west", "up", "down", "look"]
@@ -21,24 +24,41 @@ Algorithm = Literal["pomcp", "heuristic", "random"]
 SEQ_MAX = 2**53  # JSON-safe integer range; no real mission gets near it
 
 
+def _integral(value: Any) -> Any:
+    # JSON Schema's "integer" includes 7.0; strict mode alone would refuse it.
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def json_int(ge: int, le: int) -> Any:
+    """An integer in [ge, le]; the bounds come before the validator so that they reach the
+    JSON schema as minimum/maximum."""
+    return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_integral)]
+
+
 class StrictInput(BaseModel):
-    model_config = ConfigDict(strict=True, extra="forbid")
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 
 
 class ModelIn(StrictInput):
     """The search model of `model.md`. Only `variant` and what differs from defaults need be given."""
 
     variant: Variant = "paper"
-    n: int | None = Field(None, description="cells a side (odd in `paper`), 3..101")
-    p_move: float | None = Field(None, description="probability a move executes as commanded")
-    obs_accuracy: float | None = Field(None, description="detector accuracy base, 0.5..1")
-    r_found: float | None = None
-    r_out: float | None = None
-    discount: float | None = None
-    max_steps: int | None = Field(None, description="steps before the mission is `exhausted`")
-    levels: int | None = Field(None, description="`field`: flight levels (default n)")
-    prior: list[float] | None = Field(None, description="`field`: n*n target weights, y major")
-    p_target_move: float | None = Field(None, description="`field`: target motion per step")
+    n: json_int(3, MAX_N) | None = Field(None, description="cells a side (odd in `paper`)")
+    p_move: float | None = Field(None, gt=0.0, le=1.0,
+                                 description="probability a move executes as commanded")
+    obs_accuracy: float | None = Field(None, ge=0.5, le=1.0, description="detector accuracy base")
+    r_found: float | None = Field(None, gt=0.0, le=1e6)
+    r_out: float | None = Field(None, ge=-1e6, le=0.0)
+    discount: float | None = Field(None, gt=0.0, le=1.0)
+    max_steps: json_int(1, 10_000_000) | None = Field(None,
+                                      description="steps before the mission is `exhausted`")
+    levels: json_int(1, MAX_N) | None = Field(None, description="`field`: flight levels (default n)")
+    prior: list[Annotated[float, Field(ge=0.0)]] | None = Field(
+        None, max_length=MAX_N * MAX_N, description="`field`: n*n target weights, y major")
+    p_target_move: float | None = Field(None, ge=0.0, le=1.0,
+                                        description="`field`: target motion per step")
 
 
 class PlannerIn(StrictInput):
@@ -46,36 +66,38 @@ class PlannerIn(StrictInput):
 
     algorithm: Algorithm = "pomcp"
     time_ms: float | None = Field(
-        None, description="ms per decision; default 100 unless `simulations` alone is given"
-    )
-    simulations: int | None = Field(None, description="simulations per decision (deterministic)")
-    seed: int | None = None
-    exploration: float | None = None
-    max_nodes: int | None = None
-    max_depth: int | None = None
+        None, gt=0.0, le=3_600_000.0,
+        description="ms per decision; default 100 unless `simulations` alone is given")
+    simulations: json_int(1, 1_000_000_000) | None = Field(None,
+                                        description="simulations per decision (deterministic)")
+    seed: json_int(0, 2**63 - 1) | None = Field(None)
+    exploration: float | None = Field(None, ge=0.0, le=1e6, description="UCB1 constant")
+    max_nodes: json_int(16, 50_000_000) | None = Field(None)
+    max_depth: json_int(1, 10_000) | None = Field(None)
     leaf: Literal["belief", "mdp", "rollout", "rollout-policy"] | None = None
     reuse_tree: bool | None = None
     belief: Literal["exact", "particle"] | None = None
-    particles: int | None = None
+    particles: json_int(10, 10_000_000) | None = Field(None)
 
 
 class StartIn(StrictInput):
     """Where the drone starts: `{"z": 4}` in `paper`, `{"x": 3, "y": 3, "z": 7}` in `field`."""
 
-    x: int | None = None
-    y: int | None = None
-    z: int | None = None
+    x: json_int(0, MAX_N - 1) | None = Field(None)
+    y: json_int(0, MAX_N - 1) | None = Field(None)
+    z: json_int(1, MAX_N) | None = Field(None)
 
 
 class FieldIn(StrictInput):
     """How the grid lies in the vehicle's local NED frame (used by the drone agent)."""
 
     origin_ned_m: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.0, 0.0]
-    heading_deg: float = 0.0
-    cell_m: float = 10.0
-    altitudes_m: list[float] | None = None
-    camera_hfov_deg: float = 70.0
-    min_alt_m: float = 5.0
+    heading_deg: float = Field(0.0, ge=-360.0, le=360.0)
+    cell_m: float = Field(10.0, gt=0.0, le=10_000.0)
+    altitudes_m: list[Annotated[float, Field(gt=0.0, le=10_000.0)]] | None = Field(
+        None, max_length=MAX_N, description="one per level, increasing; default from the camera")
+    camera_hfov_deg: float = Field(70.0, gt=0.0, lt=180.0)
+    min_alt_m: float = Field(5.0, ge=0.0, le=10_000.0)
 
 
 class MissionCreate(StrictInput):
@@ -88,15 +110,15 @@ class MissionCreate(StrictInput):
 class ObservationIn(StrictInput):
     """What the drone saw after the last action; `{"found": true}` when it reached the target."""
 
-    x: int | None = None
-    y: int | None = None
-    z: int | None = None
+    x: json_int(0, MAX_N - 1) | None = Field(None)
+    y: json_int(0, MAX_N - 1) | None = Field(None)
+    z: json_int(1, MAX_N) | None = Field(None)
     detection: bool | None = None
     found: bool | None = None
 
 
 class StepIn(StrictInput):
-    seq: int = Field(ge=0, le=SEQ_MAX, description="the decision this observation asks for")
+    seq: json_int(0, SEQ_MAX) = Field(description="the decision this observation asks for")
     observation: ObservationIn = ObservationIn()
 
 

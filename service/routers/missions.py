@@ -10,7 +10,7 @@ import anyio.to_thread
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
-from service.deps import ManagerDep, OperatorDep, OperatorMissionDep
+from service.deps import ManagerDep, OperatorDep, OperatorMissionDep, StrictQuery
 from service.errors import ApiError
 from service.manager import ACTION_NAMES
 from service.schemas import (
@@ -26,7 +26,7 @@ from service.schemas import (
 from service.views import config, detail, summary
 
 router = APIRouter(prefix="/api/v1/missions", tags=["missions"],
-                   responses=error_responses(401, 403, 422))
+                   dependencies=[StrictQuery], responses=error_responses(401, 403, 422))
 
 
 @router.post("", status_code=201, response_model=MissionCreated,

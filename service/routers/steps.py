@@ -6,12 +6,12 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from service.deps import DroneMissionDep, ManagerDep
+from service.deps import DroneMissionDep, ManagerDep, StrictQuery
 from service.manager import decision_json
 from service.schemas import DecisionOut, StepIn, error_responses
 
 router = APIRouter(prefix="/api/v1/missions", tags=["steps"],
-                   responses=error_responses(401, 403, 404, 422))
+                   dependencies=[StrictQuery], responses=error_responses(401, 403, 404, 422))
 
 
 @router.post("/{mission_id}/steps", response_model=DecisionOut,

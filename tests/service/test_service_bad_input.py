@@ -36,7 +36,7 @@ BAD_CREATES = [
     pytest.param(_paper(colour=1), "model.colour", id="unknown-model-key"),
     pytest.param(_paper(variant="moon"), "model.variant", id="variant"),
     pytest.param(_paper(n="7"), "model.n", id="n-string"),
-    pytest.param(_paper(n=7.0), "model.n", id="n-float"),
+    pytest.param(_paper(n=7.5), "model.n", id="n-float"),
     pytest.param(_paper(n=True), "model.n", id="n-bool"),
     pytest.param(_paper(n=8), "model.n", id="n-even-paper"),
     pytest.param(_paper(n=1), "model.n", id="n-too-small"),
@@ -53,7 +53,7 @@ BAD_CREATES = [
     pytest.param(_paper(levels=3), "model.levels", id="levels-in-paper"),
     pytest.param(_paper(prior=[1.0] * 49), "model.prior", id="prior-in-paper"),
     pytest.param(_field_model(prior=[1.0] * 5), "model.prior", id="prior-length"),
-    pytest.param(_field_model(prior=[-1.0] + [1.0] * 35), "model.prior[0]", id="prior-negative"),
+    pytest.param(_field_model(prior=[1.0, -1.0] + [1.0] * 34), "model.prior[1]", id="prior-negative"),
     pytest.param(_field_model(prior=[0.0] * 36), "model.prior", id="prior-all-zero"),
     pytest.param(_field_model(levels=9), "model.levels", id="levels-above-n"),
     pytest.param(_field_model(p_target_move=2.0), "model.p_target_move", id="p_target_move"),
@@ -112,6 +112,7 @@ def test_bad_create_is_422_naming_the_field_and_creates_nothing(api, body, field
     pytest.param(b'{"model": {"variant": "paper", "p_move": NaN}}', "application/json", id="nan"),
     pytest.param(b"[1, 2]", "application/json", id="array"),
     pytest.param(b"", "application/json", id="empty"),
+    pytest.param(b'{"model": "\xff\xfe"}', "application/json", id="not-utf8"),
     pytest.param(b'{"model": {"variant": "paper"}}', "text/plain", id="text-plain"),
 ])
 def test_malformed_create_bodies_are_422(api, raw, content_type):
@@ -154,7 +155,7 @@ def _bad_steps(decision: dict[str, Any]) -> list[tuple[Any, str | None]]:
     wrong_detection = {"z": 4} if action == "look" else {"z": z_after, "detection": True}
     return [
         ({"seq": "1", "observation": {"z": 4}}, "seq"),
-        ({"seq": 1.0, "observation": {"z": 4}}, "seq"),
+        ({"seq": 1.5, "observation": {"z": 4}}, "seq"),
         ({"seq": -1, "observation": {"z": 4}}, "seq"),
         ({"observation": {"z": 4}}, "seq"),
         ({"seq": 1, "observation": {"z": "4"}}, "observation.z"),

@@ -189,3 +189,12 @@ def test_the_page_is_served_at_the_root(service, api):
         assert "html" in response.headers["content-type"]
     else:
         assert error_of(response)["code"] == "not_found"
+
+
+def test_integral_numbers_are_integers_as_json_schema_says(api):
+    mission = create(api, {"model": {"variant": "paper", "n": 7.0},
+                           "planner": {"algorithm": "heuristic", "seed": 2.0}})
+    assert mission["config"]["model"]["n"] == 7 and mission["config"]["planner"]["seed"] == 2
+    response = api.post(f"/api/v1/missions/{mission['id']}/steps",
+                        json={"seq": 0.0, "observation": {"z": 4.0}})
+    assert response.status_code == 200 and response.json()["seq"] == 0

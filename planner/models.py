@@ -328,7 +328,7 @@ def tiger_transitions(fp: np.ndarray, s: int, a: int, out_s: np.ndarray, out_p: 
 def tiger_obs_prob(fp: np.ndarray, s: int, a: int, s2: int, o: int) -> float:
     if a != 0:
         return 1.0 if o == 2 else 0.0
-    if o == 2:
+    if o != 0 and o != 1:
         return 0.0
     return fp[1] if o == s else 1.0 - fp[1]
 
@@ -413,7 +413,7 @@ def rocksample_step(ip: np.ndarray, fp: np.ndarray, s: int, a: int,
 def rocksample_obs_prob(ip: np.ndarray, fp: np.ndarray, s: int, a: int, s2: int, o: int) -> float:
     if a < 5 or s == rocksample_exit_state(ip):
         return 1.0 if o == 0 else 0.0
-    if o == 0:
+    if o != 1 and o != 2:
         return 0.0
     n = ip[1]
     rock = a - 5

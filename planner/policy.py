@@ -202,7 +202,7 @@ class POMCPPolicy(SearchPolicy):
         assert self._search is not None
         if self._particles is not None:
             states, cdf = self._particles.states()
-            root_belief = self.belief().ravel() if self.settings.leaf == "belief" else None
+            root_belief = self.belief().ravel()
         else:
             states, cdf = self._exact.states()
             root_belief = self._exact.probabilities

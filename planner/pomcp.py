@@ -42,10 +42,12 @@ from planner.models import (
     FP_P_MOVE,
     FP_R_FOUND,
     IP_HALF,
+    IP_LEVELS,
     IP_N,
     KIND_FIELD,
     KIND_PAPER,
     KIND_ROCKSAMPLE,
+    LOOK_ACTION,
     model_step,
     rocksample_rock_at,
     search_decode,
@@ -58,8 +60,8 @@ LEAF_BELIEF = 3
 LEAF_KINDS = {"rollout": LEAF_ROLLOUT, "rollout-policy": LEAF_ROLLOUT_POLICY, "mdp": LEAF_MDP,
               "belief": LEAF_BELIEF}
 
-# counters[]: number of nodes, whether the tree filled up, deepest simulated depth.
-C_NODES, C_FULL, C_DEPTH = 0, 1, 2
+# counters[]: number of nodes, whether the tree filled up, deepest simulated depth, belief rows used.
+C_NODES, C_FULL, C_DEPTH, C_ROWS = 0, 1, 2, 3
 NO_NODE = -1
 
 
@@ -71,7 +73,9 @@ class SearchSettings:
     max_depth: simulation depth (tree plus rollout).
     leaf: one of `LEAF_KINDS`.
     leaf_cells: how many of the most likely cells the `belief` leaf value tours.
-    leaf_move_cost: steps per intended move in that tour; None: 1 + 2(1-p)/p.
+    leaf_move_cost: steps per intended move in that tour; None: 1 + 2(1-p)/p. 1 by
+        default: the exact belief after each simulated move already pays for its noise.
+    belief_memory_mb: memory for the beliefs stored at tree nodes (`belief` leaf).
     batch: simulations per kernel call at most (the clock is read in between).
     """
 
@@ -79,7 +83,8 @@ class SearchSettings:
     max_depth: int = 60
     leaf: str = "belief"
     leaf_cells: int = 32
-    leaf_move_cost: float | None = None
+    leaf_move_cost: float | None = 1.0
+    belief_memory_mb: float = 32.0
     batch: int = 4096
 
 
@@ -211,18 +216,87 @@ def _mdp_leaf(ip: np.ndarray, fp: np.ndarray, s: int, mdp_value: np.ndarray,
 # --- the search ------------------------------------------------------------------------------
 
 @jit
+def allowed_actions(ip: np.ndarray, n_actions: int, belief: np.ndarray, where: int,
+                    have_belief: bool) -> int:
+    """Bit mask of the actions worth trying: dominated ones are left out.
+
+    Search model only (others: every action). Left out: a move that certainly
+    leaves the bounds (down at level 1, up at the top, and in the field a move
+    off the field: it costs r_out and at best moves at random), and a look that
+    cannot tell anything (the belief's support lies all inside or all outside
+    the footprint: the detection's likelihood is the same everywhere).
+    """
+    full = (1 << n_actions) - 1
+    kind = ip[0]
+    if kind != KIND_PAPER and kind != KIND_FIELD:
+        return full
+    n = ip[IP_N]
+    m = n * n
+    mask = full
+    if kind == KIND_PAPER:
+        z = where
+        x0 = 0
+        y0 = 0
+    else:
+        x0 = where % n
+        y0 = (where // n) % n
+        z = where // m + 1
+        if y0 == n - 1:
+            mask &= ~(1 << 0)
+        if y0 == 0:
+            mask &= ~(1 << 1)
+        if x0 == n - 1:
+            mask &= ~(1 << 2)
+        if x0 == 0:
+            mask &= ~(1 << 3)
+    if z == ip[IP_LEVELS]:
+        mask &= ~(1 << 4)
+    if z == 1:
+        mask &= ~(1 << 5)
+    inside = False
+    outside = False
+    if have_belief:
+        h = ip[IP_HALF]
+        for i in range(m):
+            if belief[i] <= 0.0:
+                continue
+            if kind == KIND_PAPER:
+                dx = i % n - h
+                dy = i // n - h
+            else:
+                dx = x0 - i % n
+                dy = y0 - i // n
+            if abs(dx) <= z - 1 and abs(dy) <= z - 1:
+                inside = True
+            else:
+                outside = True
+            if inside and outside:
+                break
+    else:
+        reach = 2 * ip[IP_HALF] if kind == KIND_PAPER else n - 1
+        inside = z > 1
+        outside = z - 1 < reach
+    if not (inside and outside):
+        mask &= ~(1 << LOOK_ACTION)
+    return mask
+
+
+@jit
 def _select_action(node: int, n_actions: int, node_visits: np.ndarray, edge_visits: np.ndarray,
-                   edge_value: np.ndarray, exploration: float, rng: np.ndarray) -> int:
+                   edge_value: np.ndarray, mask: int, exploration: float,
+                   rng: np.ndarray) -> int:
     base = node * n_actions
     start = rng_int(rng, n_actions)
     for k in range(n_actions):
         a = (start + k) % n_actions
-        if edge_visits[base + a] == 0:
+        if edge_visits[base + a] == 0 and (mask >> a) & 1:
             return a
     log_n = math.log(node_visits[node])
     best = 0
     best_score = -np.inf
     for a in range(n_actions):
+        if not (mask >> a) & 1:
+            continue
         e = base + a
         score = edge_value[e] + exploration * math.sqrt(log_n / edge_visits[e])
         if score > best_score:
@@ -234,31 +308,37 @@ def _select_action(node: int, n_actions: int, node_visits: np.ndarray, edge_visi
 @jit
 def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.ndarray,
               node_obs: np.ndarray, node_next: np.ndarray, edge_visits: np.ndarray,
-              edge_value: np.ndarray, edge_child: np.ndarray, counters: np.ndarray,
-              root_states: np.ndarray, root_cdf: np.ndarray, root_belief: np.ndarray,
-              root_where: int, leaf_kind: int, mdp_value: np.ndarray, gamma_power: np.ndarray,
-              leaf_cells: int, exploration: float, discount: float, max_depth: int,
-              simulations: int, rng: np.ndarray, path_node: np.ndarray, path_action: np.ndarray,
+              edge_value: np.ndarray, edge_child: np.ndarray, node_row: np.ndarray,
+              node_mask: np.ndarray, belief_rows: np.ndarray, counters: np.ndarray,
+              root_states: np.ndarray,
+              root_cdf: np.ndarray, root_belief: np.ndarray, root_where: int, leaf_kind: int,
+              mdp_value: np.ndarray, gamma_power: np.ndarray, leaf_cells: int,
+              exploration: float, discount: float, max_depth: int, simulations: int,
+              rng: np.ndarray, path_node: np.ndarray, path_action: np.ndarray,
               path_reward: np.ndarray, belief_a: np.ndarray, belief_b: np.ndarray,
               scratch: np.ndarray, sel_w: np.ndarray, sel_x: np.ndarray,
               sel_y: np.ndarray) -> int:
-    """Run `simulations` simulations from the root (node 0); return how many ran."""
+    """Run `simulations` simulations from the root (node 0); return how many ran.
+
+    With the `belief` leaf, the exact belief of every node on the path is known:
+    read from `belief_rows` where the node has a row (`node_row`), else
+    computed from its parent's; a new node gets a row while rows last.
+    """
     max_nodes = node_visits.shape[0]
-    carry_belief = leaf_kind == LEAF_BELIEF
+    max_rows = belief_rows.shape[0]
+    use_belief = leaf_kind == LEAF_BELIEF
     for _ in range(simulations):
         s = root_states[sample_cdf(rng, root_cdf)]
         node = 0
         depth = 0
         where = root_where
-        current = belief_a
-        following = belief_b
-        if carry_belief:
-            for i in range(root_belief.shape[0]):
-                current[i] = root_belief[i]
+        current = root_belief
+        which = 0  # where `current` lives: 0 the root or a stored row, 1 scratch a, 2 scratch b
+        carry_belief = use_belief
         tail = 0.0
         while True:
             a = _select_action(node, n_actions, node_visits, edge_visits, edge_value,
-                               exploration, rng)
+                               node_mask[node], exploration, rng)
             s2, o, r, done = model_step(ip, fp, s, a, rng)
             path_node[depth] = node
             path_action[depth] = a
@@ -266,34 +346,58 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
             depth += 1
             if done:
                 break
-            if carry_belief:
-                likelihood = search_belief_update(ip, fp, current, where, a, o, following,
-                                                  scratch)
-                if likelihood > 0.0:
-                    current, following = following, current
-                    where = o // 4
-                else:
-                    carry_belief = False  # numerically lost: fall back to the MDP value below
-            if depth >= max_depth:
-                break
             e = node * n_actions + a
             child = edge_child[e]
             while child != NO_NODE and node_obs[child] != o:
                 child = node_next[child]
-            if child == NO_NODE:
+            created = False
+            if child == NO_NODE and depth < max_depth:
                 if counters[C_NODES] < max_nodes:
                     child = counters[C_NODES]
                     counters[C_NODES] += 1
                     node_visits[child] = 0
                     node_obs[child] = o
                     node_next[child] = edge_child[e]
+                    node_row[child] = -1
                     edge_child[e] = child
                     for b in range(n_actions):
                         edge_visits[child * n_actions + b] = 0
                         edge_value[child * n_actions + b] = 0.0
                         edge_child[child * n_actions + b] = NO_NODE
+                    created = True
                 else:
                     counters[C_FULL] = 1
+            if carry_belief:
+                if child != NO_NODE and not created and node_row[child] >= 0:
+                    current = belief_rows[node_row[child]]
+                    which = 0
+                else:
+                    if created and counters[C_ROWS] < max_rows:
+                        row = counters[C_ROWS]
+                        counters[C_ROWS] += 1
+                        target = belief_rows[row]
+                    else:
+                        row = -1
+                        target = belief_b if which == 1 else belief_a
+                    likelihood = search_belief_update(ip, fp, current, where, a, o, target,
+                                                      scratch)
+                    if likelihood > 0.0:
+                        current = target
+                        if row >= 0:
+                            node_row[child] = row
+                            which = 0
+                        else:
+                            which = 2 if which == 1 else 1
+                    else:
+                        if row >= 0:
+                            counters[C_ROWS] -= 1
+                        carry_belief = False  # numerically lost: the MDP value below
+                where = o // 4
+            if created:
+                node_mask[child] = allowed_actions(ip, n_actions, current, o // 4, carry_belief)
+            if depth >= max_depth:
+                break
+            if child == NO_NODE or created:
                 if leaf_kind == LEAF_BELIEF:
                     if carry_belief:
                         tail = search_belief_value(ip, fp, current, where, gamma_power,
@@ -308,7 +412,6 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
                 break
             node = child
             s = s2
-        carry_belief = leaf_kind == LEAF_BELIEF
         if depth > counters[C_DEPTH]:
             counters[C_DEPTH] = depth
         value = tail
@@ -322,17 +425,44 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
 
 
 @jit
+def _compact_rows(count: int, node_row: np.ndarray, belief_rows: np.ndarray,
+                  order: np.ndarray) -> int:
+    """Move the belief rows of nodes 0..count-1 to the front, keeping their order; return rows kept."""
+    kept = 0
+    for node in range(count):
+        if node_row[node] >= 0:
+            order[kept] = node
+            kept += 1
+    # Sort the kept nodes by their old row (insertion sort on a short prefix would be slow:
+    # use numpy's argsort on the rows).
+    rows = np.empty(kept, dtype=np.int64)
+    for i in range(kept):
+        rows[i] = node_row[order[i]]
+    by_row = np.argsort(rows)
+    for rank in range(kept):
+        node = order[by_row[rank]]
+        old = node_row[node]
+        if old != rank:
+            belief_rows[rank, :] = belief_rows[old, :]
+        node_row[node] = rank
+    return kept
+
+
+@jit
 def _extract_subtree(new_root: int, n_actions: int, node_visits: np.ndarray,
                      node_obs: np.ndarray, node_next: np.ndarray, edge_visits: np.ndarray,
-                     edge_value: np.ndarray, edge_child: np.ndarray, out_visits: np.ndarray,
-                     out_obs: np.ndarray, out_next: np.ndarray, out_edge_visits: np.ndarray,
+                     edge_value: np.ndarray, edge_child: np.ndarray, node_row: np.ndarray,
+                     node_mask: np.ndarray, out_visits: np.ndarray, out_obs: np.ndarray,
+                     out_next: np.ndarray, out_edge_visits: np.ndarray,
                      out_edge_value: np.ndarray, out_edge_child: np.ndarray,
-                     queue: np.ndarray) -> int:
+                     out_row: np.ndarray, out_mask: np.ndarray, queue: np.ndarray) -> int:
     """Copy the subtree under `new_root` into the `out_` arrays, `new_root` becoming node 0."""
     queue[0] = new_root
     out_visits[0] = node_visits[new_root]
     out_obs[0] = node_obs[new_root]
     out_next[0] = NO_NODE
+    out_row[0] = node_row[new_root]
+    out_mask[0] = node_mask[new_root]
     head = 0
     count = 1
     while head < count:
@@ -352,6 +482,8 @@ def _extract_subtree(new_root: int, n_actions: int, node_visits: np.ndarray,
                 out_visits[count] = node_visits[child]
                 out_obs[count] = node_obs[child]
                 out_next[count] = NO_NODE
+                out_row[count] = node_row[child]
+                out_mask[count] = node_mask[child]
                 if previous == NO_NODE:
                     first = count
                 else:
@@ -364,9 +496,15 @@ def _extract_subtree(new_root: int, n_actions: int, node_visits: np.ndarray,
 
 
 class SearchTree:
-    """The POMCP tree: flat arrays sized once from `max_nodes`, double-buffered for reuse."""
+    """The POMCP tree: flat arrays sized once from `max_nodes`, double-buffered for reuse.
 
-    def __init__(self, max_nodes: int, n_actions: int) -> None:
+    With `belief_cells > 0` it also keeps exact beliefs for up to `belief_rows`
+    nodes (the first ones made, i.e. the shallow ones), so that a simulation
+    updates a belief only where the tree has none stored.
+    """
+
+    def __init__(self, max_nodes: int, n_actions: int, belief_cells: int = 0,
+                 belief_rows: int = 0) -> None:
         if max_nodes < 1:
             raise ValueError("max_nodes: must be at least 1")
         self.max_nodes = max_nodes
@@ -374,18 +512,22 @@ class SearchTree:
         self._buffers = [self._allocate(), self._allocate()]
         self._active = 0
         self._queue = np.empty(max_nodes, dtype=np.int32)
-        self.counters = np.zeros(3, dtype=np.int64)
+        self.belief_rows = np.zeros((max(belief_rows, 0) if belief_cells else 0,
+                                     max(belief_cells, 1)))
+        self.counters = np.zeros(4, dtype=np.int64)
         self.clear()
 
     def _allocate(self) -> tuple[np.ndarray, ...]:
         m, a = self.max_nodes, self.n_actions
         return (np.zeros(m, dtype=np.int32), np.zeros(m, dtype=np.int64),
                 np.zeros(m, dtype=np.int32), np.zeros(m * a, dtype=np.int32),
-                np.zeros(m * a, dtype=np.float64), np.full(m * a, NO_NODE, dtype=np.int32))
+                np.zeros(m * a, dtype=np.float64), np.full(m * a, NO_NODE, dtype=np.int32),
+                np.full(m, -1, dtype=np.int32), np.zeros(m, dtype=np.int32))
 
     @property
     def arrays(self) -> tuple[np.ndarray, ...]:
-        """(node_visits, node_obs, node_next, edge_visits, edge_value, edge_child)."""
+        """(node_visits, node_obs, node_next, edge_visits, edge_value, edge_child, node_row,
+        node_mask)."""
         return self._buffers[self._active]
 
     @property
@@ -394,13 +536,16 @@ class SearchTree:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for buffer in self._buffers for a in buffer) + self._queue.nbytes
+        return (sum(a.nbytes for buffer in self._buffers for a in buffer) + self._queue.nbytes
+                + self.belief_rows.nbytes)
 
     def clear(self) -> None:
-        node_visits, node_obs, node_next, edge_visits, edge_value, edge_child = self.arrays
+        node_visits, node_obs, node_next, edge_visits, edge_value, edge_child, node_row, _ = \
+            self.arrays
         node_visits[0] = 0
         node_obs[0] = -1
         node_next[0] = NO_NODE
+        node_row[0] = -1
         edge_visits[: self.n_actions] = 0
         edge_value[: self.n_actions] = 0.0
         edge_child[: self.n_actions] = NO_NODE
@@ -409,7 +554,7 @@ class SearchTree:
 
     def advance(self, action: int, observation: int) -> int:
         """Make the child for (action, observation) the root; return the nodes kept (0: none)."""
-        node_visits, node_obs, node_next, edge_visits, edge_value, edge_child = self.arrays
+        node_obs, node_next, edge_child = self.arrays[1], self.arrays[2], self.arrays[5]
         child = int(edge_child[action])
         while child != NO_NODE and node_obs[child] != observation:
             child = int(node_next[child])
@@ -419,12 +564,18 @@ class SearchTree:
         target = self._buffers[1 - self._active]
         count = _extract_subtree(child, self.n_actions, *self.arrays, *target, self._queue)
         self._active = 1 - self._active
+        node_row = self.arrays[6]
+        # The new root's belief is the filter's; its row, if any, is dropped with the rest.
+        node_row[0] = -1
+        rows = _compact_rows(count, node_row, self.belief_rows, self._queue) \
+            if self.belief_rows.shape[0] else 0
         self.counters[:] = 0
         self.counters[C_NODES] = count
+        self.counters[C_ROWS] = rows
         return int(count)
 
     def root_edges(self) -> tuple[np.ndarray, np.ndarray]:
-        _, _, _, edge_visits, edge_value, _ = self.arrays
+        edge_visits, edge_value = self.arrays[3], self.arrays[4]
         return edge_visits[: self.n_actions].copy(), edge_value[: self.n_actions].copy()
 
 
@@ -451,12 +602,15 @@ class POMCP:
         self.settings = settings
         self.reuse_tree = reuse_tree
         self.leaf_kind = LEAF_KINDS[settings.leaf]
-        self.tree = SearchTree(max_nodes, problem.n_actions)
+        cells = problem.n * problem.n if problem.kind in (KIND_PAPER, KIND_FIELD) else 1
+        rows = 0
+        if self.leaf_kind == LEAF_BELIEF:
+            rows = min(max_nodes, int(settings.belief_memory_mb * 2**20) // (8 * cells))
+        self.tree = SearchTree(max_nodes, problem.n_actions, cells if rows else 0, rows)
         depth = settings.max_depth + 1
         self._path_node = np.zeros(depth, dtype=np.int64)
         self._path_action = np.zeros(depth, dtype=np.int64)
         self._path_reward = np.zeros(depth)
-        cells = problem.n * problem.n if problem.kind in (KIND_PAPER, KIND_FIELD) else 1
         self._belief_a = np.zeros(cells)
         self._belief_b = np.zeros(cells)
         self._scratch = np.zeros(cells)
@@ -498,16 +652,21 @@ class POMCP:
             raise ValueError("simulations: a budget is needed (simulations, time_ms or both)")
         if root_states.shape[0] == 0 or not root_cdf[-1] > 0:
             raise ValueError("belief: empty, nothing to plan from")
+        root_belief_given = root_belief is not None and self.problem.kind in (KIND_PAPER, KIND_FIELD)
         if self.leaf_kind == LEAF_BELIEF:
             if root_belief is None:
                 raise ValueError("belief: the 'belief' leaf needs the exact root belief")
-        else:
+        elif root_belief is None:
             root_belief = self._empty_belief
         start = time.perf_counter_ns()
         deadline = None if time_ms is None else start + int(time_ms * 1e6)
         settings = self.settings
         tree = self.tree
-        tree.counters[1:] = 0
+        tree.counters[C_FULL] = 0
+        tree.counters[C_DEPTH] = 0
+        have_belief = self.leaf_kind == LEAF_BELIEF or root_belief_given
+        tree.arrays[7][0] = allowed_actions(self.problem.ip, self.problem.n_actions,
+                                            root_belief, int(root_where), have_belief)
         done = 0
         batch = 16
         while True:
@@ -517,7 +676,7 @@ class POMCP:
                 break
             done += _simulate(
                 self.problem.ip, self.problem.fp, self.problem.n_actions, *tree.arrays,
-                tree.counters, root_states, root_cdf, root_belief, int(root_where),
+                tree.belief_rows, tree.counters, root_states, root_cdf, root_belief, int(root_where),
                 self.leaf_kind, self.mdp_value, self.gamma_power, self._leaf_cells,
                 float(settings.exploration), float(self.problem.discount),
                 int(settings.max_depth), int(batch), rng, self._path_node, self._path_action,
@@ -539,8 +698,9 @@ class POMCP:
             "simulations": done,
             "elapsed_ms": elapsed_ms,
             "tree_size": tree.size,
-            "tree_full": bool(tree.counters[1]),
-            "max_depth": int(tree.counters[2]),
+            "tree_full": bool(tree.counters[C_FULL]),
+            "max_depth": int(tree.counters[C_DEPTH]),
+            "belief_nodes": int(tree.counters[C_ROWS]),
             "visit_counts": [int(v) for v in visits],
             "action_values": [float(q) if v > 0 else None for q, v in zip(values, visits, strict=True)],
         }

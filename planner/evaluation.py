@@ -1,0 +1,147 @@
+"""Episodes of a policy in the model's own world, and the statistics the article reports.
+
+Pure computation: `run_episode` plays one episode through the jitted generative
+step and returns its record; `summarise` pools records into the article's
+figures (mean discounted return and mean steps with 95% confidence intervals,
+share of looks pooled over all steps, episodes not found, decision latency
+p50/p99). Episode i of a run with seed s uses world seed (s, i) and policy seed
+s + i, so any episode can be replayed alone.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from planner._numba import make_rng, sample_cdf
+from planner.config import LOOK, ModelConfig, Observation, PlannerConfig
+from planner.models import model_step, search_decode
+from planner.policy import make_policy
+from planner.problem import SearchProblem
+
+WORLD_STREAM = 1 << 32
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    index: int
+    discounted_return: float
+    steps: int
+    looks: int
+    found: bool
+    latencies_ms: tuple[float, ...]
+    simulations: int
+
+
+def start_state(problem: SearchProblem, rng: np.ndarray,
+                start: Mapping[str, Any] | None = None) -> int:
+    """A start state: paper, uniform over non-terminal states (or over offsets at start z);
+    field, the given (or default) drone cell and a target from the prior."""
+    states, cdf = problem.initial_states()
+    if problem.config.variant == "paper":
+        if start and start.get("z") is not None:
+            where = problem.where_of(Observation(z=int(start["z"])))
+            states, cdf = problem.belief_states(problem.start_belief(where), where)
+        return int(states[sample_cdf(rng, cdf)])
+    if start:
+        where = problem.where_of(Observation.from_dict(start))
+        states, cdf = problem.belief_states(problem.start_belief(where), where)
+    return int(states[sample_cdf(rng, cdf)])
+
+
+def start_observation(problem: SearchProblem, state: int) -> dict[str, int]:
+    x, y, z, _, _ = search_decode(problem.ip, state)
+    if problem.config.variant == "paper":
+        return {"z": int(z)}
+    return {"x": int(x), "y": int(y), "z": int(z)}
+
+
+def run_episode(model: ModelConfig, planner: PlannerConfig, index: int,
+                start: Mapping[str, Any] | None = None, policy: Any = None) -> EpisodeRecord:
+    """Play episode `index`; pass `policy` to reuse one (it is reset)."""
+    problem = policy.problem if policy is not None else SearchProblem(model)
+    world_rng = make_rng(planner.seed, WORLD_STREAM + index)
+    state = start_state(problem, world_rng, start)
+    first = start_observation(problem, state)
+    episode_planner = PlannerConfig.from_dict({**planner.to_dict(), "seed": planner.seed + index})
+    if policy is None:
+        policy = make_policy(model, episode_planner, start=first)
+    else:
+        policy.config = episode_planner
+        policy.reset(first)
+    total = 0.0
+    weight = 1.0
+    looks = 0
+    steps = 0
+    simulations = 0
+    latencies = []
+    found = False
+    while steps < model.max_steps:
+        began = time.perf_counter()
+        decision = policy.act()
+        latencies.append((time.perf_counter() - began) * 1000.0)
+        simulations += int(decision.stats.get("simulations") or 0)
+        action = decision.action
+        state, observation, reward, done = model_step(problem.ip, problem.fp, state, action, world_rng)
+        total += weight * reward
+        weight *= model.discount
+        steps += 1
+        looks += action == LOOK
+        if done:
+            found = True
+            break
+        policy.update_encoded(action, int(observation))
+    return EpisodeRecord(index, total, steps, looks, found, tuple(latencies), simulations)
+
+
+def _interval(values: np.ndarray) -> tuple[float, float]:
+    mean = float(values.mean()) if values.size else math.nan
+    if values.size < 2:
+        return mean, math.nan
+    return mean, float(1.96 * values.std(ddof=1) / math.sqrt(values.size))
+
+
+@dataclass(frozen=True)
+class Summary:
+    episodes: int
+    mean_return: float
+    return_ci95: float
+    mean_steps: float
+    steps_ci95: float
+    look_share: float
+    not_found: int
+    latency_p50_ms: float
+    latency_p99_ms: float
+    simulations_per_decision: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def summarise(records: list[EpisodeRecord]) -> Summary:
+    """Pool episode records into the article's figures (steps of unfound episodes at max_steps)."""
+    if not records:
+        raise ValueError("records: no episodes to summarise")
+    returns = np.array([r.discounted_return for r in records])
+    steps = np.array([r.steps for r in records], dtype=np.float64)
+    looks = sum(r.looks for r in records)
+    latencies = np.concatenate([np.asarray(r.latencies_ms) for r in records])
+    mean_return, return_ci = _interval(returns)
+    mean_steps, steps_ci = _interval(steps)
+    return Summary(
+        episodes=len(records),
+        mean_return=mean_return,
+        return_ci95=return_ci,
+        mean_steps=mean_steps,
+        steps_ci95=steps_ci,
+        look_share=looks / steps.sum(),
+        not_found=sum(not r.found for r in records),
+        latency_p50_ms=float(np.percentile(latencies, 50)),
+        latency_p99_ms=float(np.percentile(latencies, 99)),
+        simulations_per_decision=sum(r.simulations for r in records) / steps.sum(),
+    )

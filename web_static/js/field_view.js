@@ -72,13 +72,16 @@ export function drawBeliefLayer(ctx, layout, belief, { variant }) {
   let max = 0;
   let total = 0;
   if (shown) for (const p of shown) { max = Math.max(max, p); total += p; }
+  // The darkest colour is for a cell at least four times as likely as under a flat
+  // belief: a flat belief then reads as flat (pale), not as "everywhere at once".
+  const scaleMax = Math.max(max, (4 * total) / (n * n));
   const withText = cell >= 34 && shown && total > 0;
   for (let y = 0; y < n; y += 1) {
     for (let x = 0; x < n; x += 1) {
       const [left, top] = cellOrigin(layout, x, y);
       if (shown && max > 0) {
         const p = shown[y * n + x];
-        const colour = heatColour(p / max);
+        const colour = heatColour(p / scaleMax);
         ctx.fillStyle = cssColour(colour);
         ctx.fillRect(left, top, cell, cell);
         if (withText) {
@@ -109,7 +112,7 @@ export function drawBeliefLayer(ctx, layout, belief, { variant }) {
   ctx.lineWidth = 2;
   ctx.strokeRect(layout.left, layout.top, layout.size, layout.size);
   drawAxes(ctx, layout, variant);
-  return { max, total };
+  return { max, total, scaleMax };
 }
 
 function percent(share) {

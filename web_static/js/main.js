@@ -677,13 +677,13 @@ function drawField(config, snapshot) {
   const drawn = page.beliefDrawnFor;
   // The belief layer is redrawn only when the belief or the size changed.
   if (!drawn || drawn.belief !== snapshot.belief || drawn.width !== width || drawn.height !== height || drawn.n !== config.n) {
-    const { max, total } = drawBeliefLayer(ctx, layout, snapshot.belief, { variant: config.variant });
+    const { max, total, scaleMax } = drawBeliefLayer(ctx, layout, snapshot.belief, { variant: config.variant });
     page.beliefDrawnFor = { belief: snapshot.belief, width, height, n: config.n };
     beliefCanvas.dataset.beliefSeq = snapshot.beliefSeq ?? "";
     beliefCanvas.dataset.n = String(config.n);
     beliefCanvas.dataset.beliefSource = snapshot.beliefSource ?? "";
     $("legend-text").textContent = snapshot.belief
-      ? `0 … ${(100 * (max / (total || 1))).toFixed(1)}% (most likely cell)${snapshot.beliefSeq !== snapshot.seq ? ` · belief of step ${snapshot.beliefSeq}` : ""}${snapshot.beliefSource === "page" ? " · recomputed from the log" : ""}`
+      ? `0 … ${percentText(scaleMax / (total || 1))} and up · likeliest cell ${percentText(max / (total || 1))}${snapshot.beliefSeq !== snapshot.seq ? ` · belief of step ${snapshot.beliefSeq}` : ""}${snapshot.beliefSource === "page" ? " · recomputed from the log" : ""}`
       : "belief not known yet";
   }
   const overlay = fitCanvas($("overlay-layer"));
@@ -700,10 +700,16 @@ function drawField(config, snapshot) {
   overlayCanvas.dataset.looks = String(snapshot.looks.length);
   overlayCanvas.dataset.target = snapshot.target ? `${snapshot.target.x},${snapshot.target.y}` : "";
   const seen = snapshot.looks.filter((l) => l.detection).length;
+  $("field-stack").closest("figure").dataset.variant = config.variant;
   $("field-caption").textContent =
     config.variant === "field"
       ? `x east →, y north ↑ · ${snapshot.looks.length} looks (${seen} seen)${snapshot.target ? ` · target at (${snapshot.target.x}, ${snapshot.target.y})` : ""}`
       : `centred on the drone: where the target lies from it${snapshot.target ? " · target found" : ""}`;
+}
+
+function percentText(share) {
+  const value = 100 * share;
+  return `${value >= 10 ? value.toFixed(0) : value >= 1 ? value.toFixed(1) : value.toFixed(2)}%`;
 }
 
 function drawSide(config, snapshot) {

@@ -1,0 +1,233 @@
+"""The service's parts on their own: store, errors, tokens, metrics, and the manager's faults."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import sqlite3
+from pathlib import Path
+
+import pytest
+from pydantic import SecretStr
+
+from service.auth import (
+    RedactTokensFilter,
+    bearer_token,
+    digest_matches,
+    redact,
+    token_digest,
+    tokens_equal,
+)
+from service.config import Settings
+from service.errors import ApiError, from_value_error
+from service.manager import MissionManager, json_safe
+from service.metrics import Histogram, ServiceMetrics
+from service.schemas import MissionCreate
+from service.store import MissionStore, StoredMission, StoredStep, StoreError
+
+
+def _mission(mission_id: str = "m1") -> StoredMission:
+    return StoredMission(id=mission_id, created_at=1.0, updated_at=1.0,
+                         config={"model": {"n": 7}, "planner": {}, "start": None, "field": None},
+                         token_sha256=token_digest("drone"), state="ready")
+
+
+def _step(seq: int, state: str = "flying", action: int | None = 5) -> StoredStep:
+    return StoredStep(seq=seq, observation={"z": 4, "detection": None}, action=action,
+                      state=state, stats={"simulations": 10, "value": 1.5},
+                      received_at=2.0 + seq, decided_at=2.5 + seq)
+
+
+# ---------------------------------------------------------------------------- store
+
+def test_store_round_trip_survives_reopening(tmp_path: Path):
+    path = tmp_path / "log" / "missions.sqlite3"
+    store = MissionStore(path)
+    assert store.journal_mode() == "wal"
+    store.create_mission(_mission())
+    store.record_step("m1", _step(0))
+    store.record_step("m1", _step(1, state="found", action=None), end_reason="found",
+                      final_belief=[[1.0]])
+    store.close()
+
+    (loaded,) = MissionStore(path).load_missions()
+    assert loaded.state == "found" and loaded.end_reason == "found" and loaded.ended_at == 3.5
+    assert loaded.final_belief == [[1.0]]
+    assert [s.to_json() for s in loaded.steps] == [_step(0).to_json(),
+                                                   _step(1, "found", None).to_json()]
+    assert digest_matches("drone", loaded.token_sha256)
+
+
+def test_store_refuses_a_seq_twice_and_keeps_the_first(tmp_path: Path):
+    store = MissionStore(tmp_path / "m.sqlite3")
+    store.create_mission(_mission())
+    store.record_step("m1", _step(0))
+    with pytest.raises(StoreError):
+        store.record_step("m1", StoredStep(**{**_step(0).__dict__, "action": 2}))
+    (loaded,) = store.load_missions()
+    assert [s.action for s in loaded.steps] == [5] and loaded.state == "flying"
+
+
+def test_store_refuses_a_step_for_no_mission_and_nan_stats(tmp_path: Path):
+    store = MissionStore(tmp_path / "m.sqlite3")
+    with pytest.raises(StoreError):
+        store.record_step("ghost", _step(0))
+    store.create_mission(_mission())
+    with pytest.raises(ValueError):
+        store.record_step("m1", StoredStep(**{**_step(0).__dict__, "stats": {"v": float("nan")}}))
+    assert store.steps("m1") == []
+
+
+def test_store_refuses_a_newer_schema(tmp_path: Path):
+    path = tmp_path / "m.sqlite3"
+    with sqlite3.connect(path) as db:
+        db.execute("PRAGMA user_version=99")
+    with pytest.raises(StoreError, match="schema 99"):
+        MissionStore(path)
+
+
+# ---------------------------------------------------------------------------- errors, tokens
+
+@pytest.mark.parametrize(("message", "section", "field", "text"), [
+    ("n: 8 is outside", "model", "model.n", "model.n: 8 is outside"),
+    ("model.colour: unknown parameter", "model", "model.colour", "model.colour: unknown parameter"),
+    ("prior[3]: -1 is outside", "model", "model.prior[3]", "model.prior[3]: -1 is outside"),
+    ("observation.z: unreachable", "observation", "observation.z", "observation.z: unreachable"),
+    ("observation: impossible", "observation", "observation", "observation: impossible"),
+    ("no field named here", "planner", "planner", "no field named here"),
+    ("start.z: 9 is outside", None, "start.z", "start.z: 9 is outside"),
+])
+def test_value_errors_become_422_naming_the_field(message, section, field, text):
+    error = from_value_error(ValueError(message), section)
+    assert (error.status, error.field, error.message) == (422, field, text)
+    assert error.body() == {"error": {"code": "invalid_input", "message": text, "field": field}}
+
+
+def test_tokens_compare_in_constant_time_helpers():
+    assert tokens_equal("abc", "abc") and not tokens_equal("abc", "abd")
+    assert not tokens_equal("é", "abc")  # non-ASCII input is refused, not an exception
+    assert bearer_token("Bearer xyz") == "xyz" and bearer_token("bearer  xyz ") == "xyz"
+    assert bearer_token("Basic xyz") is None and bearer_token("Bearer ") is None
+    assert bearer_token(None) is None
+
+
+def test_redaction_cleans_messages_and_arguments():
+    assert redact("GET /?token=abc&x=1") == "GET /?token=[redacted]&x=1"
+    assert redact("Authorization: Bearer s3cret") == "Authorization: Bearer [redacted]"
+    record = logging.LogRecord("uvicorn.access", logging.INFO, __file__, 1,
+                               '%s - "%s %s HTTP/%s" %d', ("127.0.0.1:1", "GET",
+                                                          "/link?token=abc", "1.1", 101), None)
+    assert RedactTokensFilter().filter(record)
+    assert record.getMessage() == '127.0.0.1:1 - "GET /link?token=[redacted] HTTP/1.1" 101'
+
+
+# ---------------------------------------------------------------------------- metrics
+
+def test_histogram_buckets_are_cumulative_and_render_in_prometheus_text():
+    histogram = Histogram("x_seconds", "help", (0.1, 1.0), ("algorithm",))
+    for value in (0.05, 0.5, 5.0):
+        histogram.observe(value, "pomcp")
+    lines = list(histogram.render())
+    assert lines[:2] == ["# HELP x_seconds help", "# TYPE x_seconds histogram"]
+    assert 'x_seconds_bucket{algorithm="pomcp",le="0.1"} 1' in lines
+    assert 'x_seconds_bucket{algorithm="pomcp",le="1"} 2' in lines
+    assert 'x_seconds_bucket{algorithm="pomcp",le="+Inf"} 3' in lines
+    assert 'x_seconds_count{algorithm="pomcp"} 3' in lines
+    assert 'x_seconds_sum{algorithm="pomcp"} 5.55' in lines
+
+
+def test_metrics_escape_labels_and_end_with_a_newline():
+    metrics = ServiceMetrics()
+    metrics.rejected.inc('bad "quote"\n')
+    text = metrics.render()
+    assert 'uav_search_steps_rejected_total{reason="bad \\"quote\\"\\n"} 1' in text
+    assert text.endswith("\n")
+
+
+def test_json_safe_unwraps_numpy_and_nan():
+    import numpy as np
+
+    assert json_safe({"a": np.float64(1.5), "b": np.array([1, 2]), "c": float("nan"),
+                      "d": (np.int64(3), None)}) == {"a": 1.5, "b": [1, 2], "c": None,
+                                                     "d": [3, None]}
+
+
+# ---------------------------------------------------------------------------- manager faults
+
+def _manager(tmp_path: Path) -> MissionManager:
+    settings = Settings(db=tmp_path / "m.sqlite3", token=SecretStr("op"), warmup=False)
+    manager = MissionManager(MissionStore(settings.db), settings, ServiceMetrics())
+    return manager
+
+
+def _body(**planner) -> MissionCreate:
+    return MissionCreate.model_validate({
+        "model": {"variant": "paper", "n": 7},
+        "planner": {"algorithm": "pomcp", "simulations": 200, "seed": 3, **planner},
+        "start": {"z": 4},
+    })
+
+
+def test_a_failed_log_write_answers_503_changes_nothing_and_the_retry_replays(tmp_path, monkeypatch):
+    async def scenario():
+        manager = _manager(tmp_path)
+        await manager.start()
+        mission, _ = await manager.create(_body())
+        reference, _ = await manager.create(_body())
+        first = await manager.step(mission, 0, {"z": 4})
+        await manager.step(reference, 0, {"z": 4})
+        observation = {"z": 4 + (first.action == 4) - (first.action == 5),
+                       "detection": False if first.action == 6 else None}
+        real_write = manager.store.record_step
+
+        def broken(*args, **kwargs):
+            raise sqlite3.OperationalError("disk I/O error")
+
+        monkeypatch.setattr(manager.store, "record_step", broken)
+        with pytest.raises(ApiError) as failed:
+            await manager.step(mission, 1, observation)
+        assert failed.value.status == 503 and failed.value.code == "log_unavailable"
+        assert mission.next_seq == 1 and mission.policy_stale
+        monkeypatch.setattr(manager.store, "record_step", real_write)
+        retried = await manager.step(mission, 1, observation)
+        expected = await manager.step(reference, 1, observation)
+        assert retried.action == expected.action
+        assert retried.stats["visit_counts"] == expected.stats["visit_counts"]
+        assert [s.seq for s in manager.store.steps(mission.id)] == [0, 1]
+
+    asyncio.run(scenario())
+
+
+def test_a_planner_crash_fails_the_mission_and_is_logged(tmp_path):
+    async def scenario():
+        manager = _manager(tmp_path)
+        await manager.start()
+        mission, _ = await manager.create(_body(algorithm="heuristic"))
+
+        def crash():
+            raise RuntimeError("kernel exploded")
+
+        mission.policy.act = crash
+        step = await manager.step(mission, 0, {"z": 4})
+        assert step.action is None and step.state == "failed"
+        assert "kernel exploded" in step.stats["end_reason"]
+        with pytest.raises(ApiError) as ended:
+            await manager.step(mission, 1, {"z": 4})
+        assert ended.value.code == "mission_ended"
+        (stored,) = manager.store.load_missions()
+        assert stored.state == "failed" and stored.end_reason == step.stats["end_reason"]
+
+    asyncio.run(scenario())
+
+
+def test_a_logged_mission_the_planner_now_refuses_is_loaded_as_failed(tmp_path):
+    store = MissionStore(tmp_path / "m.sqlite3")
+    bad = _mission("old")
+    bad.config = {"model": {"variant": "paper", "n": 8}, "planner": {}, "start": None,
+                  "field": None}
+    store.create_mission(bad)
+    store.close()
+    manager = _manager(tmp_path)
+    manager.load()
+    assert manager.missions["old"].state == "failed"
+    assert "no longer valid" in (manager.missions["old"].end_reason or "")

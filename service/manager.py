@@ -151,6 +151,7 @@ class MissionManager:
         self.metrics = metrics
         self.missions: dict[str, Mission] = {}
         self.planning = anyio.CapacityLimiter(settings.planning_threads)
+        self.writing = anyio.CapacityLimiter(4)  # log writes queue on the store's lock anyway
         self.ready = False
         self.startup_error: str | None = None
         self.available_algorithms: set[str] = set()
@@ -524,14 +525,19 @@ class MissionManager:
             # Shielded: once the planner has the observation, the step is finished and
             # logged even if the caller goes away; the drone finds it again by seq.
             with anyio.CancelScope(shield=True):
+                received_at, started = time.time(), time.perf_counter()
                 if mission.policy is None or mission.policy_stale:
                     await anyio.to_thread.run_sync(self._rebuild, mission, limiter=self.planning)
                 try:
                     step, belief = await anyio.to_thread.run_sync(
-                        self._decide, mission, seq, observation, limiter=self.planning)
+                        self._decide, mission, seq, observation, received_at,
+                        limiter=self.planning)
                 except ApiError:
                     self.metrics.rejected.inc("invalid")
                     raise
+                # The write holds no planning thread: another mission plans meanwhile.
+                await anyio.to_thread.run_sync(self._log_step, mission, step, belief,
+                                               limiter=self.writing)
                 mission.steps.append(step)
                 mission.belief, mission.belief_seq = belief, step.seq
                 mission.state, mission.updated_at = step.state, step.decided_at
@@ -539,19 +545,17 @@ class MissionManager:
                     mission.ended_at = step.decided_at
                     mission.end_reason = step.stats.get("end_reason")
                     mission.policy = None
+                self._count(mission, step, time.perf_counter() - started)
         self.publish(mission, {"type": "step", **step_json(step), "belief": belief})
         if mission.ended:
             self.publish(mission, {"type": "state", "state": mission.state,
                                    "reason": mission.end_reason})
         return step
 
-    def _decide(self, mission: Mission, seq: int, observation: Observation
+    def _decide(self, mission: Mission, seq: int, observation: Observation, received_at: float
                 ) -> tuple[StoredStep, list[list[float]]]:
-        """In a worker thread: update the belief, decide, log. Nothing changes on a ValueError."""
-        received_at = time.time()
-        started = time.perf_counter()
+        """In a planning thread: update the belief and decide. Nothing changes on a ValueError."""
         policy = mission.policy
-        algorithm = mission.planner.algorithm
         try:
             if seq == 0:
                 policy.reset(start=self._effective_start(mission, observation))
@@ -578,23 +582,29 @@ class MissionManager:
         belief = belief_grid(policy.belief())
         step = StoredStep(seq=seq, observation=observation.to_dict(), action=action, state=state,
                           stats=stats, received_at=received_at, decided_at=time.time())
+        return step, belief
+
+    def _log_step(self, mission: Mission, step: StoredStep, belief: list[list[float]]) -> None:
+        """In a writer thread: commit the step (and the end, if it is one) to the log."""
+        ended = step.state != "flying"
         try:
-            self.store.record_step(mission.id, step, end_reason=reason,
-                                   final_belief=belief if state != "flying" else None)
+            self.store.record_step(mission.id, step, end_reason=step.stats.get("end_reason"),
+                                   final_belief=belief if ended else None)
         except Exception as error:
             # The planner has moved on but the log has not: rebuild it from the log next time.
             mission.policy_stale = True
-            logger.exception("mission %s: cannot write seq %d to the log", mission.id, seq)
+            logger.exception("mission %s: cannot write seq %d to the log", mission.id, step.seq)
             raise ApiError(503, "log_unavailable", "the mission log could not be written; "
                            "the step was not taken, retry it") from error
-        elapsed = time.perf_counter() - started
-        self.metrics.decision_seconds.observe(elapsed, algorithm)
-        if action is not None:
+
+    def _count(self, mission: Mission, step: StoredStep, elapsed_s: float) -> None:
+        algorithm = mission.planner.algorithm
+        self.metrics.decision_seconds.observe(elapsed_s, algorithm)
+        if step.action is not None:
             self.metrics.decisions.inc(algorithm)
-            simulations = stats.get("simulations")
+            simulations = step.stats.get("simulations")
             if isinstance(simulations, int | float):
                 self.metrics.simulations.observe(float(simulations), algorithm)
-        return step, belief
 
     # ------------------------------------------------------------------ telemetry, watchers, link
 

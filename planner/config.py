@@ -164,7 +164,7 @@ class PlannerConfig:
     simulations: int | None = None
     seed: int = 1
     exploration: float | None = None  # UCB1 constant; None: the model's default
-    max_nodes: int = 200_000
+    max_nodes: int = 100_000
     max_depth: int = 60
     leaf: str = "belief"
     reuse_tree: bool = True

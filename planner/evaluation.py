@@ -145,3 +145,43 @@ def summarise(records: list[EpisodeRecord]) -> Summary:
         latency_p99_ms=float(np.percentile(latencies, 99)),
         simulations_per_decision=sum(r.simulations for r in records) / steps.sum(),
     )
+
+
+def run_generic_episodes(problem: Any, settings: Any, simulations: int, episodes: int,
+                         seed: int = 1, max_steps: int = 100, particles: int = 2000) -> list[float]:
+    """Discounted returns of POMCP on any model (RockSample, Tiger) with a particle filter.
+
+    The episode ends at a terminal state or after `max_steps`; the tree is reused
+    between decisions, as Silver and Veness did.
+    """
+    from planner.belief import ParticleBelief
+    from planner.models import model_is_terminal
+    from planner.pomcp import POMCP
+
+    if simulations < 1 or episodes < 1:
+        raise ValueError("simulations, episodes: must be positive")
+    search = POMCP(problem, settings, max_nodes=max(10 * simulations, 1000), reuse_tree=True)
+    states, cdf = problem.initial_states()
+    returns = []
+    for episode in range(episodes):
+        world_rng = make_rng(seed, WORLD_STREAM + episode)
+        state = int(states[sample_cdf(world_rng, cdf)])
+        picks = np.searchsorted(cdf, np.linspace(0, cdf[-1], particles, endpoint=False))
+        belief = ParticleBelief(problem, states[np.minimum(picks, len(states) - 1)],
+                                make_rng(seed + episode, 7))
+        search.reset()
+        total, weight = 0.0, 1.0
+        for step in range(max_steps):
+            root_states, root_cdf = belief.states()
+            search.search(root_states, root_cdf, make_rng(seed + episode, step), simulations, None)
+            action = search.best_action()
+            state, observation, reward, done = model_step(problem.ip, problem.fp, state, action,
+                                                          world_rng)
+            total += weight * reward
+            weight *= problem.discount
+            if done or model_is_terminal(problem.ip, state):
+                break
+            belief.update(action, observation)
+            search.advance(action, observation)
+        returns.append(total)
+    return returns

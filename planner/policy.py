@@ -23,8 +23,9 @@ from planner.models import DET_FOUND, DET_POSITIVE
 from planner.pomcp import POMCP, SearchSettings
 from planner.problem import SearchProblem
 
-# Exploration constants found best at 100 ms on the paper variant (see docs/planner.md).
-DEFAULT_EXPLORATION = {"belief": 3.0, "mdp": 3.0, "rollout": 3.0, "rollout-policy": 3.0}
+# UCB1 constants per leaf value, for r_found = 10 (scaled with it); the belief leaf's was
+# the best of 0.3, 1 and 3 at 100 ms on the paper variant (docs/planner.md).
+DEFAULT_EXPLORATION = {"belief": 0.3, "mdp": 3.0, "rollout": 3.0, "rollout-policy": 3.0}
 
 
 class SearchPolicy:

@@ -84,7 +84,7 @@ class SearchSettings:
     leaf: str = "belief"
     leaf_cells: int = 32
     leaf_move_cost: float | None = 1.0
-    belief_memory_mb: float = 32.0
+    belief_memory_mb: float = 16.0
     batch: int = 4096
 
 

@@ -1,0 +1,130 @@
+"""The planner's benchmark: simulations per second, decision latency, memory, RockSample.
+
+Figures are medians over repeats on one core (one process, one thread).
+"""
+
+from __future__ import annotations
+
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+SIZES = (("paper", 7), ("paper", 15), ("paper", 31), ("field", 51))
+
+
+def _policy(variant: str, n: int, leaf: str, simulations: int | None, time_ms: float | None,
+            reuse: bool = False) -> Any:
+    from planner.config import ModelConfig, PlannerConfig
+    from planner.policy import POMCPPolicy
+
+    model = ModelConfig(variant=variant, n=n)
+    planner = PlannerConfig(time_ms=time_ms, simulations=simulations, leaf=leaf, seed=1,
+                            reuse_tree=reuse)
+    return POMCPPolicy(model, planner)
+
+
+def simulations_per_second(variant: str, n: int, leaf: str, simulations: int,
+                           repeats: int) -> dict[str, Any]:
+    policy = _policy(variant, n, leaf, simulations, None)
+    policy.act()  # load the kernels
+    rates = []
+    stats: dict[str, Any] = {}
+    for _ in range(repeats):
+        policy.reset()
+        began = time.perf_counter()
+        stats = policy.act().stats
+        rates.append(simulations / (time.perf_counter() - began))
+    return {"variant": variant, "n": n, "leaf": leaf, "simulations_per_s": statistics.median(rates),
+            "tree_depth": stats["max_depth"], "tree_size": stats["tree_size"]}
+
+
+def decision_latency(variant: str, n: int, time_ms: float, decisions: int) -> dict[str, Any]:
+    from planner.world import SearchWorld
+
+    policy = _policy(variant, n, "belief", None, time_ms, reuse=True)
+    policy.act()
+    world = SearchWorld(policy.model, seed=3)
+    start = {k: v for k, v in world.start_observation().items() if k != "detection"}
+    policy.reset(start)
+    latencies, simulations = [], []
+    for _ in range(decisions):
+        if policy.done:
+            world = SearchWorld(policy.model, seed=len(latencies) + 4)
+            policy.reset({k: v for k, v in world.start_observation().items() if k != "detection"})
+        began = time.perf_counter()
+        decision = policy.act()
+        latencies.append((time.perf_counter() - began) * 1000.0)
+        simulations.append(decision.stats["simulations"])
+        observation, _, _ = world.step(decision.action)
+        policy.update(decision.action, observation)
+    return {"variant": variant, "n": n, "budget_ms": time_ms,
+            "latency_p50_ms": float(np.percentile(latencies, 50)),
+            "latency_p99_ms": float(np.percentile(latencies, 99)),
+            "simulations_per_decision_p50": float(np.median(simulations)),
+            "memory_mb": policy.memory_bytes / 2**20}
+
+
+def rocksample(simulations: int, episodes: int, repeats: int) -> dict[str, Any]:
+    from planner.evaluation import run_generic_episodes
+    from planner.pomcp import SearchSettings
+    from planner.problem import RockSampleProblem
+
+    problem = RockSampleProblem(n=7)
+    settings = SearchSettings(exploration=20.0, max_depth=90, leaf="rollout")
+    rates = []
+    from planner._numba import make_rng
+    from planner.pomcp import POMCP
+
+    search = POMCP(problem, settings, max_nodes=200_000, reuse_tree=False)
+    states, cdf = problem.initial_states()
+    search.search(states, cdf, make_rng(0), 100, None)
+    for r in range(repeats):
+        search.reset()
+        began = time.perf_counter()
+        search.search(states, cdf, make_rng(r), simulations, None)
+        rates.append(simulations / (time.perf_counter() - began))
+    returns = run_generic_episodes(problem, settings, simulations, episodes, seed=1)
+    mean = float(np.mean(returns))
+    ci = float(1.96 * np.std(returns, ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
+    return {"problem": "RockSample(7,8)", "leaf": "rollout", "simulations_per_s": statistics.median(rates),
+            "simulations_per_decision": simulations, "episodes": episodes,
+            "mean_discounted_return": mean, "return_ci95": ci,
+            "published": {"POMCP (Silver & Veness 2010)": "20.71 +/- 0.21", "SARSOP": 21.39}}
+
+
+def run_benchmarks(repeats: int, simulations: int, decisions: int, time_ms: float,
+                   report: Callable[[str], None] | None = print) -> dict[str, Any]:
+    say = report or (lambda _line: None)
+    results: dict[str, Any] = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+                               "python": platform.python_version(), "repeats": repeats,
+                               "throughput": [], "latency": []}
+    say(f"simulations per second, one core, median of {repeats} runs of {simulations} simulations")
+    say("| variant | n | leaf | simulations/s | tree depth |")
+    say("| --- | --- | --- | --- | --- |")
+    for variant, n in SIZES:
+        for leaf in ("rollout", "belief"):
+            row = simulations_per_second(variant, n, leaf, simulations, repeats)
+            results["throughput"].append(row)
+            say(f"| {variant} | {n} | {leaf} | {row['simulations_per_s']:,.0f} | {row['tree_depth']} |")
+    say("")
+    say(f"decision latency at {time_ms:g} ms per decision ({decisions} decisions), memory per planner")
+    say("| variant | n | p50 ms | p99 ms | simulations/decision | memory MiB |")
+    say("| --- | --- | --- | --- | --- | --- |")
+    for variant, n in SIZES:
+        row = decision_latency(variant, n, time_ms, decisions)
+        results["latency"].append(row)
+        say(f"| {variant} | {n} | {row['latency_p50_ms']:.1f} | {row['latency_p99_ms']:.1f} "
+            f"| {row['simulations_per_decision_p50']:,.0f} | {row['memory_mb']:.1f} |")
+    say("")
+    episodes = max(2, decisions)
+    row = rocksample(max(simulations // 4, 500), episodes, repeats)
+    results["rocksample"] = row
+    say(f"RockSample(7,8), POMCP with random rollouts, {row['simulations_per_decision']} "
+        f"simulations per decision: {row['simulations_per_s']:,.0f} simulations/s; mean "
+        f"discounted return {row['mean_discounted_return']:.2f} ± {row['return_ci95']:.2f} over "
+        f"{episodes} episodes (published: POMCP 20.71 ± 0.21, SARSOP 21.39)")
+    return results

@@ -1,0 +1,328 @@
+"""The paper variant of the search model as a Cassandra `.pomdp` file, for SARSOP and other solvers.
+
+The file is built from the jitted model itself (`SearchProblem.transitions` and
+`.obs_prob`), so the offline solver plans exactly the model that POMCP, the
+baselines and the simulator use. Layout:
+
+- States: the kernel's own encoding, s = ((z-1) * n + (dy+h)) * n + (dx+h),
+  named `x<dx>_y<dy>_z<z>` with `m` for a minus sign (`xm1_y0_z2` is dx = -1).
+  The terminal state `x0_y0_z1` is absorbing with reward 0: entering it earns
+  `r_found`, as in the simulator, whose episode ends there.
+- Actions: the seven of the model, in their order (`north` ... `look`).
+- Observations: `z<k>_none`, `z<k>_unseen`, `z<k>_seen` for every level k (the
+  level is observed after every step, a detection only after a look), `found`,
+  and, with the `reveal` start, `start`. `KERNEL_OBSERVATION` maps them to the
+  kernel's encoding o = 4 * z + detection.
+- Rewards `R: a : s : s' : *`, the expected reward of (s, a) given s' (`r_out`
+  for a move that tried to leave the bounds, `r_found` for entering the target).
+
+The start (z is known to the agent, dx and dy are not; the Cassandra format has
+no observed state variable) is handled one of three ways:
+
+- `reveal` (default): one extra state `start` (the last index, n^3). Every move
+  from it leads, with reward 0, to a state drawn uniformly from the non-terminal
+  states, observed as that state's level (`z<k>_none`); a look from it stays
+  there and sees `start`. After that one step the solver's belief is exactly the
+  agent's start belief given its level (uniform over the level's non-terminal
+  offsets), so the policy is optimised at every start level and nowhere assumes
+  z unknown. The cost is one step of discount: V(start) = gamma * mean over the
+  start levels of V(start belief). A policy uses the vectors from the next
+  belief on (the `start` entry is 0 in every belief it sees).
+- `uniform`: the start distribution is uniform over the non-terminal states
+  and z is not known to the solver until its first observation (an
+  approximation: the first action is chosen for an unknown level).
+- a level k: uniform over the non-terminal offsets at level k only (a policy
+  for that start level).
+
+The model's `max_steps` cap does not appear: the file is an infinite-horizon,
+discounted POMDP, as SARSOP solves it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from planner.config import ACTION_NAMES, LOOK, ModelConfig
+
+START_MODES = ("reveal", "uniform")
+DETECTION_NAMES = ("none", "unseen", "seen")
+
+
+def parse_start(value: str | int, model: ModelConfig) -> str | int:
+    """`reveal`, `uniform` or a start level 1..n; `ValueError` otherwise."""
+    if isinstance(value, str) and value in START_MODES:
+        return value
+    try:
+        level = int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"start: {value!r} is not 'reveal', 'uniform' or a level 1..{model.n}") from None
+    if not 1 <= level <= model.n:
+        raise ValueError(f"start: level {level} is outside [1, {model.n}]")
+    return level
+
+
+def state_name(n: int, state: int) -> str:
+    h = (n - 1) // 2
+    dx = state % n - h
+    dy = (state // n) % n - h
+    z = state // (n * n) + 1
+
+    def signed(v: int) -> str:
+        return f"m{-v}" if v < 0 else str(v)
+
+    return f"x{signed(dx)}_y{signed(dy)}_z{z}"
+
+
+@dataclass(frozen=True)
+class PomdpTables:
+    """The exported POMDP as dense tables (index order as in the file).
+
+    T[a, s, s2] = P(s2 | s, a); O[a, s2, o] = P(o | s2, a) (Cassandra's convention:
+    the observation depends on the action and the state reached);
+    R[a, s, s2] = expected reward of the step given s2; start[s].
+    `kernel_observation[o]` is the kernel's encoded observation of exported
+    observation o (-1 for `start`, which the kernel has none of).
+    """
+
+    model: ModelConfig
+    start_mode: str | int
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    observation_names: tuple[str, ...]
+    kernel_observation: tuple[int, ...]
+    transition: np.ndarray
+    observation: np.ndarray
+    reward: np.ndarray
+    start: np.ndarray
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+
+def observation_layout(n: int, reveal: bool) -> tuple[tuple[str, ...], tuple[int, ...]]:
+    names: list[str] = []
+    kernel: list[int] = []
+    for z in range(1, n + 1):
+        for detection, label in enumerate(DETECTION_NAMES):
+            names.append(f"z{z}_{label}")
+            kernel.append(4 * z + detection)
+    names.append("found")
+    kernel.append(4 * 1 + 3)
+    if reveal:
+        names.append("start")
+        kernel.append(-1)
+    return tuple(names), tuple(kernel)
+
+
+def build_tables(model: ModelConfig, start: str | int = "reveal") -> PomdpTables:
+    """The paper variant of `model` as dense POMDP tables, from the jitted model."""
+    from planner.problem import SearchProblem
+
+    if model.variant != "paper":
+        raise ValueError("variant: only the paper variant can be exported (the field variant's "
+                         f"state space is n^5 = {model.n ** 5} states and needs a factored format)")
+    start = parse_start(start, model)
+    problem = SearchProblem(model)
+    n = model.n
+    base = problem.n_states
+    terminal = ((n - 1) // 2) * n + (n - 1) // 2
+    reveal = start == "reveal"
+    n_states = base + 1 if reveal else base
+    obs_names, kernel_obs = observation_layout(n, reveal)
+    obs_index = {o: i for i, o in enumerate(kernel_obs) if o >= 0}
+    n_obs = len(obs_names)
+    transition = np.zeros((7, n_states, n_states))
+    observation = np.zeros((7, n_states, n_obs))
+    reward = np.zeros((7, n_states, n_states))
+    non_terminal = np.array([s for s in range(base) if s != terminal], dtype=np.int64)
+
+    for a in range(7):
+        for s in range(base):
+            if s == terminal:
+                transition[a, s, s] = 1.0
+                continue
+            successors, probabilities, rewards = problem.transitions(s, a)
+            transition[a, s, successors] = probabilities
+            reward[a, s, successors] = rewards
+        for s2 in range(base):
+            # O(o | a, s2): from any s that reaches s2 under a; for a move the detection is
+            # none (or found), for a look s2 == s, so obs_prob(s2, a, s2, o) is the row.
+            if s2 == terminal:
+                observation[a, s2, obs_index[4 + 3]] = 1.0
+                continue
+            for o, index in obs_index.items():
+                observation[a, s2, index] = problem.obs_prob(s2, a, s2, o)
+        if reveal:
+            start_state = base
+            observation[a, start_state, obs_names.index("start")] = 1.0
+            if a == LOOK:
+                transition[a, start_state, start_state] = 1.0
+            else:
+                transition[a, start_state, non_terminal] = 1.0 / len(non_terminal)
+
+    start_distribution = np.zeros(n_states)
+    if reveal:
+        start_distribution[base] = 1.0
+    elif start == "uniform":
+        start_distribution[non_terminal] = 1.0 / len(non_terminal)
+    else:
+        level = int(start)
+        at_level = non_terminal[non_terminal // (n * n) == level - 1]
+        start_distribution[at_level] = 1.0 / len(at_level)
+
+    names = tuple(state_name(n, s) for s in range(base)) + (("start",) if reveal else ())
+    return PomdpTables(model, start, names, ACTION_NAMES, obs_names, kernel_obs, transition,
+                       observation, reward, start_distribution)
+
+
+def _number(value: float) -> str:
+    # repr keeps every digit, so that each row sums to one as exactly as the kernel's floats do.
+    return repr(float(value))
+
+
+def pomdp_lines(tables: PomdpTables) -> Iterator[str]:
+    """The Cassandra `.pomdp` text of `tables`, line by line."""
+    model = tables.model
+    meta = {"generator": "uav-search export-pomdp", "start": tables.start_mode,
+            "model": model.to_dict()}
+    yield "# The paper variant of the uav-search model (see uav_search/pomdp_export.py)."
+    yield f"# {json.dumps(meta, sort_keys=True)}"
+    yield f"discount: {_number(model.discount)}"
+    yield "values: reward"
+    yield "states: " + " ".join(tables.state_names)
+    yield "actions: " + " ".join(tables.action_names)
+    yield "observations: " + " ".join(tables.observation_names)
+    yield "start: " + " ".join(_number(p) for p in tables.start)
+    yield ""
+    states = tables.state_names
+    for a, action in enumerate(tables.action_names):
+        for s in range(tables.n_states):
+            for s2 in np.flatnonzero(tables.transition[a, s]):
+                yield f"T: {action} : {states[s]} : {states[s2]} {_number(tables.transition[a, s, s2])}"
+    for a, action in enumerate(tables.action_names):
+        for s2 in range(tables.n_states):
+            for o in np.flatnonzero(tables.observation[a, s2]):
+                yield (f"O: {action} : {states[s2]} : {tables.observation_names[o]} "
+                       f"{_number(tables.observation[a, s2, o])}")
+    for a, action in enumerate(tables.action_names):
+        for s in range(tables.n_states):
+            for s2 in np.flatnonzero(tables.reward[a, s]):
+                yield f"R: {action} : {states[s]} : {states[s2]} : * {_number(tables.reward[a, s, s2])}"
+
+
+def write_pomdp(tables: PomdpTables, path: str | Path) -> Path:
+    """Write atomically: a fault leaves either the old file or the whole new one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(handle, "w", encoding="ascii") as out:
+            for line in pomdp_lines(tables):
+                out.write(line)
+                out.write("\n")
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --- reading ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ParsedPomdp:
+    """A Cassandra `.pomdp` file read back (the subset this module writes, plus `*` wildcards)."""
+
+    discount: float
+    states: tuple[str, ...]
+    actions: tuple[str, ...]
+    observations: tuple[str, ...]
+    start: np.ndarray
+    transition: np.ndarray   # [a, s, s2]
+    observation: np.ndarray  # [a, s2, o]
+    reward: np.ndarray       # [a, s, s2] (R lines with an observation wildcard)
+
+
+def _names(value: str) -> tuple[str, ...]:
+    parts = value.split()
+    if len(parts) == 1 and parts[0].isdigit():
+        return tuple(str(i) for i in range(int(parts[0])))
+    return tuple(parts)
+
+
+def read_pomdp(text: str) -> ParsedPomdp:
+    """Parse a `.pomdp` text; `ValueError` naming the line for anything malformed."""
+    header: dict[str, str] = {}
+    body: list[tuple[int, str]] = []
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        key = line.split(":", 1)[0].strip()
+        if key in ("discount", "values", "states", "actions", "observations", "start"):
+            header[key] = line.split(":", 1)[1].strip()
+        elif key in ("T", "O", "R"):
+            body.append((number, line))
+        else:
+            raise ValueError(f"line {number}: unknown entry {key!r}")
+    for key in ("discount", "states", "actions", "observations"):
+        if key not in header:
+            raise ValueError(f"pomdp: missing '{key}:'")
+    states = _names(header["states"])
+    actions = _names(header["actions"])
+    observations = _names(header["observations"])
+    state_index = {name: i for i, name in enumerate(states)}
+    action_index = {name: i for i, name in enumerate(actions)}
+    obs_index = {name: i for i, name in enumerate(observations)}
+
+    def pick(table: dict[str, int], name: str, number: int) -> slice | int:
+        if name == "*":
+            return slice(None)
+        if name in table:
+            return table[name]
+        raise ValueError(f"line {number}: unknown name {name!r}")
+
+    n_s, n_a, n_o = len(states), len(actions), len(observations)
+    transition = np.zeros((n_a, n_s, n_s))
+    observation = np.zeros((n_a, n_s, n_o))
+    reward = np.zeros((n_a, n_s, n_s))
+    for number, line in body:
+        kind, rest = line.split(":", 1)
+        fields = [f.strip() for f in rest.split(":")]
+        try:
+            if kind == "T":
+                s2, value = fields[2].split()
+                transition[pick(action_index, fields[0], number), pick(state_index, fields[1], number),
+                           pick(state_index, s2, number)] = float(value)
+            elif kind == "O":
+                o, value = fields[2].split()
+                observation[pick(action_index, fields[0], number), pick(state_index, fields[1], number),
+                            pick(obs_index, o, number)] = float(value)
+            else:
+                o, value = fields[3].split()
+                if o != "*":
+                    raise ValueError(f"line {number}: rewards that depend on the observation are not read")
+                reward[pick(action_index, fields[0], number), pick(state_index, fields[1], number),
+                       pick(state_index, fields[2], number)] = float(value)
+        except (IndexError, ValueError) as error:
+            if str(error).startswith("line "):
+                raise
+            raise ValueError(f"line {number}: malformed entry {line!r}") from None
+    if "start" in header:
+        start = np.array([float(p) for p in header["start"].split()])
+        if start.shape != (n_s,):
+            raise ValueError(f"start: expected {n_s} probabilities, got {start.shape[0]}")
+    else:
+        start = np.full(n_s, 1.0 / n_s)
+    return ParsedPomdp(float(header["discount"]), states, actions, observations, start,
+                       transition, observation, reward)

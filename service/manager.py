@@ -522,6 +522,7 @@ class MissionManager:
             except ApiError:
                 self.metrics.rejected.inc("invalid")
                 raise
+            state_before = mission.state
             # Shielded: once the planner has the observation, the step is finished and
             # logged even if the caller goes away; the drone finds it again by seq.
             with anyio.CancelScope(shield=True):
@@ -547,7 +548,7 @@ class MissionManager:
                     mission.policy = None
                 self._count(mission, step, time.perf_counter() - started)
         self.publish(mission, {"type": "step", **step_json(step), "belief": belief})
-        if mission.ended:
+        if mission.state != state_before:
             self.publish(mission, {"type": "state", "state": mission.state,
                                    "reason": mission.end_reason})
         return step

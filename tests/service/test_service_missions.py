@@ -198,3 +198,25 @@ def test_integral_numbers_are_integers_as_json_schema_says(api):
     response = api.post(f"/api/v1/missions/{mission['id']}/steps",
                         json={"seq": 0.0, "observation": {"z": 4.0}})
     assert response.status_code == 200 and response.json()["seq"] == 0
+
+
+def test_field_prior_and_field_block_are_kept(api):
+    prior = [0.0] * 36
+    prior[2 * 6 + 4] = 3.0  # x = 4, y = 2
+    prior[5 * 6 + 0] = 1.0  # x = 0, y = 5
+    block = {"origin_ned_m": [12.5, -4.0], "heading_deg": 90.0, "cell_m": 8.0,
+             "altitudes_m": [6.0, 12.0, 18.0]}
+    mission = create(api, {**mission_body({**FIELD, "prior": prior}, start={"x": 2, "y": 2, "z": 3}),
+                           "field": block})
+    assert mission["config"]["field"] == {**block, "camera_hfov_deg": 70.0, "min_alt_m": 5.0}
+    grid = api.get(f"/api/v1/missions/{mission['id']}/belief").json()["grid"]
+    assert math.isclose(grid[2][4], 0.75) and math.isclose(grid[5][0], 0.25)
+    assert math.isclose(sum(map(sum, grid)), 1.0)
+
+
+def test_particle_belief_missions_fly(api):
+    body = mission_body({**PAPER, "max_steps": 15}, start={"z": 3}, belief="particle",
+                        particles=500)
+    mission = create(api, body)
+    decisions = fly_rest(api, mission["id"], world_for(mission, seed=6), max_steps=20)
+    assert decisions[-1]["state"] in ("found", "exhausted")

@@ -231,3 +231,23 @@ def test_a_logged_mission_the_planner_now_refuses_is_loaded_as_failed(tmp_path):
     manager.load()
     assert manager.missions["old"].state == "failed"
     assert "no longer valid" in (manager.missions["old"].end_reason or "")
+
+
+def test_nothing_is_planned_before_ready_and_active_missions_are_capped(tmp_path):
+    async def scenario():
+        settings = Settings(db=tmp_path / "m.sqlite3", token=SecretStr("op"), warmup=False,
+                            max_active_missions=1)
+        manager = MissionManager(MissionStore(settings.db), settings, ServiceMetrics())
+        with pytest.raises(ApiError) as early:
+            await manager.create(_body())
+        assert early.value.status == 503 and early.value.code == "not_ready"
+        await manager.start()
+        assert manager.ready
+        first, _ = await manager.create(_body())
+        with pytest.raises(ApiError) as full:
+            await manager.create(_body())
+        assert full.value.status == 409 and full.value.code == "too_many_missions"
+        await manager.abort(first)
+        await manager.create(_body())  # an ended mission frees its place
+
+    asyncio.run(scenario())

@@ -176,12 +176,13 @@ def test_events_push_steps_telemetry_link_and_state(service, api):
             ws.send(json.dumps({"type": "telemetry", "flight_mode": "OFFBOARD"}))
             seen = frames(watch, "telemetry")
             kinds = [f["type"] for f in seen]
-            assert kinds == ["link", "step", "telemetry"], kinds
+            assert kinds == ["link", "step", "state", "telemetry"], kinds
+            assert seen[2]["state"] == "flying"
             step = seen[1]
             assert step["seq"] == 0 and step["action"] == action["action"]
             assert step["observation"] == {"z": 4, "detection": None, "found": False}
             assert len(step["belief"]) == 7
-            assert seen[2]["flight_mode"] == "OFFBOARD" and seen[2]["mission_id"] == mission["id"]
+            assert seen[3]["flight_mode"] == "OFFBOARD" and seen[3]["mission_id"] == mission["id"]
             api.post(f"/api/v1/missions/{mission['id']}/abort")
             state = frames(watch, "state")[-1]
             assert state["state"] == "aborted"

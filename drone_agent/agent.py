@@ -402,6 +402,7 @@ class Agent:
             raise NotStarted(str(error)) from error
         except TimeoutError:
             raise NotStarted(f"no link to the service within {config.link_connect_timeout_s} s") from None
+        await self._check_mission_is_new()
         status = vehicle.status()
         if status.position is None or not self.grid.fence.contains_horizontal(
             status.position.north_m, status.position.east_m
@@ -429,6 +430,23 @@ class Agent:
         if cell != self.start:
             raise Failsafe("fault", config.on_fault, f"could not reach the start cell {self.start.to_dict()}")
         await self._step_loop(cell)
+
+    async def _check_mission_is_new(self) -> None:
+        # The service greets with where the mission stands; a greeting is not part of the
+        # contract, so its absence is no error.
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(1.0):
+                await self.link.greeted.wait()
+        if self.link.ended.is_set():
+            state = (self.link.end_frame or {}).get("state")
+            raise NotStarted(f"the mission has already ended ({state})")
+        hello = self.link.hello or {}
+        next_seq = hello.get("next_seq", 0)
+        if isinstance(next_seq, int) and next_seq > 0:
+            raise NotStarted(
+                f"the mission is already at step {next_seq}: it was flown by another agent "
+                "(taking over a mission in flight is not supported)"
+            )
 
     async def _wait_airborne(self, altitude_m: float) -> None:
         loop = asyncio.get_running_loop()
@@ -613,7 +631,7 @@ class Agent:
             self.watchdog.kick()
             if self.watchdog.tripped.is_set():
                 raise Failsafe("watchdog", config.on_fault, "the agent loop stalled; the watchdog held the vehicle")
-            if self.link.ended.is_set() and self.link.end_frame is not None:
+            if self._airborne and self.link.ended.is_set() and self.link.end_frame is not None:
                 state = str(self.link.end_frame.get("state", "ended"))
                 if state != "found":  # found is the answer to an observation: the flight loop ends it
                     raise MissionOver(state, self.link.end_frame)

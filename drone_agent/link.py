@@ -84,6 +84,7 @@ class LinkClient:
         self.ping_timeout_s = ping_timeout_s
         self.resend_interval_s = resend_interval_s
         self.hello: dict[str, Any] | None = None  # the service's greeting on the last connect
+        self.greeted = asyncio.Event()
         self.connected = asyncio.Event()
         self.ended = asyncio.Event()  # a `done` frame arrived (found, aborted, ...)
         self.end_frame: dict[str, Any] | None = None
@@ -199,6 +200,7 @@ class LinkClient:
                 pending[2].set_result(frame)
         elif kind == "hello":
             self.hello = frame
+            self.greeted.set()
         else:
             logger.debug("link: ignored frame of type %r", kind)
 

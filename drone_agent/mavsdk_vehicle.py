@@ -220,11 +220,18 @@ class MavsdkVehicle:
         try:
             async with asyncio.timeout(timeout_s):
                 while True:  # health arrives with the 1 Hz heartbeat: polling the snapshot is enough
-                    if self._status.healthy:
+                    status = self._status
+                    # The health flags can pass before the first position sample has arrived.
+                    if status.healthy and status.position is not None and status.home is not None:
                         return
                     await asyncio.sleep(0.1)
         except TimeoutError:
-            problems = ", ".join(self._status.health_problems) or "no health report"
+            status = self._status
+            problems = ", ".join(
+                list(status.health_problems)
+                + (["no local position telemetry"] if status.position is None else [])
+                + (["no home position"] if status.home is None else [])
+            ) or "no health report"
             raise VehicleError(f"health checks did not pass within {timeout_s} s: {problems}") from None
 
     # -- commands ------------------------------------------------------------------------------

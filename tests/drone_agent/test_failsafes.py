@@ -120,7 +120,7 @@ def test_a_move_out_of_the_field_is_refused_reported_and_the_drone_stays(grid):
 
 def test_low_battery_returns_to_launch(grid):
     async def main():
-        async with FakeLink(scripted(["look"] * 1000)) as link:
+        async with FakeLink(scripted(["look"] * 100_000)) as link:
             vehicle = make_vehicle(grid)
             agent = make_agent(grid, link.url, vehicle=vehicle, low_battery_percent=30.0)
             async with vehicle:
@@ -152,7 +152,7 @@ def test_low_battery_before_takeoff_does_not_fly(grid):
 @pytest.mark.parametrize("on_abort", ["return", "land"])
 def test_operator_abort_lands_or_returns(grid, on_abort):
     async def main():
-        async with FakeLink(scripted(["look"] * 1000)) as link:
+        async with FakeLink(scripted(["look"] * 100_000)) as link:
             vehicle = make_vehicle(grid)
             agent = make_agent(grid, link.url, vehicle=vehicle, on_abort=on_abort)
             async with vehicle:
@@ -218,7 +218,7 @@ def test_watchdog_holds_the_vehicle_when_the_agent_loop_stalls(grid):
 
 def test_a_position_outside_the_geofence_ends_the_flight(grid):
     async def main():
-        async with FakeLink(scripted(["look"] * 1000)) as link:
+        async with FakeLink(scripted(["look"] * 100_000)) as link:
             vehicle = make_vehicle(grid)
             agent = make_agent(grid, link.url, vehicle=vehicle)
             async with vehicle:
@@ -296,7 +296,7 @@ def test_a_refused_return_falls_back_to_landing(grid):
 
 def test_a_cancelled_agent_leaves_the_vehicle_holding(grid):
     async def main():
-        async with FakeLink(scripted(["look"] * 1000)) as link:
+        async with FakeLink(scripted(["look"] * 100_000)) as link:
             vehicle = make_vehicle(grid)
             agent = make_agent(grid, link.url, vehicle=vehicle)
             async with vehicle:
@@ -310,3 +310,48 @@ def test_a_cancelled_agent_leaves_the_vehicle_holding(grid):
     vehicle = asyncio.run(main())
     assert vehicle.mode == "hold"
     assert not vehicle.sending_setpoints
+
+
+def test_nothing_the_service_sends_flies_the_vehicle_out_of_the_field(grid):
+    """300 random decisions, most of them pushing at the edges: every setpoint and every
+    measured position stays inside the fence, and the drone never leaves the grid."""
+    import random
+
+    rng = random.Random(7)
+    edgy = ["west", "west", "south", "south", "up", "up", "down", "north", "east", "look"]
+
+    def decide(seq, observation):
+        return rng.choice(edgy) if seq < 300 else None
+
+    async def main():
+        async with FakeLink(decide) as link:
+            vehicle = make_vehicle(grid, p_move=0.8, seed=2)
+            agent = make_agent(grid, link.url, vehicle=vehicle, start=Cell(1, 1, 4), max_steps=1000)
+            setpoints, positions = [], []
+            original = vehicle.set_setpoint
+
+            async def spy(point):
+                setpoints.append(point)
+                await original(point)
+
+            vehicle.set_setpoint = spy
+
+            async def watch():
+                while True:
+                    positions.append(vehicle.position)
+                    await asyncio.sleep(0.005)
+
+            async with vehicle:
+                watcher = asyncio.create_task(watch())
+                result = await agent.run()
+                watcher.cancel()
+            return link, result, setpoints, positions
+
+    link, result, setpoints, positions = asyncio.run(main())
+    assert result.outcome == "exhausted", result.reason
+    assert len(link.observations) == 301
+    assert result.refusals, "the random walk must have pushed at the edges"
+    assert all(grid.fence.contains(p) for p in setpoints)
+    assert all(grid.fence.contains(p) for p in positions if p.down_m < -0.5)
+    for _, observation in link.observations:
+        assert grid.in_bounds(Cell(observation["x"], observation["y"], observation["z"]))

@@ -64,6 +64,14 @@ def mavsdk_agent(grid: GridMapping, link: FakeLink, vehicle: MavsdkVehicle, targ
     )
 
 
+class PacedDetector(SimulatedDetector):
+    """A look takes a while, as a camera's does: the mission outlasts the takeover."""
+
+    async def detect(self, cell):
+        await asyncio.sleep(0.2)
+        return await super().detect(cell)
+
+
 def test_a_short_mission_through_mavsdk_until_found_then_return_and_land():
     grid = small_field()
     port = free_udp_port()
@@ -99,6 +107,7 @@ def test_rc_takeover_through_mavsdk_stops_the_setpoints():
             async with FakeLink(scripted(["look"] * 1000)) as link, \
                     MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
                 agent = mavsdk_agent(grid, link, vehicle, (0, 0))
+                agent.detector = PacedDetector((0, 0), obs_accuracy=1.0)
                 task = asyncio.create_task(agent.run())
                 await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
                 px4.rc_takeover()

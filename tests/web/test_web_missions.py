@@ -119,3 +119,27 @@ def test_abort_button_ends_the_mission(page: Page, service: Service,
     row = page.locator(f"#missions-body tr[data-mission-id='{created['id']}']")
     expect(row.locator("td").nth(1)).to_have_text("aborted")
     assert console_errors == []
+
+
+def test_the_default_form_creates_the_models_default_field_mission(
+        page: Page, service: Service, console_errors: list[str]) -> None:
+    open_page(page, service)
+    page.click("#create-submit")
+    expect(page.locator("#create-result")).to_contain_text("created")
+    mission_id = page.evaluate("() => decodeURIComponent(location.hash.split('=')[1])")
+    config = service.mission(mission_id)["config"]
+    model, planner = ModelConfig(), PlannerConfig()
+    assert config["model"]["variant"] == "field"
+    for name in ("n", "p_move", "obs_accuracy", "r_found", "r_out", "discount", "max_steps",
+                 "p_target_move"):
+        assert config["model"][name] == getattr(model, name), name
+    assert config["planner"]["algorithm"] == planner.algorithm
+    assert config["planner"]["time_ms"] == planner.time_ms
+    assert config["planner"]["simulations"] is None
+    assert config["planner"]["seed"] == planner.seed
+    assert config["field"]["cell_m"] == 10
+    assert config["field"]["origin_ned_m"] == [0, 0]
+    # Before the first step the page shows the model's default start: centre, top level.
+    expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", "3,3,7")
+    expect(page.locator("#mission-state")).to_have_text("ready")
+    assert console_errors == []

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -77,6 +79,14 @@ def test_slider_replays_step_k_of_a_finished_mission(page: Page, service: Servic
         expect(page.locator("#legend-text")).to_contain_text("recomputed from the log")
     slider.fill(str(last))
     expect(overlay).to_have_attribute("data-target", "4,1")
+    # The operator keeps the log: the service's JSON lines, every step of the mission.
+    with page.expect_download() as download_info:
+        page.click("#log-button")
+    download = download_info.value
+    assert download.suggested_filename == f"mission-{flight.mission_id}.jsonl"
+    rows = [json.loads(line) for line in Path(download.path()).read_text().splitlines()]
+    assert [r["seq"] for r in rows if r["type"] == "step"] == list(range(last + 1))
+    assert rows[-1]["type"] == "end" and rows[-1]["state"] == "found"
     # The keyboard steps through the replay too.
     slider.focus()
     page.keyboard.press("ArrowLeft")

@@ -129,6 +129,18 @@ export class Api {
     return this.request("GET", `missions/${encodeURIComponent(id)}/log`, undefined, { lines: true });
   }
 
+  /** The log as the service sends it (JSON lines), for the operator to keep. */
+  async downloadLog(id) {
+    const response = await this.fetchImpl(this.url(`missions/${encodeURIComponent(id)}/log`), {
+      headers: this.token ? { Authorization: `Bearer ${this.token}` } : {},
+      cache: "no-store",
+    }).catch((error) => {
+      throw new ApiError(0, `The service cannot be reached (${error.message}).`, null);
+    });
+    if (!response.ok) throw new ApiError(response.status, `${response.status} ${response.statusText}`, null);
+    return response.blob();
+  }
+
   /** The events websocket's address; a browser cannot set headers there, so the token rides along. */
   eventsUrl(id) {
     const url = this.url(`missions/${encodeURIComponent(id)}/events`);

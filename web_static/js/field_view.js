@@ -237,8 +237,9 @@ export function drawOverlay(ctx, layout, view) {
     }
   }
 
-  if (view.target && field) {
-    const [tx, ty] = cellCentre(layout, view.target.x, view.target.y);
+  if (view.target) {
+    // Paper: once found the target is right under the drone, at the centre.
+    const [tx, ty] = field ? cellCentre(layout, view.target.x, view.target.y) : cellCentre(layout, centre, centre);
     drawStar(ctx, tx, ty, Math.max(8, cell * 0.42));
   }
 

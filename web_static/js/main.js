@@ -572,6 +572,26 @@ async function abortMission(id) {
   }
 }
 
+// ---------------------------------------------------------------- the log, to keep
+
+async function onLogClick() {
+  const id = page.selectedId;
+  if (!id) return;
+  try {
+    const blob = await page.api.downloadLog(id);
+    const link = document.createElement("a");
+    link.href = URL.createObjectURL(blob);
+    link.download = `mission-${id}.jsonl`;
+    document.body.append(link);
+    link.click();
+    link.remove();
+    // Revoked after the click has been handled: the download has its own copy by then.
+    setTimeout(() => URL.revokeObjectURL(link.href), 10_000);
+  } catch (error) {
+    if (!reportApiError(error, "downloading the log")) $("mission-summary").textContent = `The log could not be downloaded: ${error.message}`;
+  }
+}
+
 // ---------------------------------------------------------------- replay slider
 
 function onSliderInput() {
@@ -645,6 +665,7 @@ function draw() {
 
 function drawHeader(mission, timeline) {
   $("abort-button").disabled = !mission || FINAL_STATES.has(mission.state);
+  $("log-button").disabled = !mission;
   const row = mission && document.querySelector(`#missions-body tr[data-mission-id="${CSS.escape(mission.id)}"]`);
   if (row) {
     row.cells[1].replaceChildren(stateBadge(mission.state));
@@ -853,6 +874,7 @@ function start() {
   $("create-reset").addEventListener("click", () => fillForm(defaultValues()));
   $("f-model-variant").addEventListener("change", applyVariant);
   $("abort-button").addEventListener("click", onAbortClick);
+  $("log-button").addEventListener("click", onLogClick);
   $("step-slider").addEventListener("input", onSliderInput);
   $("live-button").addEventListener("click", onLiveClick);
   window.addEventListener("hashchange", () => selectMission(missionIdFromHash()));

@@ -45,6 +45,8 @@ class Settings(BaseSettings):
     max_simulations: int = Field(2_000_000, ge=1)
     max_nodes: int = Field(5_000_000, ge=16)
     max_particles: int = Field(1_000_000, ge=10)
+    rebuild_wait_s: float = Field(30.0, ge=0, description="a step for a mission still replaying "
+                                  "its log after a restart waits this long, then gets 503")
     event_queue_size: int = Field(256, ge=8, description="frames buffered per watcher")
 
 

@@ -106,6 +106,8 @@ class Mission:
     # True when the policy may be ahead of the log (a failed write): rebuild before the next step.
     policy_stale: bool = False
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    # Set once the planner matches the log: at creation, or when the replay after a restart ends.
+    rebuilt: asyncio.Event = field(default_factory=asyncio.Event)
     subscribers: set[Subscriber] = field(default_factory=set)
     link: Link | None = None
 
@@ -161,7 +163,9 @@ class MissionManager:
                   lambda: {(): float(sum(m.link is not None for m in self.missions.values()))}),
             Gauge("uav_search_watchers", "Event websockets open.",
                   lambda: {(): float(sum(len(m.subscribers) for m in self.missions.values()))}),
-            Gauge("uav_search_ready", "1 once the planner is warm and missions are rebuilt.",
+            Gauge("uav_search_missions_rebuilding", "Active missions still replaying their log.",
+                  lambda: {(): float(sum(not m.rebuilt.is_set() for m in self.missions.values()))}),
+            Gauge("uav_search_ready", "1 once the planner is warm.",
                   lambda: {(): 1.0 if self.ready else 0.0}),
         ])
 
@@ -184,6 +188,8 @@ class MissionManager:
                 mission = self._from_stored(stored, trust_config=False)
                 if not mission.ended:
                     self._end_in_log(mission, "failed", f"config no longer valid: {error}")
+            if mission.ended:
+                mission.rebuilt.set()
             self.missions[mission.id] = mission
 
     def _from_stored(self, stored: StoredMission, trust_config: bool = True) -> Mission:
@@ -209,25 +215,28 @@ class MissionManager:
         mission.state, mission.ended_at, mission.end_reason, mission.updated_at = state, now, reason, now
 
     async def start(self) -> None:
-        """Warm the planner up, rebuild active missions, then say ready."""
+        """Warm the planner up and say ready; then rebuild the active missions of the log.
+
+        Each rebuilt mission takes steps again as soon as its own replay is done (a long
+        mission replaying does not hold up the others, nor new missions)."""
         try:
             if self.settings.warmup:
                 await anyio.to_thread.run_sync(self._warm_up, limiter=self.planning)
             else:
                 self.available_algorithms = {"pomcp", "heuristic", "random"}
-            active = [m for m in self.missions.values() if not m.ended]
-            if active:
-                logger.info("rebuilding %d active missions from the log", len(active))
-            async with anyio.create_task_group() as group:
-                for mission in active:
-                    group.start_soon(self._rebuild_guarded, mission)
         except Exception as error:
             self.startup_error = f"{type(error).__name__}: {error}"
             logger.exception("service start-up failed")
             return
         self.ready = True
-        logger.info("ready: %d missions loaded, algorithms %s", len(self.missions),
-                    sorted(self.available_algorithms))
+        active = [m for m in self.missions.values() if not m.rebuilt.is_set()]
+        logger.info("ready: %d missions loaded (%d to rebuild), algorithms %s",
+                    len(self.missions), len(active), sorted(self.available_algorithms))
+        # Flying missions first: their drones are waiting.
+        active.sort(key=lambda m: (m.state != "flying", m.updated_at))
+        async with anyio.create_task_group() as group:
+            for mission in active:
+                group.start_soon(self._rebuild_guarded, mission)
 
     def _warm_up(self) -> None:
         """Compile the planner's kernels (both variants) before the first mission needs them."""
@@ -270,6 +279,11 @@ class MissionManager:
             await anyio.to_thread.run_sync(self._end_in_log, mission, "failed",
                                            f"rebuild failed: {type(error).__name__}: {error}")
             mission.policy = None
+            self.publish(mission, {"type": "state", "state": "failed",
+                                   "reason": mission.end_reason})
+            self.send_to_link_of(mission, {"type": "done", "state": "failed"})
+        finally:
+            mission.rebuilt.set()
 
     def _rebuild(self, mission: Mission) -> None:
         """Replay the log through a new planner: the calls of the live service, in order."""
@@ -431,6 +445,7 @@ class MissionManager:
                 token_sha256=mission.token_sha256, state="ready"))
 
         await anyio.to_thread.run_sync(build, limiter=self.planning)
+        mission.rebuilt.set()
         self.missions[mission.id] = mission
         self.publish(mission, {"type": "state", "state": mission.state})
         logger.info("mission %s created (%s, %s)", mission.id, model.variant, planner.algorithm)
@@ -522,6 +537,15 @@ class MissionManager:
             except ApiError:
                 self.metrics.rejected.inc("invalid")
                 raise
+            if not mission.rebuilt.is_set():
+                with anyio.move_on_after(self.settings.rebuild_wait_s):
+                    await mission.rebuilt.wait()
+                if not mission.rebuilt.is_set():
+                    raise ApiError(503, "rebuilding", f"mission {mission.id} is being rebuilt "
+                                   "from the log after a restart; retry this seq shortly")
+                if mission.ended:  # the rebuild failed
+                    raise ApiError(409, "mission_ended", f"mission {mission.id} has ended: "
+                                   f"{mission.state}", "seq", state=mission.state)
             state_before = mission.state
             # Shielded: once the planner has the observation, the step is finished and
             # logged even if the caller goes away; the drone finds it again by seq.
@@ -650,6 +674,9 @@ class MissionManager:
             if mission.link is link:
                 mission.link = None
                 self.publish(mission, {"type": "link", "connected": False})
+
+    def send_to_link_of(self, mission: Mission, frame: dict[str, Any]) -> None:
+        self._tell_link(mission, frame)
 
     def _tell_link(self, mission: Mission, frame: dict[str, Any]) -> None:
         if mission.link is not None:

@@ -167,6 +167,7 @@ class MissionSummary(BaseModel):
     ended_at: float | None
     end_reason: str | None
     link_connected: bool
+    rebuilding: bool = Field(description="replaying its log after a restart; steps wait")
 
 
 class MissionCreated(MissionSummary):

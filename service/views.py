@@ -24,6 +24,7 @@ def summary(mission: Mission) -> dict[str, Any]:
         "ended_at": mission.ended_at,
         "end_reason": mission.end_reason,
         "link_connected": mission.link is not None,
+        "rebuilding": not mission.rebuilt.is_set(),
     }
 
 

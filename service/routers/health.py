@@ -20,13 +20,14 @@ async def healthz() -> dict[str, str]:
 
 @router.get("/readyz", response_model=Health, responses={503: {"model": ErrorBody}})
 async def readyz(manager: ManagerDep) -> JSONResponse:
-    """Ready once the planner is compiled and the log's active missions are rebuilt."""
+    """Ready once the planner is compiled (missions of the log may still be replaying:
+    see `rebuilding` on each)."""
     if manager.ready:
         return JSONResponse({"status": "ok"})
     if manager.startup_error is not None:
         message = f"start-up failed: {manager.startup_error}"
     else:
-        message = "warming up the planner and rebuilding missions"
+        message = "warming up the planner"
     return JSONResponse({"error": {"code": "not_ready", "message": message, "field": None}},
                         status_code=503, headers={"Retry-After": "1"})
 

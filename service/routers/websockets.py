@@ -222,6 +222,12 @@ async def _step(manager: MissionManager, mission: Mission, link: Link, request: 
         if error.code == "mission_ended":
             manager.send_to_link(link, {"type": "done", "state": mission.state})
         return
+    except Exception:
+        # A bug of ours: say so on the link and keep it (the drone may resend the seq).
+        logger.exception("mission %s: unexpected error at seq %d", mission.id, request.seq)
+        manager.send_to_link(link, error_frame(ApiError(
+            500, "internal_error", "internal error; the mission log is unchanged"), request.seq))
+        return
     manager.send_to_link(link, {"type": "action", **decision_json(step)})
     if step.action is None:
         manager.send_to_link(link, {"type": "done", "state": step.state})

@@ -17,7 +17,7 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 OPERATOR_TOKEN = "test-operator-token-0123456789"
-READY_TIMEOUT_S = 180.0  # a cold numba cache compiles the planner at start
+READY_TIMEOUT_S = 300.0  # a cold numba cache compiles the planner at start (slow on a busy CI)
 
 
 def free_port() -> int:

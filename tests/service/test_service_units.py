@@ -251,3 +251,33 @@ def test_nothing_is_planned_before_ready_and_active_missions_are_capped(tmp_path
         await manager.create(_body())  # an ended mission frees its place
 
     asyncio.run(scenario())
+
+
+def test_a_mission_replaying_its_log_holds_its_steps_and_no_one_else(tmp_path):
+    async def scenario():
+        first = _manager(tmp_path)
+        await first.start()
+        mission, _ = await first.create(_body())
+        step0 = await first.step(mission, 0, {"z": 4})
+        first.store.close()
+
+        settings = Settings(db=tmp_path / "m.sqlite3", token=SecretStr("op"), warmup=False,
+                            rebuild_wait_s=0.0)
+        second = MissionManager(MissionStore(settings.db), settings, ServiceMetrics())
+        second.load()
+        second.ready, second.available_algorithms = True, {"pomcp"}
+        loaded = second.missions[mission.id]
+        assert loaded.state == "flying" and not loaded.rebuilt.is_set()
+        assert (await second.step(loaded, 0, {"z": 4})).action == step0.action  # a retry
+        observation = {"z": 4 + (step0.action == 4) - (step0.action == 5),
+                       "detection": False if step0.action == 6 else None}
+        with pytest.raises(ApiError) as waiting:
+            await second.step(loaded, 1, observation)
+        assert waiting.value.status == 503 and waiting.value.code == "rebuilding"
+        other, _ = await second.create(_body())  # new missions do not wait
+        assert (await second.step(other, 0, {"z": 4})).action == step0.action
+        await second._rebuild_guarded(loaded)
+        assert loaded.rebuilt.is_set()
+        assert (await second.step(loaded, 1, observation)).seq == 1
+
+    asyncio.run(scenario())

@@ -30,6 +30,7 @@ from planner.models import (
     DET_POSITIVE,
     FP_OBS_ACCURACY,
     FP_P_TARGET_MOVE,
+    FP_TABLE,
     IP_HALF,
     IP_LEVELS,
     IP_N,
@@ -39,6 +40,7 @@ from planner.models import (
     MOVE_DX,
     MOVE_DY,
     MOVE_DZ,
+    TABLE_STRIDE,
     detector_accuracy,
     model_obs_prob,
     model_step,
@@ -114,9 +116,22 @@ def search_belief_update(ip: np.ndarray, fp: np.ndarray, belief: np.ndarray, whe
         else:
             if detection != DET_NONE and detection != DET_FOUND:
                 return 0.0
+            tabled = fp.shape[0] > FP_TABLE
             for i in range(m):
                 w = belief[i]
                 if w == 0.0:
+                    continue
+                if tabled:
+                    base = FP_TABLE + (((z - 1) * m + i) * 6 + a) * TABLE_STRIDE
+                    previous = 0.0
+                    for j in range(6):
+                        cumulative = fp[base + 2 * j]
+                        if cumulative > 1.0:
+                            break
+                        s2 = int(fp[base + 2 * j + 1])
+                        if s2 // m + 1 == z2:
+                            out[s2 % m] += w * (cumulative - previous)
+                        previous = cumulative
                     continue
                 dx = i % n - h
                 dy = i // n - h

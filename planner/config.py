@@ -18,7 +18,7 @@ NORTH, SOUTH, EAST, WEST, UP, DOWN, LOOK = range(7)
 N_ACTIONS = 7
 
 VARIANTS = ("paper", "field")
-ALGORITHMS = ("pomcp", "heuristic", "random")
+ALGORITHMS = ("pomcp", "heuristic", "random", "alpha-vectors")
 LEAF_VALUES = ("belief", "mdp", "rollout", "rollout-policy")
 BELIEFS = ("exact", "particle")
 
@@ -170,6 +170,7 @@ class PlannerConfig:
     reuse_tree: bool = True
     belief: str = "exact"
     particles: int = 4000
+    policy_file: str | None = None  # alpha-vectors: a SARSOP .policy file (planner.alpha_vectors)
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -192,6 +193,11 @@ class PlannerConfig:
         if self.belief not in BELIEFS:
             raise ValueError(f"belief: {self.belief!r} is not one of {BELIEFS}")
         _check_int("particles", self.particles, 10, 10_000_000)
+        if self.algorithm == "alpha-vectors":
+            if not isinstance(self.policy_file, str) or not self.policy_file.strip():
+                raise ValueError("policy_file: alpha-vectors needs the path of a SARSOP .policy file")
+        elif self.policy_file is not None:
+            raise ValueError(f"policy_file: only alpha-vectors takes a policy file, not {self.algorithm}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

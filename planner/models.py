@@ -52,6 +52,11 @@ MOVE_DZ = np.array([0, 0, 0, 0, 1, -1], dtype=np.int64)
 # fp = [p_move, obs_accuracy, r_found, r_out, discount, p_target_move].
 IP_N, IP_LEVELS, IP_HALF = 1, 2, 3
 FP_P_MOVE, FP_OBS_ACCURACY, FP_R_FOUND, FP_R_OUT, FP_DISCOUNT, FP_P_TARGET_MOVE = range(6)
+# The paper variant keeps its move table after the parameters: for each (s, a < 6), six
+# (cumulative probability, next state) pairs. A move is then one uniform and a short scan.
+FP_TABLE = 6
+TABLE_STRIDE = 12
+MAX_TABLE_STATES = 40_000
 # Tiger: fp = [discount, listen_accuracy, r_listen, r_correct, r_wrong]; actions listen, open-left,
 # open-right; states tiger-left, tiger-right; observations hear-left, hear-right, none.
 # RockSample: ip = [kind, n, k, start_x, start_y, rock_x..., rock_y...];
@@ -160,8 +165,55 @@ def _target_neighbours(n: int, tx: int, ty: int, out: np.ndarray) -> int:
 
 
 @jit
+def build_move_table(ip: np.ndarray, fp: np.ndarray, n_states: int) -> np.ndarray:
+    """The paper variant's move table (see FP_TABLE), from `search_move_outcomes`."""
+    table = np.zeros(n_states * 6 * TABLE_STRIDE)
+    disp = np.empty(6, dtype=np.int64)
+    probs = np.empty(6)
+    for s in range(n_states):
+        x, y, z, _, _ = search_decode(ip, s)
+        for a in range(6):
+            base = (s * 6 + a) * TABLE_STRIDE
+            count = search_move_outcomes(ip, fp, x, y, z, a, disp, probs)
+            cumulative = 0.0
+            for j in range(6):
+                if j < count:
+                    d = disp[j]
+                    nx, ny, nz = x + MOVE_DX[d], y + MOVE_DY[d], z + MOVE_DZ[d]
+                    if not search_in_bounds(ip, nx, ny, nz):
+                        nx, ny, nz = x, y, z
+                    cumulative += probs[j]
+                    table[base + 2 * j] = 1.0 if j == count - 1 else cumulative
+                    table[base + 2 * j + 1] = search_encode(ip, nx, ny, nz, 0, 0)
+                else:
+                    table[base + 2 * j] = 2.0
+                    table[base + 2 * j + 1] = table[base + 2 * (count - 1) + 1]
+    return table
+
+
+@jit
+def _paper_table_move(ip: np.ndarray, fp: np.ndarray, s: int, a: int,
+                      rng: np.ndarray) -> tuple[int, int, float, bool]:
+    base = FP_TABLE + (s * 6 + a) * TABLE_STRIDE
+    u = rng_uniform(rng)
+    j = 0
+    while j < 5 and u >= fp[base + 2 * j]:
+        j += 1
+    s2 = int(fp[base + 2 * j + 1])
+    reward = fp[FP_R_OUT] if s2 == s else 0.0
+    n = ip[IP_N]
+    h = ip[IP_HALF]
+    done = s2 == h * n + h
+    if done:
+        return s2, 4 + DET_FOUND, reward + fp[FP_R_FOUND], True
+    return s2, 4 * (s2 // (n * n) + 1), reward, False
+
+
+@jit
 def search_step(ip: np.ndarray, fp: np.ndarray, s: int, a: int,
                 rng: np.ndarray) -> tuple[int, int, float, bool]:
+    if a != LOOK_ACTION and fp.shape[0] > FP_TABLE:
+        return _paper_table_move(ip, fp, s, a, rng)
     x, y, z, tx, ty = search_decode(ip, s)
     reward = 0.0
     detection = DET_NONE

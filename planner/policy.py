@@ -226,7 +226,15 @@ class POMCPPolicy(SearchPolicy):
         return self._search.nbytes
 
 
-POLICIES = {"pomcp": POMCPPolicy, "heuristic": HeuristicPolicy, "random": RandomPolicy}
+def _alpha_vector_policy(model: ModelConfig, planner: PlannerConfig,
+                         start: Mapping[str, Any] | Observation | None = None) -> SearchPolicy:
+    from planner.alpha_vectors import AlphaVectorPolicy  # imports this module: lazy
+
+    return AlphaVectorPolicy(model, planner, start)
+
+
+POLICIES = {"pomcp": POMCPPolicy, "heuristic": HeuristicPolicy, "random": RandomPolicy,
+            "alpha-vectors": _alpha_vector_policy}
 
 
 def make_policy(model: ModelConfig | Mapping[str, Any],

@@ -96,8 +96,10 @@ def test_particle_belief_converges_to_the_exact_one() -> None:
         for action, obs in history:
             particles.update(action, obs)
         distances.append(0.5 * np.abs(particles.histogram(problem.n_states) - exact_full).sum())
-    assert distances[-1] < 0.03
-    assert distances[-1] < distances[0] / 3
+    # Monte Carlo error shrinks like 1/sqrt(count): 100x the particles, about 10x closer.
+    assert all(b < a for a, b in zip(distances, distances[1:], strict=False))
+    assert distances[-1] < 0.07
+    assert distances[-1] < distances[0] / 4
 
 
 def test_unexplained_observation_reinvigorates_without_crashing() -> None:

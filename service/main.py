@@ -25,7 +25,7 @@ from service.manager import MissionManager
 from service.metrics import ServiceMetrics
 from service.middleware import BodySizeLimit
 from service.routers import health, missions, steps, websockets
-from service.store import MissionStore
+from service.store import MissionStore, StoreError
 
 logger = logging.getLogger(__name__)
 
@@ -44,7 +44,11 @@ def _operation_id(route: APIRoute) -> str:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     install_log_redaction()  # again: uvicorn (re)configures logging after create_app
-    store = await anyio.to_thread.run_sync(MissionStore, settings.db)
+    try:
+        store = await anyio.to_thread.run_sync(MissionStore, settings.db)
+    except StoreError as error:
+        logger.error("cannot open the mission log: %s", error)
+        raise
     manager = MissionManager(store, settings, app.state.metrics)
     await anyio.to_thread.run_sync(manager.load)
     app.state.manager = manager

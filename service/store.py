@@ -11,7 +11,9 @@ event loop, a commit can wait on the disk).
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import sqlite3
 import threading
 from collections.abc import Iterator
@@ -48,7 +50,11 @@ CREATE TABLE IF NOT EXISTS steps (
 
 
 class StoreError(RuntimeError):
-    """The log refused a write (a bug upstream: e.g. a seq written twice)."""
+    """The log refused a write (a bug upstream: e.g. a seq written twice), or cannot be opened."""
+
+
+class StoreInUse(StoreError):
+    """Another service process has this mission log open."""
 
 
 @dataclass
@@ -105,20 +111,57 @@ class MissionStore:
         if str(path) != ":memory:":
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.execute("PRAGMA foreign_keys=ON")
-        self._db.execute("PRAGMA busy_timeout=5000")
-        version = self._db.execute("PRAGMA user_version").fetchone()[0]
-        if version not in (0, SCHEMA_VERSION):
-            raise StoreError(f"{path}: mission log schema {version}, this service reads {SCHEMA_VERSION}")
-        self._db.executescript(_SCHEMA)
-        self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        self._owner_fd: int | None = None
+        if str(path) != ":memory:":
+            self._take_ownership()
+        try:
+            self._db = self._open(path)
+        except BaseException:
+            self._release()
+            raise
+
+    @staticmethod
+    def _open(path: Path | str) -> sqlite3.Connection:
+        db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+        try:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=FULL")
+            db.execute("PRAGMA foreign_keys=ON")
+            db.execute("PRAGMA busy_timeout=5000")
+            version = db.execute("PRAGMA user_version").fetchone()[0]
+            if version not in (0, SCHEMA_VERSION):
+                raise StoreError(f"{path}: mission log schema {version}, this service reads "
+                                 f"{SCHEMA_VERSION}")
+            db.executescript(_SCHEMA)
+            db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        except BaseException:
+            db.close()
+            raise
+        return db
+
+    def _take_ownership(self) -> None:
+        """One service per log: two would each keep their own idea of the missions in memory.
+        The lock is the kernel's (flock), so it goes with the process, SIGKILL included."""
+        lock_path = self.path.with_name(self.path.name + ".lock")
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise StoreInUse(f"{self.path} is in use by another uav-search service") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._owner_fd = fd
+
+    def _release(self) -> None:
+        if self._owner_fd is not None:
+            os.close(self._owner_fd)  # releases the flock
+            self._owner_fd = None
 
     def close(self) -> None:
         with self._lock:
             self._db.close()
+            self._release()
 
     def journal_mode(self) -> str:
         with self._lock:

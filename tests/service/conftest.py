@@ -14,9 +14,9 @@ from typing import Any
 
 import httpx
 import pytest
+from service_helpers import OPERATOR_TOKEN
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-OPERATOR_TOKEN = "test-operator-token-0123456789"
 READY_TIMEOUT_S = 300.0  # a cold numba cache compiles the planner at start (slow on a busy CI)
 
 

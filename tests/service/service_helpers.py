@@ -10,6 +10,7 @@ import httpx
 from planner.config import ModelConfig
 from planner.world import SearchWorld
 
+OPERATOR_TOKEN = "test-operator-token-0123456789"
 PAPER = {"variant": "paper", "n": 7}
 FIELD = {"variant": "field", "n": 6, "levels": 3}
 

@@ -7,8 +7,7 @@ from typing import Any
 
 import httpx
 import pytest
-from conftest import OPERATOR_TOKEN
-from service_helpers import FIELD, PAPER, create, error_of, mission_body, world_for
+from service_helpers import FIELD, OPERATOR_TOKEN, PAPER, create, error_of, mission_body, world_for
 
 MISSIONS = "/api/v1/missions"
 

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import pytest
 import schemathesis
-from conftest import OPERATOR_TOKEN
 from hypothesis import HealthCheck, given, settings
 from hypothesis.errors import Unsatisfiable
 from schemathesis import GenerationMode
 from schemathesis.checks import positive_data_acceptance
 from schemathesis.config import SchemathesisConfig
-from service_helpers import PAPER, create, mission_body
+from service_helpers import OPERATOR_TOKEN, PAPER, create, mission_body
 
 EXAMPLES = 30
 

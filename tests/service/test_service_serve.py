@@ -7,8 +7,7 @@ import re
 import time
 
 import httpx
-from conftest import OPERATOR_TOKEN
-from service_helpers import PAPER, create, mission_body
+from service_helpers import OPERATOR_TOKEN, PAPER, create, mission_body
 from websockets.sync.client import connect
 
 
@@ -57,3 +56,13 @@ def test_no_token_reaches_the_log_when_it_comes_from_the_environment(make_servic
     assert OPERATOR_TOKEN not in output
     assert mission["token"] not in output and "wrong-token-123" not in output
     assert "the operator page is at http://127.0.0.1" in output
+
+
+def test_a_second_service_on_the_same_log_refuses_to_start(make_service):
+    first = make_service().start()
+    second = make_service(db=first.db).start(wait=False)
+    assert second.process is not None
+    assert second.process.wait(timeout=120) != 0
+    assert "in use by another uav-search service" in second.output()
+    with first.client() as api:
+        assert api.get("/readyz").status_code == 200

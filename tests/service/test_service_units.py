@@ -23,7 +23,7 @@ from service.errors import ApiError, from_value_error
 from service.manager import MissionManager, json_safe
 from service.metrics import Histogram, ServiceMetrics
 from service.schemas import MissionCreate
-from service.store import MissionStore, StoredMission, StoredStep, StoreError
+from service.store import MissionStore, StoredMission, StoredStep, StoreError, StoreInUse
 
 
 def _mission(mission_id: str = "m1") -> StoredMission:
@@ -78,12 +78,24 @@ def test_store_refuses_a_step_for_no_mission_and_nan_stats(tmp_path: Path):
     assert store.steps("m1") == []
 
 
+def test_one_service_per_log_and_the_claim_goes_with_the_store(tmp_path: Path):
+    path = tmp_path / "m.sqlite3"
+    first = MissionStore(path)
+    with pytest.raises(StoreInUse):
+        MissionStore(path)
+    first.close()
+    MissionStore(path).close()
+
+
 def test_store_refuses_a_newer_schema(tmp_path: Path):
     path = tmp_path / "m.sqlite3"
     with sqlite3.connect(path) as db:
         db.execute("PRAGMA user_version=99")
     with pytest.raises(StoreError, match="schema 99"):
         MissionStore(path)
+    with sqlite3.connect(path) as db:
+        db.execute("PRAGMA user_version=1")
+    MissionStore(path).close()  # the failed open did not keep the log claimed
 
 
 # ---------------------------------------------------------------------------- errors, tokens

@@ -5,8 +5,16 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import OPERATOR_TOKEN
-from service_helpers import FIELD, PAPER, create, error_of, frames, mission_body, world_for
+from service_helpers import (
+    FIELD,
+    OPERATOR_TOKEN,
+    PAPER,
+    create,
+    error_of,
+    frames,
+    mission_body,
+    world_for,
+)
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 

@@ -151,7 +151,7 @@ class StepRecord:
 @dataclass
 class AgentResult:
     """How a flight ended. `outcome` is the mission's end (found, aborted, exhausted)
-    or the failsafe that ended it (link_lost, low_battery, pilot_takeover, fence,
+    or the failsafe that ended it (link_lost, low_battery, left_offboard, fence,
     watchdog, fault) or not_started; `end_action` is what the vehicle was told."""
 
     outcome: str
@@ -649,7 +649,7 @@ class Agent:
                     self._offboard_confirmed = True
                 elif self._offboard_confirmed:
                     raise Failsafe(
-                        "pilot_takeover", "release",
+                        "left_offboard", "release",
                         f"the vehicle left offboard for {status.flight_mode} (RC takeover or PX4 failsafe)",
                     )
                 elif time.monotonic() - self._offboard_started_at > config.offboard_confirm_s:

@@ -146,6 +146,7 @@ class FakePx4:
         self._commands: list[int] = []
         self._rtl_phase = ""
         self._silent = False
+        self._dropping_setpoints = False
 
     # -- life cycle ----------------------------------------------------------------
 
@@ -197,6 +198,11 @@ class FakePx4:
     def set_battery(self, percent: float) -> None:
         with self._lock:
             self._battery = float(percent)
+
+    def drop_setpoints(self, drop: bool) -> None:
+        """Lose (or stop losing) every setpoint on the way in: a failing companion link."""
+        with self._lock:
+            self._dropping_setpoints = drop
 
     def set_silent(self, silent: bool) -> None:
         """Stop (or resume) sending anything: a cut radio or a dead autopilot."""
@@ -321,6 +327,8 @@ class FakePx4:
 
     def _on_setpoint(self, message: Any) -> None:
         with self._lock:
+            if self._dropping_setpoints:
+                return
             self._last_setpoint_at = time.monotonic()
             self._setpoints_received += 1
             # Position bits (0..2) clear in type_mask: a position setpoint.

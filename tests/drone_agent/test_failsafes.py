@@ -183,7 +183,7 @@ def test_rc_takeover_stops_setpoints_and_commands_nothing_more(grid):
             return vehicle, result, taken_at
 
     vehicle, result, taken_at = asyncio.run(main())
-    assert result.outcome == "pilot_takeover"
+    assert result.outcome == "left_offboard"
     assert result.end_action == "release"
     assert vehicle.mode == "posctl"  # the pilot keeps it
     after = vehicle.commands[taken_at:]

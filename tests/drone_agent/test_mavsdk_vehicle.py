@@ -120,11 +120,36 @@ def test_rc_takeover_through_mavsdk_stops_the_setpoints():
             return result, px4.snapshot(), first, second
 
     result, px4, first, second = asyncio.run(main())
-    assert result.outcome == "pilot_takeover"
+    assert result.outcome == "left_offboard"
     assert result.end_action == "release"
     assert px4.mode == "posctl"  # nobody took it back from the pilot
     assert px4.armed
     assert second == first, "setpoints still streamed after the takeover"
+
+
+def test_px4_offboard_loss_mid_mission_ends_the_agents_setpoints():
+    """The setpoints stop reaching PX4 (a failing companion link): PX4's offboard-loss
+    failsafe holds after COM_OF_LOSS_T, and the agent, seeing offboard left, lets go."""
+    grid = small_field()
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, speed_m_s=20.0, offboard_loss_mode="hold") as px4:
+            async with FakeLink(scripted(["look"] * 100_000)) as link, \
+                    MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
+                agent = mavsdk_agent(grid, link, vehicle, (0, 0))
+                agent.detector = PacedDetector((0, 0), obs_accuracy=1.0)
+                task = asyncio.create_task(agent.run())
+                await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
+                px4.drop_setpoints(True)
+                result = await task
+            return result, px4.snapshot()
+
+    result, px4 = asyncio.run(main())
+    assert result.outcome == "left_offboard"
+    assert "hold" in result.reason
+    assert result.end_action == "release"
+    assert px4.mode == "hold" and px4.armed and px4.in_air
 
 
 def test_watchdog_through_mavsdk_holds_a_hung_agent_that_mavsdk_keeps_alive():

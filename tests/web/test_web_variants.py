@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from playwright.sync_api import Page, expect
 from web_helpers import Flight, Service
 
@@ -87,3 +88,26 @@ def test_a_large_field_draws_and_stays_responsive(page: Page, service: Service,
     expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", f"{start['x']},{start['y']},{start['z']}")
     page.screenshot(path=str(artifacts / "large-field.png"), full_page=True)
     assert console_errors == []
+
+
+def test_the_pages_ground_positions_are_the_drone_agents(page: Page, service: Service) -> None:
+    # The found banner tells the ground team where to go; it must be where the drone flew.
+    from drone_agent.grid import Cell, FieldConfig, GridMapping
+
+    page.goto(service.page_url(token=service.token))
+    field = {"origin_ned_m": [5.0, -7.0], "heading_deg": 30.0, "cell_m": 12.0,
+             "altitudes_m": None, "camera_hfov_deg": 70.0, "min_alt_m": 5.0}
+    mapping = GridMapping(FieldConfig.from_dict(field), n=6)
+    cells = [(0, 0), (5, 0), (3, 4), (5, 5)]
+    ours = page.evaluate("""async ([field, cells]) => {
+      const { cellCentreNed, levelAltitude } = await import('./js/timeline.js');
+      const config = { variant: 'field', n: 6, levels: 6, field };
+      return { centres: cells.map(([x, y]) => cellCentreNed(config, x, y)),
+               altitudes: [1, 2, 5, 6].map((z) => levelAltitude(config, z)) };
+    }""", [field, cells])
+    for (x, y), centre in zip(cells, ours["centres"], strict=True):
+        theirs = mapping.setpoint(Cell(x, y, 1))
+        assert centre["north"] == pytest.approx(theirs.north_m, abs=1e-9)
+        assert centre["east"] == pytest.approx(theirs.east_m, abs=1e-9)
+    for z, altitude in zip([1, 2, 5, 6], ours["altitudes"], strict=True):
+        assert altitude == pytest.approx(-mapping.setpoint(Cell(0, 0, z)).down_m, abs=1e-9)

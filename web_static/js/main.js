@@ -8,7 +8,7 @@ import { EventFeed } from "./events.js";
 import { drawBeliefLayer, drawOverlay, gridLayout } from "./field_view.js";
 import { FIELD_GROUPS, buildMissionRequest, defaultValues, fieldId, fieldVisible } from "./mission_form.js";
 import { drawSideView } from "./side_view.js";
-import { ACTION_NAMES, FINAL_STATES, Timeline, levelAltitude } from "./timeline.js";
+import { ACTION_NAMES, FINAL_STATES, Timeline, cellCentreNed, levelAltitude } from "./timeline.js";
 import { forgetToken, saveToken, takeToken } from "./token.js";
 
 const LIST_POLL_MS = 2000;
@@ -656,6 +656,7 @@ function draw() {
 
   const snapshot = timeline.snapshot(seq);
   const config = timeline.config;
+  drawFound(mission, timeline);
   drawField(config, snapshot);
   drawSide(config, snapshot);
   drawMind(snapshot);
@@ -689,6 +690,29 @@ function drawHeader(mission, timeline) {
   $("mission-action").textContent = mission.next_action ?? (FINAL_STATES.has(mission.state) ? "none (ended)" : "–");
   $("link-status").textContent = mission.link_connected ? "connected" : "not connected";
   $("link-status").dataset.connected = String(Boolean(mission.link_connected));
+}
+
+/** Where the target is, once found: the cell, and where to send a ground team. */
+function drawFound(mission, timeline) {
+  const banner = $("found-banner");
+  const found = timeline.snapshot(timeline.lastSeq);
+  if (!mission || mission.state !== "found" || !found.target) {
+    banner.hidden = true;
+    return;
+  }
+  const { config } = timeline;
+  const steps = timeline.derive().foundSeq;
+  if (config.variant !== "field") {
+    banner.textContent = `Target found, under the drone, after ${steps} steps (paper variant: no ground position).`;
+  } else {
+    const { x, y } = found.target;
+    const ned = cellCentreNed(config, x, y);
+    const where = ned
+      ? `: ${Math.abs(ned.north).toFixed(1)} m ${ned.north >= 0 ? "north" : "south"}, ${Math.abs(ned.east).toFixed(1)} m ${ned.east >= 0 ? "east" : "west"} of home (cell centre)`
+      : "";
+    banner.textContent = `Target found at cell (${x}, ${y}) after ${steps} steps${where}.`;
+  }
+  banner.hidden = false;
 }
 
 function drawField(config, snapshot) {

@@ -48,6 +48,25 @@ export function levelAltitude(config, z) {
   return Math.max(height, minAlt);
 }
 
+/**
+ * The centre of ground cell (x, y) in the vehicle's local NED frame (metres from home),
+ * as the drone agent lays the grid (drone_agent/grid.py): the field's corner at
+ * `origin_ned_m`, +y along the bearing `heading_deg`, +x 90 degrees clockwise from it.
+ */
+export function cellCentreNed(config, x, y) {
+  const field = config.field;
+  if (config.variant !== "field" || !field) return null;
+  const [north0, east0] = Array.isArray(field.origin_ned_m) ? field.origin_ned_m.map(Number) : [0, 0];
+  const cell = Number(field.cell_m ?? 10);
+  const heading = (Number(field.heading_deg ?? 0) * Math.PI) / 180;
+  const u = (x + 0.5) * cell;
+  const v = (y + 0.5) * cell;
+  return {
+    north: north0 + u * -Math.sin(heading) + v * Math.cos(heading),
+    east: east0 + u * Math.cos(heading) + v * Math.sin(heading),
+  };
+}
+
 /** A belief as a flat Float64Array indexed y * n + x, from the shapes a service may send. */
 export function normaliseBelief(raw, n) {
   if (raw && !Array.isArray(raw) && typeof raw === "object") {

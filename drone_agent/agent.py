@@ -69,6 +69,7 @@ class AgentConfig:
     settle_still_s: float = 1.0
     still_speed_m_s: float = 0.2
     settle_timeout_s: float = 60.0
+    detect_timeout_s: float = 30.0  # a look that takes longer is a detector fault
     answer_timeout_s: float = 5.0
     link_lost_s: float = 30.0
     link_lost_action: str = "return"
@@ -304,7 +305,9 @@ class Agent:
             result.outcome, result.reason = "not_started", str(ending)
             logger.error("agent: not started: %s", ending)
             if self._airborne:
-                await self._end_with(config.on_fault)
+                # Armed but not flying the mission (takeoff refused or failed): land, which
+                # on the ground simply disarms; in the air it is the configured fault action.
+                await self._end_with(config.on_fault if self.vehicle.status().in_air else "land")
             return
         if isinstance(ending, MissionOver):
             result.final_state = ending.state
@@ -500,7 +503,7 @@ class Agent:
 
     async def _execute(self, cell: Cell, action: int) -> tuple[Cell, dict[str, Any]]:
         if action == LOOK:
-            detection = await self.detector.detect(cell)
+            detection = await self._detect(cell)
             return cell, {**cell.to_dict(), "detection": bool(detection)}
         commanded = self.grid.neighbour(cell, action)
         assert commanded is not None
@@ -527,9 +530,16 @@ class Agent:
         if reached.z == 1:
             # At level 1 the camera sees one cell and is never wrong (the model): this is
             # how reaching the target, the model's terminal state, is observed.
-            if await self.detector.detect(reached):
+            if await self._detect(reached):
                 observation = {**reached.to_dict(), "found": True}
         return reached, observation
+
+    async def _detect(self, cell: Cell) -> bool:
+        try:
+            async with asyncio.timeout(self.config.detect_timeout_s):
+                return bool(await self.detector.detect(cell))
+        except TimeoutError:
+            raise DetectorError(f"the detector did not answer within {self.config.detect_timeout_s} s") from None
 
     async def _fly_to_cell(self, cell: Cell, moving_from: Cell | None = None) -> None:
         setpoint = self.grid.setpoint(cell)

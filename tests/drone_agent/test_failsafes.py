@@ -355,3 +355,34 @@ def test_nothing_the_service_sends_flies_the_vehicle_out_of_the_field(grid):
     assert all(grid.fence.contains(p) for p in positions if p.down_m < -0.5)
     for _, observation in link.observations:
         assert grid.in_bounds(Cell(observation["x"], observation["y"], observation["z"]))
+
+
+def test_a_detector_that_never_answers_is_a_fault_not_a_hang(grid):
+    class SilentDetector:
+        async def detect(self, cell):
+            await asyncio.Event().wait()
+
+    async def main():
+        async with FakeLink(scripted(["look"])) as link:
+            agent = make_agent(grid, link.url, detector=SilentDetector(), detect_timeout_s=0.3)
+            async with agent.vehicle:
+                return await agent.run()
+
+    result = asyncio.run(main())
+    assert result.outcome == "fault" and "did not answer" in result.reason
+    assert result.end_action == "return"
+
+
+def test_a_refused_takeoff_on_the_ground_disarms_by_landing(grid):
+    async def main():
+        async with FakeLink(homing((0, 0))) as link:
+            vehicle = make_vehicle(grid)
+            vehicle.refuse("takeoff")
+            agent = make_agent(grid, link.url, vehicle=vehicle)
+            async with vehicle:
+                return await agent.run(), vehicle
+
+    result, vehicle = asyncio.run(main())
+    assert result.outcome == "not_started"
+    assert result.end_action == "land"
+    assert "return_to_launch" not in vehicle.commands

@@ -85,7 +85,10 @@ def test_list_shows_state_step_and_algorithm(page: Page, service: Service,
                                                   target=(0, 0)))
     flight.fly(3)
     open_page(page, service)
+    # Opened on no mission in particular, the page shows the one flying last.
+    expect(page.locator("#mission-title")).to_have_attribute("title", created["id"])
     row = page.locator(f"#missions-body tr[data-mission-id='{created['id']}']")
+    expect(row).to_have_attribute("aria-selected", "true")
     expect(row.locator("td").nth(1)).to_have_text("flying")
     expect(row.locator("td").nth(2)).to_have_text("3")
     expect(row.locator("td").nth(3)).to_have_text("random")

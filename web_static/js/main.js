@@ -99,12 +99,18 @@ async function refreshMissions() {
   listInFlight = true;
   try {
     const missions = await page.api.listMissions();
-    if (!page.listedOnce && missions.length > 0) $("create-details").open = false;
+    const first = !page.listedOnce;
+    if (first && missions.length > 0) $("create-details").open = false;
     page.listedOnce = true;
     page.missions = missions;
     hideAuthProblem();
     setServiceStatus("ok", "connected");
     renderMissionList();
+    if (first && !page.selectedId) {
+      // Opened on no mission in particular: show the one in the air (the latest active).
+      const active = missions.filter((m) => !FINAL_STATES.has(m.state)).sort((a, b) => (b.updated_at ?? 0) - (a.updated_at ?? 0));
+      if (active.length > 0) selectMission(active[0].id);
+    }
     const summary = missions.find((m) => m.id === page.selectedId);
     if (summary && page.mission) mergeSummary(summary);
   } catch (error) {

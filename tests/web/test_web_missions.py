@@ -146,3 +146,50 @@ def test_the_default_form_creates_the_models_default_field_mission(
     expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", "3,3,7")
     expect(page.locator("#mission-state")).to_have_text("ready")
     assert console_errors == []
+
+
+def test_every_parameter_of_the_form_reaches_the_mission(page: Page, service: Service,
+                                                         console_errors: list[str]) -> None:
+    open_page(page, service)
+    page.click("#create-fields details > summary")  # the advanced knobs fold away
+    prior = [1.0] * 49
+    prior[10] = 5.0
+    values = {
+        "f-model-n": "7", "f-model-levels": "6", "f-model-p_move": "0.9",
+        "f-model-obs_accuracy": "0.85", "f-model-r_found": "20", "f-model-r_out": "-2",
+        "f-model-discount": "0.9", "f-model-max_steps": "500", "f-model-p_target_move": "0.05",
+        "f-model-prior": " ".join(str(w) for w in prior),
+        "f-planner-time_ms": "50", "f-planner-simulations": "400", "f-planner-seed": "9",
+        "f-planner-exploration": "2.5", "f-planner-max_nodes": "50000",
+        "f-planner-max_depth": "30", "f-planner-particles": "500",
+        "f-start-x": "2", "f-start-y": "0", "f-start-z": "6",
+        "f-field-origin_ned_m": "10, -20", "f-field-heading_deg": "15", "f-field-cell_m": "8",
+        "f-field-altitudes_m": "6, 12, 18, 24, 30, 36", "f-field-camera_hfov_deg": "80",
+        "f-field-min_alt_m": "4",
+    }
+    for control_id, value in values.items():
+        page.fill(f"#{control_id}", value)
+    page.select_option("#f-planner-leaf", "rollout")
+    page.select_option("#f-planner-reuse_tree", "false")
+    page.select_option("#f-planner-belief", "particle")
+    page.click("#create-submit")
+    expect(page.locator("#create-result")).to_contain_text("created")
+    mission_id = page.evaluate("() => decodeURIComponent(location.hash.split('=')[1])")
+    config = service.mission(mission_id)["config"]
+    model, planner = config["model"], config["planner"]
+    assert (model["n"], model["levels"], model["p_move"], model["obs_accuracy"]) == (7, 6, 0.9, 0.85)
+    assert (model["r_found"], model["r_out"], model["discount"]) == (20, -2, 0.9)
+    assert (model["max_steps"], model["p_target_move"]) == (500, 0.05)
+    assert model["prior"] == prior
+    assert (planner["time_ms"], planner["simulations"], planner["seed"]) == (50, 400, 9)
+    assert (planner["exploration"], planner["max_nodes"], planner["max_depth"]) == (2.5, 50000, 30)
+    assert (planner["leaf"], planner["reuse_tree"], planner["belief"]) == ("rollout", False, "particle")
+    assert planner["particles"] == 500
+    assert config["start"] == {"x": 2, "y": 0, "z": 6}
+    assert config["field"]["origin_ned_m"] == [10, -20]
+    assert config["field"]["altitudes_m"] == [6, 12, 18, 24, 30, 36]
+    assert (config["field"]["heading_deg"], config["field"]["cell_m"]) == (15, 8)
+    assert (config["field"]["camera_hfov_deg"], config["field"]["min_alt_m"]) == (80, 4)
+    # The side view reads the explicit altitudes.
+    expect(page.locator("#level-text")).to_contain_text("level 6 of 6 · 36.0 m")
+    assert console_errors == []

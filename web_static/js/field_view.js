@@ -8,12 +8,9 @@
 // heat map is the belief over where the target lies relative to it.
 
 import { cssColour, heatColour, textColourOn } from "./colormap.js";
+import { DRONE, INK, drawDroneDisc, drawLookMarker, drawStar } from "./markers.js";
 
-const INK = "#111418";
-const DRONE = "#0b4f9c";
-const PATH = "#0b4f9c";
-const SEEN = "#0a8a3a";
-const TARGET = "#d4001c";
+const PATH = DRONE;
 
 /** Where the n x n grid sits in a width x height area, with room for the axis labels. */
 export function gridLayout(width, height, n) {
@@ -246,14 +243,7 @@ export function drawOverlay(ctx, layout, view) {
   if (hasDrone) {
     const [cx, cy] = cellCentre(layout, droneX, droneY);
     const r = Math.max(7, Math.min(22, cell * 0.3));
-    ctx.beginPath();
-    ctx.arc(cx, cy, r + 2, 0, 2 * Math.PI);
-    ctx.fillStyle = "#ffffff";
-    ctx.fill();
-    ctx.beginPath();
-    ctx.arc(cx, cy, r, 0, 2 * Math.PI);
-    ctx.fillStyle = DRONE;
-    ctx.fill();
+    drawDroneDisc(ctx, cx, cy, r);
     if (Number.isInteger(pose.z)) {
       ctx.fillStyle = "#ffffff";
       ctx.font = `bold ${Math.round(r * 1.05)}px system-ui, sans-serif`;
@@ -262,41 +252,4 @@ export function drawOverlay(ctx, layout, view) {
       ctx.fillText(String(pose.z), cx, cy + 1);
     }
   }
-}
-
-export function drawLookMarker(ctx, cx, cy, r, seen) {
-  ctx.beginPath();
-  ctx.arc(cx, cy, r, 0, 2 * Math.PI);
-  ctx.fillStyle = seen ? SEEN : "#ffffff";
-  ctx.fill();
-  ctx.lineWidth = 2;
-  ctx.strokeStyle = seen ? "#ffffff" : INK;
-  ctx.stroke();
-  if (!seen) {
-    const d = r * 0.5;
-    ctx.beginPath();
-    ctx.moveTo(cx - d, cy - d);
-    ctx.lineTo(cx + d, cy + d);
-    ctx.moveTo(cx + d, cy - d);
-    ctx.lineTo(cx - d, cy + d);
-    ctx.stroke();
-  }
-}
-
-function drawStar(ctx, cx, cy, r) {
-  ctx.beginPath();
-  for (let i = 0; i < 10; i += 1) {
-    const radius = i % 2 === 0 ? r : r * 0.45;
-    const angle = -Math.PI / 2 + (i * Math.PI) / 5;
-    const px = cx + radius * Math.cos(angle);
-    const py = cy + radius * Math.sin(angle);
-    if (i === 0) ctx.moveTo(px, py);
-    else ctx.lineTo(px, py);
-  }
-  ctx.closePath();
-  ctx.fillStyle = TARGET;
-  ctx.fill();
-  ctx.lineWidth = 2;
-  ctx.strokeStyle = "#ffffff";
-  ctx.stroke();
 }

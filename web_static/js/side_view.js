@@ -2,10 +2,9 @@
 // cells, the drone at its level above its x cell, and the camera's cone down to the
 // (2z-1) cells it sees. Takes a 2D context and the size to draw in; no document.
 
-const INK = "#111418";
-const DRONE = "#0b4f9c";
+import { DRONE, INK, drawDroneDisc } from "./markers.js";
 
-/** `view`: {variant, n, levels, pose: {x, y, z}, altitude(z) -> metres or null}. */
+/** `view`: {variant, n, levels, pose: {x, y, z}}. */
 export function drawSideView(ctx, width, height, view) {
   ctx.clearRect(0, 0, width, height);
   const { n, levels } = view;
@@ -77,13 +76,5 @@ export function drawSideView(ctx, width, height, view) {
   ctx.stroke();
   ctx.setLineDash([]);
 
-  const r = Math.max(6, Math.min(11, rung * 0.4));
-  ctx.beginPath();
-  ctx.arc(cx, cy, r + 2, 0, 2 * Math.PI);
-  ctx.fillStyle = "#ffffff";
-  ctx.fill();
-  ctx.beginPath();
-  ctx.arc(cx, cy, r, 0, 2 * Math.PI);
-  ctx.fillStyle = DRONE;
-  ctx.fill();
+  drawDroneDisc(ctx, cx, cy, Math.max(6, Math.min(11, rung * 0.4)));
 }

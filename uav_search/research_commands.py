@@ -77,6 +77,118 @@ def _export_pomdp(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- reproduce -------------------------------------------------------------------------------
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{name}: {text!r} is not a comma-separated list of numbers") from None
+    if not values:
+        raise ValueError(f"{name}: empty list")
+    return values
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    import os
+    import shlex
+    import time
+    from pathlib import Path
+
+    from uav_search import reproduce as sweep
+    from uav_search.reproduce_report import write_report
+
+    began = time.perf_counter()
+    try:
+        p_moves = _floats(args.p_move, "--p-move")
+        obs_accuracies = _floats(args.obs_accuracy, "--obs-accuracy")
+        algorithms = [a.strip() for a in args.policies.split(",") if a.strip()]
+        known = ("pomcp", "heuristic", "random", "alpha-vectors")
+        for algorithm in algorithms:
+            if algorithm not in known:
+                raise ValueError(f"--policies: {algorithm!r} is not one of {known}")
+        if args.policy_files and "alpha-vectors" not in algorithms:
+            algorithms.append("alpha-vectors")
+        time_ms: list[float | None] = [] if args.time_ms == "none" else \
+            list(_floats(args.time_ms, "--time-ms"))
+        if args.episodes < 1 or (args.pomcp_episodes is not None and args.pomcp_episodes < 1):
+            raise ValueError("--episodes: must be at least 1")
+        if args.workers is not None and args.workers < 1:
+            raise ValueError("--workers: must be at least 1")
+        if args.chunk is not None and args.chunk < 1:
+            raise ValueError("--chunk: must be at least 1")
+        settings = sweep.build_settings(n=args.n, p_moves=p_moves, obs_accuracies=obs_accuracies,
+                                        algorithms=algorithms, time_ms=time_ms,
+                                        simulations=args.simulations, seed=args.seed,
+                                        policy_files=args.policy_files)
+    except ValueError as error:
+        return _fail(str(error))
+
+    def episodes(setting: sweep.Setting) -> int:
+        if setting.planner["algorithm"] == "pomcp" and args.pomcp_episodes is not None:
+            return args.pomcp_episodes
+        return args.episodes
+
+    out = Path(args.out)
+    store = sweep.ResultStore(out)
+    try:
+        for setting in settings:  # a mismatched or unreadable folder fails before any run
+            store.load(setting)
+    except (OSError, ValueError) as error:
+        return _fail(f"--out: {error}")
+    cluster_note = "in this process (--workers 1)"
+    if not args.report_only:
+        client = cluster = None
+        try:
+            if args.scheduler:
+                from distributed import Client
+
+                client = Client(args.scheduler, timeout="20s")
+                cluster_note = f"Dask cluster at {args.scheduler} ({len(client.scheduler_info()['workers'])} workers)"
+            elif (args.workers or os.cpu_count() or 1) > 1:
+                from distributed import Client, LocalCluster
+
+                workers = args.workers or os.cpu_count() or 1
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+                client = Client(cluster)
+                cluster_note = f"Dask LocalCluster, {workers} worker processes, 1 thread each"
+            ran = sweep.run_sweep(settings, episodes, store, client=client, chunk_size=args.chunk,
+                                  progress=not args.no_progress)
+        except (OSError, TimeoutError) as error:
+            return _fail(f"--scheduler: cannot reach {args.scheduler}: {error}")
+        finally:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+        logger.info("ran %d episodes", sum(ran.values()))
+    results = []
+    for setting in settings:
+        result = sweep.summarise_setting(setting, store.load(setting), episodes(setting))
+        if result is not None:
+            results.append(result)
+    strip = None
+    if not args.no_strip:
+        candidates = [s for s in settings if s.p_move == 0.88 and s.obs_accuracy == 0.88] or settings
+        order = {"pomcp": 0, "alpha-vectors": 1, "heuristic": 2, "random": 3}
+        chosen = min(candidates, key=lambda s: order.get(s.planner["algorithm"], 9))
+        strip = (chosen, args.strip_episode)
+    pomcp_note = "" if args.pomcp_episodes is None else f", POMCP {args.pomcp_episodes}"
+    report = Path(args.report) if args.report else out / "results.md"
+    command = "uav-search reproduce " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 1 and sys.argv[1] == "reproduce" else "uav-search reproduce ..."
+    if args.command_line:
+        command = args.command_line
+    written = write_report(settings, results, out, report, p_moves=p_moves,
+                           obs_accuracies=obs_accuracies, command=command,
+                           wall_seconds=time.perf_counter() - began, strip=strip,
+                           episodes_note=f"{args.episodes} per setting{pomcp_note}; seed {args.seed}",
+                           cluster_note=cluster_note)
+    print(f"wrote {len(written)} files; report {report}")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     export = subparsers.add_parser(
         "export-pomdp",
@@ -95,3 +207,49 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.add_argument("-o", "--output", required=True, metavar="PATH",
                         help="the .pomdp file to write ('-' for standard output)")
     export.set_defaults(func=_export_pomdp)
+
+    rep = subparsers.add_parser(
+        "reproduce",
+        help="the article's experiment: 25 settings x policies, tables and figures",
+        description="Run the article's experiment (n = 7 paper variant; p_move and obs_accuracy "
+                    "each in 0.76, 0.82, 0.88, 0.94, 1.0; POMCP, heuristic, random, and "
+                    "alpha-vectors with --policy-files) and write Markdown and CSV tables with "
+                    "95%% CIs beside the article's figures, and PNG figures. Results are kept "
+                    "per setting in OUT/episodes: a rerun runs only missing episodes. Episodes "
+                    "run on a Dask LocalCluster (one worker process per core) or on --scheduler.")
+    rep.add_argument("--out", "-o", default="reproduce-results", help="output folder")
+    rep.add_argument("--report", default=None,
+                     help="the Markdown report to write (default OUT/results.md)")
+    rep.add_argument("--episodes", "-e", type=int, default=1000, help="episodes per setting")
+    rep.add_argument("--pomcp-episodes", type=int, default=None,
+                     help="episodes per POMCP setting (default: --episodes)")
+    rep.add_argument("--policies", default="pomcp,heuristic,random",
+                     help="comma-separated: pomcp, heuristic, random, alpha-vectors")
+    rep.add_argument("--time-ms", default="100",
+                     help="POMCP budget per decision in ms; a comma list runs one POMCP per "
+                          "budget (10,100,1000); 'none' with --simulations")
+    rep.add_argument("--simulations", type=int, default=None,
+                     help="POMCP simulations per decision (alone: deterministic results)")
+    rep.add_argument("--policy-files", default=None, metavar="PATTERN",
+                     help="SARSOP .policy per setting for alpha-vectors, e.g. "
+                          "'policies/pm{p_move}-oa{obs_accuracy}.policy' (values as 0.88)")
+    rep.add_argument("--n", type=int, default=7, help="grid size (default 7)")
+    rep.add_argument("--p-move", default=",".join(f"{v:g}" for v in (0.76, 0.82, 0.88, 0.94, 1.0)),
+                     help="comma-separated p_move values")
+    rep.add_argument("--obs-accuracy", default=",".join(f"{v:g}" for v in (0.76, 0.82, 0.88, 0.94, 1.0)),
+                     help="comma-separated obs_accuracy values")
+    rep.add_argument("--seed", type=int, default=1, help="episode i uses world seed (seed, i)")
+    rep.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="run on an existing Dask cluster (its workers need uav-search installed)")
+    rep.add_argument("--workers", type=int, default=None,
+                     help="LocalCluster worker processes (default: one per core; 1: in this process)")
+    rep.add_argument("--chunk", type=int, default=None,
+                     help="episodes per task (default 4 for POMCP, 100 otherwise)")
+    rep.add_argument("--report-only", action="store_true",
+                     help="run nothing: rebuild tables and figures from the stored episodes")
+    rep.add_argument("--strip-episode", type=int, default=0,
+                     help="episode shown in the belief strip (default 0)")
+    rep.add_argument("--no-strip", action="store_true", help="no belief-evolution strip")
+    rep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rep.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
+    rep.set_defaults(func=_reproduce)

@@ -1,0 +1,342 @@
+"""The article's experiment: a sweep of settings x policies, resumable, spread over Dask workers.
+
+A *setting* is one model (p_move, obs_accuracy, ...) and one planner config
+(heuristic, random, POMCP at a budget, alpha vectors from a file). Its episodes
+are `planner.evaluation.run_episode(model, planner, i)` for i = 0..episodes-1:
+episode i uses world seed (seed, i), whichever process runs it, so a sweep
+spread over a Dask cluster gives the same records as one process (exactly, with
+a `simulations` budget; a time budget depends on the machine's speed).
+
+Results live in `OUT/episodes/`, one JSON-lines file per setting named by the
+setting and a hash of its full config: a header line with the config, then one
+line per episode, appended (and fsynced) chunk by chunk as workers finish. A
+rerun reads what is there and runs only the missing episode indices, so an
+interrupted sweep resumes where it stopped, a finished setting is not run again,
+and raising `--episodes` runs only the new ones. A torn last line (a crash
+mid-write) is ignored and its episodes are run again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+ARTICLE_GRID = (0.76, 0.82, 0.88, 0.94, 1.0)
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One cell of the sweep: a policy label, a model and a planner config (API dicts)."""
+
+    label: str
+    model: dict[str, Any]
+    planner: dict[str, Any]
+    extra_key: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def p_move(self) -> float:
+        return float(self.model["p_move"])
+
+    @property
+    def obs_accuracy(self) -> float:
+        return float(self.model["obs_accuracy"])
+
+    @property
+    def key(self) -> str:
+        text = json.dumps({"model": self.model, "planner": self.planner, **self.extra_key},
+                          sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    @property
+    def filename(self) -> str:
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.label)
+        return f"{safe}-pm{self.p_move:.2f}-oa{self.obs_accuracy:.2f}-{self.key}.jsonl"
+
+    def header(self) -> dict[str, Any]:
+        return {"format": FORMAT_VERSION, "label": self.label, "model": self.model,
+                "planner": self.planner, **self.extra_key, "key": self.key}
+
+
+def file_digest(path: str | os.PathLike[str]) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def planner_label(planner: dict[str, Any]) -> str:
+    algorithm = planner["algorithm"]
+    if algorithm != "pomcp":
+        return algorithm
+    parts = []
+    if planner.get("time_ms") is not None:
+        parts.append(f"{planner['time_ms']:g}ms")
+    if planner.get("simulations") is not None:
+        parts.append(f"{planner['simulations']}sims")
+    return "pomcp@" + "/".join(parts)
+
+
+def build_settings(*, n: int = 7, p_moves: Sequence[float] = ARTICLE_GRID,
+                   obs_accuracies: Sequence[float] = ARTICLE_GRID,
+                   algorithms: Sequence[str] = ("pomcp", "heuristic", "random"),
+                   time_ms: Sequence[float | None] = (100.0,), simulations: int | None = None,
+                   seed: int = 1, policy_files: str | None = None,
+                   model_extra: dict[str, Any] | None = None) -> list[Setting]:
+    """The sweep's settings; `ValueError` (naming the field) for a bad value, before any run.
+
+    `policy_files` is a pattern with `{p_move}` and `{obs_accuracy}` (formatted
+    `0.88`) naming each setting's SARSOP policy for `alpha-vectors`.
+    """
+    from planner.config import ModelConfig, PlannerConfig
+
+    settings: list[Setting] = []
+    for p_move in p_moves:
+        for obs_accuracy in obs_accuracies:
+            model = ModelConfig.from_dict({"variant": "paper", "n": n, "p_move": p_move,
+                                           "obs_accuracy": obs_accuracy, **(model_extra or {})})
+            model_dict = model.to_dict()
+            for algorithm in algorithms:
+                extra: dict[str, Any] = {}
+                if algorithm == "pomcp":
+                    budgets = list(time_ms) if time_ms else [None]
+                    for budget in budgets:
+                        planner = PlannerConfig.from_dict({"algorithm": "pomcp", "time_ms": budget,
+                                                           "simulations": simulations, "seed": seed})
+                        data = planner.to_dict()
+                        settings.append(Setting(planner_label(data), model_dict, data))
+                    continue
+                data = {"algorithm": algorithm, "time_ms": None, "seed": seed}
+                if algorithm == "alpha-vectors":
+                    if not policy_files:
+                        raise ValueError("policy_files: alpha-vectors needs --policy-files PATTERN")
+                    try:
+                        path = Path(policy_files.format(p_move=f"{p_move:.2f}",
+                                                        obs_accuracy=f"{obs_accuracy:.2f}"))
+                    except (KeyError, IndexError, ValueError) as error:
+                        raise ValueError(f"policy_files: bad pattern {policy_files!r} ({error}); "
+                                         "use {p_move} and {obs_accuracy}") from None
+                    if not path.is_file():
+                        raise ValueError(f"policy_files: {str(path)!r} (p_move {p_move}, "
+                                         f"obs_accuracy {obs_accuracy}) is not a file")
+                    data["policy_file"] = str(path.resolve())
+                    extra["policy_sha256"] = file_digest(path)
+                planner = PlannerConfig.from_dict(data)
+                settings.append(Setting(algorithm, model_dict, planner.to_dict(), extra))
+    return settings
+
+
+# --- running -------------------------------------------------------------------------------
+
+def record_to_dict(record: Any, seconds: float) -> dict[str, Any]:
+    return {"index": record.index, "discounted_return": record.discounted_return,
+            "steps": record.steps, "looks": record.looks, "found": record.found,
+            "simulations": record.simulations,
+            "latencies_ms": [round(v, 4) for v in record.latencies_ms],
+            "seconds": round(seconds, 6)}
+
+
+def run_chunk(model: dict[str, Any], planner: dict[str, Any],
+              indices: Sequence[int]) -> list[dict[str, Any]]:
+    """Episodes `indices` of one setting (what a Dask worker runs); one policy, reset per episode."""
+    from planner.config import ModelConfig, PlannerConfig
+    from planner.evaluation import run_episode
+    from planner.policy import make_policy
+
+    model_config = ModelConfig.from_dict(model)
+    planner_config = PlannerConfig.from_dict(planner)
+    policy = make_policy(model_config, planner_config)
+    out = []
+    for index in indices:
+        began = time.perf_counter()
+        record = run_episode(model_config, planner_config, int(index), policy=policy)
+        out.append(record_to_dict(record, time.perf_counter() - began))
+    return out
+
+
+class ResultStore:
+    """The episode files of one output folder."""
+
+    def __init__(self, folder: str | os.PathLike[str]) -> None:
+        self.folder = Path(folder)
+        self.episodes_dir = self.folder / "episodes"
+
+    def path(self, setting: Setting) -> Path:
+        return self.episodes_dir / setting.filename
+
+    def load(self, setting: Setting) -> dict[int, dict[str, Any]]:
+        """Stored episodes of `setting` by index (a torn or corrupt line is skipped, and rerun)."""
+        path = self.path(setting)
+        if not path.exists():
+            return {}
+        records: dict[int, dict[str, Any]] = {}
+        with open(path, encoding="utf-8") as handle:
+            lines = handle.read().split("\n")
+        for number, line in enumerate(lines, start=1):
+            if not line.strip():
+                continue
+            try:
+                data = json.loads(line)
+            except json.JSONDecodeError:
+                logger.warning("%s line %d is torn or corrupt: skipped, its episodes run again",
+                               path, number)
+                continue
+            if number == 1:
+                if data.get("key") != setting.key:
+                    raise ValueError(f"{path}: its header does not match the setting "
+                                     f"(key {data.get('key')!r}, expected {setting.key!r})")
+                continue
+            if isinstance(data, dict) and isinstance(data.get("index"), int):
+                records.setdefault(data["index"], data)
+        return records
+
+    def append(self, setting: Setting, records: Iterable[dict[str, Any]]) -> None:
+        path = self.path(setting)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fresh = not path.exists() or path.stat().st_size == 0
+        with open(path, "a+", encoding="utf-8") as handle:
+            if not fresh:
+                # A crash may have left a last line without its newline: end it first, so
+                # that the torn line stays one (skipped) line and the new ones parse.
+                handle.seek(handle.tell() - 1)
+                if handle.read(1) != "\n":
+                    handle.write("\n")
+            else:
+                handle.write(json.dumps(setting.header(), sort_keys=True) + "\n")
+            for record in records:
+                handle.write(json.dumps(record, sort_keys=True) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+
+
+def chunks(indices: Sequence[int], size: int) -> list[list[int]]:
+    return [list(indices[i:i + size]) for i in range(0, len(indices), size)]
+
+
+def default_chunk(setting: Setting) -> int:
+    # Planners take seconds per episode: small chunks spread them; baselines take ms.
+    return 4 if setting.planner["algorithm"] in ("pomcp",) else 100
+
+
+def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], int],
+              store: ResultStore, *, client: Any = None, chunk_size: int | None = None,
+              progress: bool = True) -> dict[str, int]:
+    """Run every missing episode; return how many ran per setting file.
+
+    `client`: a `distributed.Client` (None: run here, in this process).
+    """
+    tasks: list[tuple[Setting, list[int]]] = []
+    for setting in settings:
+        wanted = episodes(setting) if callable(episodes) else episodes
+        have = store.load(setting)
+        missing = [i for i in range(wanted) if i not in have]
+        for chunk in chunks(missing, chunk_size or default_chunk(setting)):
+            tasks.append((setting, chunk))
+    total = sum(len(chunk) for _, chunk in tasks)
+    ran: dict[str, int] = {}
+    bar = None
+    if progress and total:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="episode", desc="reproduce", smoothing=0.05)
+    try:
+        if client is None:
+            for setting, chunk in tasks:
+                _store_chunk(store, setting, run_chunk(setting.model, setting.planner, chunk), ran, bar)
+        else:
+            from distributed import as_completed
+
+            futures = {}
+            for setting, chunk in tasks:
+                future = client.submit(run_chunk, setting.model, setting.planner, chunk, pure=False)
+                futures[future] = setting
+            for future in as_completed(futures):
+                _store_chunk(store, futures[future], future.result(), ran, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return ran
+
+
+def _store_chunk(store: ResultStore, setting: Setting, records: list[dict[str, Any]],
+                 ran: dict[str, int], bar: Any) -> None:
+    store.append(setting, records)
+    ran[setting.filename] = ran.get(setting.filename, 0) + len(records)
+    if bar is not None:
+        bar.update(len(records))
+
+
+# --- statistics ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SettingResult:
+    label: str
+    p_move: float
+    obs_accuracy: float
+    episodes: int
+    mean_return: float
+    return_ci95: float
+    mean_steps: float
+    steps_ci95: float
+    look_share: float
+    look_share_ci95: float
+    not_found: int
+    latency_p50_ms: float
+    latency_p99_ms: float
+    simulations_per_decision: float
+    episode_seconds: float
+
+
+def look_share_interval(looks: Sequence[int], steps: Sequence[int]) -> tuple[float, float]:
+    """Pooled share of looks and its 95% CI half-width (ratio estimator, delta method)."""
+    import numpy as np
+
+    looks_a = np.asarray(looks, dtype=np.float64)
+    steps_a = np.asarray(steps, dtype=np.float64)
+    share = float(looks_a.sum() / steps_a.sum())
+    count = looks_a.size
+    if count < 2:
+        return share, math.nan
+    residual = looks_a - share * steps_a
+    se = math.sqrt(float((residual ** 2).sum()) / (count * (count - 1))) / float(steps_a.mean())
+    return share, 1.96 * se
+
+
+def summarise_setting(setting: Setting, records: dict[int, dict[str, Any]],
+                      episodes: int) -> SettingResult | None:
+    """The setting's figures over its episodes 0..episodes-1 (None if it has none yet)."""
+    from planner.evaluation import EpisodeRecord, summarise
+
+    chosen = [records[i] for i in range(episodes) if i in records]
+    if not chosen:
+        return None
+    summary = summarise([EpisodeRecord(r["index"], r["discounted_return"], r["steps"], r["looks"],
+                                       r["found"], tuple(r["latencies_ms"]), r["simulations"])
+                         for r in chosen])
+    share, share_ci = look_share_interval([r["looks"] for r in chosen], [r["steps"] for r in chosen])
+    return SettingResult(setting.label, setting.p_move, setting.obs_accuracy, summary.episodes,
+                         summary.mean_return, summary.return_ci95, summary.mean_steps,
+                         summary.steps_ci95, share, share_ci, summary.not_found,
+                         summary.latency_p50_ms, summary.latency_p99_ms,
+                         summary.simulations_per_decision, sum(r["seconds"] for r in chosen))
+
+
+def grid_average(results: Sequence[SettingResult], attribute: str) -> tuple[float, float]:
+    """Mean over settings of a per-setting mean, and its 95% CI (independent settings)."""
+    values = [getattr(r, attribute) for r in results]
+    cis = [getattr(r, attribute.replace("mean_", "") + "_ci95") for r in results]
+    mean = sum(values) / len(values)
+    if any(math.isnan(c) for c in cis):
+        return mean, math.nan
+    return mean, math.sqrt(sum(c * c for c in cis)) / len(values)

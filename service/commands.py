@@ -35,9 +35,18 @@ def serve(args: argparse.Namespace) -> int:
         print(f"uav-search serve needs the service extra: pip install 'uav-search[service]' "
               f"({error})", file=sys.stderr)
         return 2
+    from pydantic import ValidationError
+
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("db", args.db))
                  if v is not None}
-    settings = Settings(**overrides)
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as error:
+        print(f"uav-search serve: bad setting: {error}", file=sys.stderr)
+        return 2
+    if settings.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"uav-search serve: listening on {settings.host}: tokens and missions travel in "
+              "clear HTTP; put a TLS proxy in front beyond a trusted network", file=sys.stderr)
     made_token = settings.token is None
     if made_token:
         settings = settings.model_copy(update={"token": SecretStr(new_token())})

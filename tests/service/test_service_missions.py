@@ -220,3 +220,13 @@ def test_particle_belief_missions_fly(api):
     mission = create(api, body)
     decisions = fly_rest(api, mission["id"], world_for(mission, seed=6), max_steps=20)
     assert decisions[-1]["state"] in ("found", "exhausted")
+
+
+def test_the_start_observation_supplies_a_start_the_mission_left_open(api):
+    mission = create(api, mission_body(PAPER))  # no start: the drone reports its level
+    url = f"/api/v1/missions/{mission['id']}/steps"
+    first = api.post(url, json={"seq": 0, "observation": {"z": 2}})
+    assert first.status_code == 200
+    # From level 2 the drone cannot be at level 4 one step later: the start was taken.
+    response = api.post(url, json={"seq": 1, "observation": {"z": 4}})
+    assert response.status_code == 422 and error_of(response)["field"].startswith("observation")

@@ -31,18 +31,28 @@ Failsafes (each one is a test in `tests/drone_agent/test_failsafes.py`):
   `on_fault`.
 Whatever happens, `run()` leaves the vehicle holding, returning or landing, or
 in the pilot's hands: never flying a setpoint without an agent.
+
+With a `StepJournal` (the CLI keeps one per mission), every decision is synced
+to disk before it is acted on, and an agent restarted mid-mission (the service's
+`hello` says the mission is at step k) takes over the vehicle in the air: it
+re-centres on the nearest cell, carries out decision k-1 if the drone is still
+where that decision was made (else the move was made, and it reports the cell),
+and goes on from seq k. Without the journal such a mission is refused.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 from drone_agent.actions import ACTION_NAMES, LOOK, action_index
@@ -236,6 +246,39 @@ class Watchdog:
                     logger.exception("watchdog: the emergency hold failed")
 
 
+class StepJournal:
+    """The agent's own log of decisions, one JSON line each, synced to disk before acting.
+
+    With it a restarted agent takes over a mission in flight (`Agent._resume`). Lines
+    that do not parse (a write cut by a power loss) are skipped.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+
+    def append(self, entry: Mapping[str, Any]) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a", encoding="utf-8") as handle:
+            handle.write(json.dumps(dict(entry)) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+
+    def load(self) -> dict[int, dict[str, Any]]:
+        entries: dict[int, dict[str, Any]] = {}
+        try:
+            text = self.path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            return entries
+        for line in text.splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(entry, dict) and isinstance(entry.get("seq"), int):
+                entries[entry["seq"]] = entry
+        return entries
+
+
 class Agent:
     """Flies one mission. `run()` returns an `AgentResult` and never raises for a flight fault."""
 
@@ -249,8 +292,10 @@ class Agent:
         start: Cell,
         config: AgentConfig | None = None,
         on_step: Callable[[StepRecord], None] | None = None,
+        journal: StepJournal | None = None,
     ) -> None:
         self.vehicle = vehicle
+        self.journal = journal
         self.detector = detector
         self.link = link
         self.grid = grid
@@ -399,13 +444,19 @@ class Agent:
         vehicle = self.vehicle
         try:
             await vehicle.connect(config.connect_timeout_s)
-            await vehicle.wait_healthy(config.health_timeout_s)
             await self.link.wait_connected(config.link_connect_timeout_s)
         except (VehicleError, LinkRejected) as error:
             raise NotStarted(str(error)) from error
         except TimeoutError:
             raise NotStarted(f"no link to the service within {config.link_connect_timeout_s} s") from None
-        await self._check_mission_is_new()
+        owed = await self._owed_step()
+        if owed is not None:
+            await self._resume(*owed)
+            return
+        try:
+            await vehicle.wait_healthy(config.health_timeout_s)
+        except VehicleError as error:
+            raise NotStarted(str(error)) from error
         status = vehicle.status()
         if status.position is None or not self.grid.fence.contains_horizontal(
             status.position.north_m, status.position.east_m
@@ -432,9 +483,46 @@ class Agent:
         cell = self._read_cell(self.start)
         if cell != self.start:
             raise Failsafe("fault", config.on_fault, f"could not reach the start cell {self.start.to_dict()}")
-        await self._step_loop(cell)
+        await self._step_loop(cell, 0, {**cell.to_dict(), "detection": None})
 
-    async def _check_mission_is_new(self) -> None:
+    async def _resume(self, seq: int, entry: dict[str, Any]) -> None:
+        """Take a mission over in flight (the agent restarted): owe observation `seq`.
+
+        The journal says where decision seq-1 was made and what it was. If the drone
+        is still in that cell, the decision was not carried out (or was a look, or a
+        refused move): carry it out now. Otherwise the move was made: report the cell.
+        Either way the service gets one observation per decision, as if nothing happened.
+        """
+        status = self.vehicle.status()
+        if not (status.armed and status.in_air) or status.position is None:
+            raise NotStarted(f"the mission is at step {seq}, but the vehicle is not flying: nothing to take over")
+        if not self.grid.fence.contains(status.position):
+            raise NotStarted(f"the mission is at step {seq}, but the vehicle is outside the geofence")
+        self._airborne = True
+        try:
+            observed = entry["observation"]
+            made_at = Cell(int(observed["x"]), int(observed["y"]), int(observed["z"]))
+            action = action_index(entry["action"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise NotStarted(f"the journal's step {seq - 1} is unusable: {error}") from None
+        logger.warning("agent: taking over the mission at step %d (decision %d: %s at %s)",
+                       seq, seq - 1, ACTION_NAMES[action], made_at.to_dict())
+        self._event("resume", f"agent restarted: taking over at step {seq}")
+        await self._start_offboard(status.position)
+        here = self.grid.nearest_cell(status.position)
+        await self._fly_to_cell(here)
+        self.cell = here
+        if here == made_at:
+            cell, observation = await self._execute(here, action)
+        else:
+            cell, observation = here, {**here.to_dict(), "detection": None}
+            if here.z == 1 and await self._detect(here):
+                observation = {**here.to_dict(), "found": True}
+        self.cell = cell
+        await self._step_loop(cell, seq, observation)
+
+    async def _owed_step(self) -> tuple[int, dict[str, Any]] | None:
+        """None for a new mission; (seq, journal entry of seq-1) for one to take over."""
         # The service greets with where the mission stands; a greeting is not part of the
         # contract, so its absence is no error.
         with contextlib.suppress(TimeoutError):
@@ -445,11 +533,15 @@ class Agent:
             raise NotStarted(f"the mission has already ended ({state})")
         hello = self.link.hello or {}
         next_seq = hello.get("next_seq", 0)
-        if isinstance(next_seq, int) and next_seq > 0:
+        if not isinstance(next_seq, int) or next_seq <= 0:
+            return None
+        entry = None if self.journal is None else (await asyncio.to_thread(self.journal.load)).get(next_seq - 1)
+        if entry is None:
             raise NotStarted(
-                f"the mission is already at step {next_seq}: it was flown by another agent "
-                "(taking over a mission in flight is not supported)"
+                f"the mission is already at step {next_seq} and this agent's journal does not have "
+                "its last decision: it was flown by another agent (or without --journal)"
             )
+        return next_seq, entry
 
     async def _wait_airborne(self, altitude_m: float) -> None:
         loop = asyncio.get_running_loop()
@@ -470,10 +562,8 @@ class Agent:
         self._offboard_owned = True
         self.watchdog.activate(True)
 
-    async def _step_loop(self, cell: Cell) -> None:
+    async def _step_loop(self, cell: Cell, seq: int, observation: dict[str, Any]) -> None:
         config = self.config
-        seq = 0
-        observation: dict[str, Any] = {**cell.to_dict(), "detection": None}
         self.cell = cell
         while True:
             answer = await self._exchange(seq, observation)
@@ -488,6 +578,11 @@ class Agent:
             except (ValueError, KeyError) as error:
                 raise Failsafe("fault", config.on_fault, f"unusable decision {answer!r}: {error}") from None
             self._record(seq, observation, ACTION_NAMES[action], cell)
+            if self.journal is not None:
+                # Before acting on it: a restarted agent must know what it was doing.
+                await asyncio.to_thread(
+                    self.journal.append, {"seq": seq, "observation": observation, "action": ACTION_NAMES[action]}
+                )
             if seq + 1 >= config.max_steps:
                 raise MissionOver("exhausted", {"reason": f"agent max_steps {config.max_steps}"})
             cell, observation = await self._execute(cell, action)

@@ -32,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     agent.add_argument("--operator-token", help="operator token to read the mission's config (or UAV_SEARCH_TOKEN)")
     agent.add_argument("--detector", help="sim:X,Y | file:PATH | follow:PATH | camera:module:Class")
     agent.add_argument("--seed", type=int, help="seed of the simulated vehicle and detector")
+    agent.add_argument("--journal", help="the agent's step journal, with which a restarted agent takes the "
+                       "mission over in flight (default: $XDG_STATE_HOME/uav-search/agent-MISSION.jsonl)")
     agent.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     agent.set_defaults(func=run_agent)
 
@@ -83,7 +85,7 @@ def run_agent(args: argparse.Namespace) -> int:
         import websockets  # noqa: F401
     except ModuleNotFoundError:
         return _fail("the agent needs its extra: pip install 'uav-search[agent]'")
-    from drone_agent.agent import Agent, AgentConfig
+    from drone_agent.agent import Agent, AgentConfig, StepJournal
     from drone_agent.link import LinkClient
     from drone_agent.runner import (
         MissionSpec,
@@ -119,6 +121,9 @@ def run_agent(args: argparse.Namespace) -> int:
         detector = make_detector(detector_spec, spec, seed)
         address = _pick(args, file, "vehicle", default="udpin://0.0.0.0:14540")
         link = LinkClient(service, str(mission_id), token, token_in=_pick(args, file, "token_in", default="query"))
+        state_home = os.environ.get("XDG_STATE_HOME") or os.path.expanduser("~/.local/state")
+        journal = StepJournal(_pick(args, file, "journal",
+                                    default=os.path.join(state_home, "uav-search", f"agent-{mission_id}.jsonl")))
     except ValueError as error:
         return _fail(str(error))
     if address == "sim":
@@ -131,7 +136,8 @@ def run_agent(args: argparse.Namespace) -> int:
         except ModuleNotFoundError as error:
             return _fail(f"the agent needs mavsdk 4.x: pip install 'uav-search[agent]' ({error})")
         vehicle = MavsdkVehicle(address, yaw_deg=spec.grid.field.heading_deg)
-    agent = Agent(vehicle=vehicle, detector=detector, link=link, grid=spec.grid, start=spec.start, config=config)
+    agent = Agent(vehicle=vehicle, detector=detector, link=link, grid=spec.grid, start=spec.start, config=config,
+                  journal=journal)
 
     async def fly() -> Any:
         async with vehicle:

@@ -215,6 +215,7 @@ def make_agent(
     target: tuple[int, int] = (0, 0),
     token: str = "mission-token",
     mission_id: str = "m1",
+    journal: Any = None,
     **config: Any,
 ) -> Agent:
     link = LinkClient(link_url, mission_id, token, backoff_initial_s=0.05, backoff_max_s=0.2,
@@ -226,4 +227,5 @@ def make_agent(
         grid=grid,
         start=start,
         config=fast_config(**config),
+        journal=journal,
     )

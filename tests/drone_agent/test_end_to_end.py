@@ -195,6 +195,7 @@ def test_the_agent_command_flies_a_mission_from_its_config_file(service, tmp_pat
     config_file.write_text(
         f'service = "{service.url}"\nmission = "{created["id"]}"\ntoken = "{created["token"]}"\n'
         f'vehicle = "sim"\ndetector = "sim:2,4"\nseed = 3\nmission_config = "{mission_file}"\n'
+        f'journal = "{tmp_path / "journal.jsonl"}"\n'
         "[agent]\nsettle_still_s = 0.1\non_found = \"land\"\n"
     )
     completed = subprocess.run(
@@ -205,6 +206,8 @@ def test_the_agent_command_flies_a_mission_from_its_config_file(service, tmp_pat
     assert "found" in completed.stderr and "end action land" in completed.stderr
     status, mission = service.request("GET", f"/api/v1/missions/{created['id']}")
     assert mission["state"] == "found"
+    journaled = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
+    assert [entry["seq"] for entry in journaled] == list(range(len(mission["history"]) - 1))
 
 
 @pytest.mark.parametrize(

@@ -43,7 +43,7 @@ class Settings(BaseSettings):
     # Caps on what one mission may ask of the machine (the planner's own limits are wider).
     max_time_ms: float = Field(10_000.0, gt=0)
     max_simulations: int = Field(2_000_000, ge=1)
-    max_nodes: int = Field(5_000_000, ge=16)
+    max_nodes: int = Field(1_000_000, ge=16, description="about 200 bytes a node")
     max_particles: int = Field(1_000_000, ge=10)
     rebuild_wait_s: float = Field(30.0, ge=0, description="a step for a mission still replaying "
                                   "its log after a restart waits this long, then gets 503")

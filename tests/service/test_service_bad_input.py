@@ -67,7 +67,7 @@ BAD_CREATES = [
     pytest.param(_planner(seed=-1), "planner.seed", id="seed-negative"),
     pytest.param(_planner(seed=1.5), "planner.seed", id="seed-float"),
     pytest.param(_planner(max_nodes=3), "planner.max_nodes", id="max_nodes"),
-    pytest.param(_planner(max_nodes=10**9), "planner.max_nodes", id="max_nodes-over-cap"),
+    pytest.param(_planner(max_nodes=2_000_000), "planner.max_nodes", id="max_nodes-over-cap"),
     pytest.param(_planner(max_depth=0), "planner.max_depth", id="max_depth"),
     pytest.param(_planner(exploration=-1), "planner.exploration", id="exploration"),
     pytest.param(_planner(leaf="oracle"), "planner.leaf", id="leaf"),

@@ -7,7 +7,9 @@ import re
 import time
 
 import httpx
+import pytest
 from service_helpers import OPERATOR_TOKEN, PAPER, create, mission_body
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 
@@ -66,3 +68,19 @@ def test_a_second_service_on_the_same_log_refuses_to_start(make_service):
     assert "in use by another uav-search service" in second.output()
     with first.client() as api:
         assert api.get("/readyz").status_code == 200
+
+
+def test_sigterm_closes_links_cleanly_and_shuts_down(make_service):
+    service = make_service().start()
+    with service.client() as api:
+        mission = create(api, mission_body(PAPER, start={"z": 4}))
+    url = f"{service.ws_url}/api/v1/missions/{mission['id']}/link?token={mission['token']}"
+    with connect(url, open_timeout=10) as ws:
+        assert json.loads(ws.recv(timeout=30))["type"] == "hello"
+        service.stop()
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.recv(timeout=30)
+    assert closed.value.rcvd is not None and closed.value.rcvd.code in (1001, 1012)
+    # uvicorn re-raises the signal once it has shut down, as supervisors expect.
+    assert service.process is not None and service.process.returncode in (0, -15)
+    assert "Application shutdown complete" in service.output()

@@ -293,3 +293,26 @@ def test_a_mission_replaying_its_log_holds_its_steps_and_no_one_else(tmp_path):
         assert (await second.step(loaded, 1, observation)).seq == 1
 
     asyncio.run(scenario())
+
+
+def test_a_watcher_that_cannot_keep_up_is_cut_off_not_buffered(tmp_path):
+    async def scenario():
+        settings = Settings(db=tmp_path / "m.sqlite3", token=SecretStr("op"), warmup=False,
+                            event_queue_size=8)
+        manager = MissionManager(MissionStore(settings.db), settings, ServiceMetrics())
+        await manager.start()
+        mission, _ = await manager.create(_body())
+        with manager.subscribe(mission) as slow, manager.subscribe(mission) as fast:
+            received = []
+            for i in range(20):
+                manager.publish(mission, {"type": "telemetry", "i": i})
+                received.append((await fast.queue.get())["i"])
+            assert received == list(range(20)) and not fast.dropped
+            assert fast in mission.subscribers
+            assert slow.dropped and slow not in mission.subscribers
+            items = [slow.queue.get_nowait() for _ in range(slow.queue.qsize())]
+            assert len(items) == 8 and items[-1] is None  # the mark the websocket closes on
+            # The oldest event made room for the mark.
+            assert [item["i"] for item in items[:-1]] == list(range(1, 8))
+
+    asyncio.run(scenario())

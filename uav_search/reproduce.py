@@ -144,7 +144,7 @@ def record_to_dict(record: Any, seconds: float) -> dict[str, Any]:
             "steps": record.steps, "looks": record.looks, "found": record.found,
             "simulations": record.simulations,
             "latencies_ms": [round(v, 4) for v in record.latencies_ms],
-            "seconds": round(seconds, 6)}
+            "seconds": round(seconds, 6), "pid": os.getpid()}
 
 
 def run_chunk(model: dict[str, Any], planner: dict[str, Any],

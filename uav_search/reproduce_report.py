@@ -191,7 +191,11 @@ def line_plots(results: Sequence[SettingResult], p_moves: Sequence[float],
     for ax in (left, right):
         ax.set_ylabel("mean steps to the target")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "no setting at 0.88", ha="center", va="center",
+                    transform=ax.transAxes)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)

@@ -143,7 +143,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             if args.scheduler:
                 from distributed import Client
 
-                client = Client(args.scheduler, timeout="20s")
+                client = Client(args.scheduler, timeout=f"{args.scheduler_timeout}s")
                 cluster_note = f"Dask cluster at {args.scheduler} ({len(client.scheduler_info()['workers'])} workers)"
             elif (args.workers or os.cpu_count() or 1) > 1:
                 from distributed import Client, LocalCluster
@@ -241,6 +241,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rep.add_argument("--seed", type=int, default=1, help="episode i uses world seed (seed, i)")
     rep.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                      help="run on an existing Dask cluster (its workers need uav-search installed)")
+    rep.add_argument("--scheduler-timeout", type=float, default=20.0,
+                     help="seconds to wait for --scheduler (default 20)")
     rep.add_argument("--workers", type=int, default=None,
                      help="LocalCluster worker processes (default: one per core; 1: in this process)")
     rep.add_argument("--chunk", type=int, default=None,

@@ -1,0 +1,266 @@
+"""`uav-search reproduce`: a real Dask scheduler and two workers on loopback, resume, the pipeline."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pbvi_helpers import expected_reward, pbvi, reachable_beliefs
+
+from planner.alpha_vectors import AlphaVectors
+from planner.config import ModelConfig, PlannerConfig
+from planner.evaluation import run_episode, summarise
+from uav_search.cli import main
+from uav_search.pomdp_export import build_tables
+from uav_search.reproduce import build_settings
+from uav_search.reproduce_report import trace_episode
+from uav_search.sarsop import write_policy
+
+COMPARED = ("discounted_return", "steps", "looks", "found", "simulations")
+DASK = Path(sys.executable).with_name("dask")
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _stored(out: Path) -> dict[str, dict[int, dict]]:
+    """Episode records of every setting file, by label+setting and index."""
+    found = {}
+    for path in sorted((out / "episodes").glob("*.jsonl")):
+        lines = path.read_text().splitlines()
+        header = json.loads(lines[0])
+        records = {}
+        for line in lines[1:]:
+            record = json.loads(line)
+            records[record["index"]] = record
+        found[path.name] = {"header": header, "records": records}
+    return found
+
+
+def _single_process(header: dict, index: int) -> dict:
+    model = ModelConfig.from_dict(header["model"])
+    planner = PlannerConfig.from_dict(header["planner"])
+    record = run_episode(model, planner, index)  # a fresh policy per episode
+    return {name: getattr(record, name) for name in COMPARED}
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1 (free ports)."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    logs = tmp_path / "dask-logs"
+    logs.mkdir()
+    started: list[subprocess.Popen] = []
+
+    def spawn(name: str, *args: str) -> subprocess.Popen:
+        log = open(logs / f"{name}.log", "w")  # noqa: SIM115 (closed with the process)
+        process = subprocess.Popen([str(DASK), *args], stdout=log, stderr=subprocess.STDOUT,
+                                   cwd=tmp_path)
+        process.log = log
+        started.append(process)
+        return process
+
+    spawn("scheduler", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")
+    for i in range(2):
+        spawn(f"worker{i}", "worker", address, "--host", "127.0.0.1", "--nworkers", "1",
+              "--nthreads", "1", "--no-dashboard", "--name", f"w{i}")
+    from distributed import Client
+
+    try:
+        deadline = time.monotonic() + 90
+        client = None
+        while client is None:
+            try:
+                client = Client(address, timeout="5s")
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        client.wait_for_workers(2, timeout=90)
+        worker_pids = set(client.run(os.getpid).values())
+        client.close()
+        yield address, worker_pids
+    finally:
+        for process in reversed(started):
+            process.terminate()
+        for process in started:
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(timeout=10)
+            process.log.close()
+
+
+@pytest.mark.slow
+def test_sweep_through_a_real_dask_cluster_equals_one_process(tmp_path, dask_cluster) -> None:
+    address, worker_pids = dask_cluster
+    out = tmp_path / "sweep"
+    code = main(["reproduce", "--out", str(out), "--episodes", "4", "--pomcp-episodes", "3",
+                 "--policies", "pomcp,heuristic,random", "--time-ms", "none", "--simulations", "40",
+                 "--p-move", "0.76,1.0", "--obs-accuracy", "0.88", "--scheduler", address,
+                 "--chunk", "1", "--no-progress", "--no-strip"])
+    assert code == 0
+    stored = _stored(out)
+    assert len(stored) == 6  # 2 settings x 3 policies
+    pids = set()
+    for name, entry in stored.items():
+        header = entry["header"]
+        wanted = 3 if header["planner"]["algorithm"] == "pomcp" else 4
+        assert sorted(entry["records"]) == list(range(wanted)), name
+        for index, record in entry["records"].items():
+            pids.add(record["pid"])
+            assert {k: record[k] for k in COMPARED} == _single_process(header, index), (name, index)
+    assert pids == worker_pids  # both workers ran episodes, and nothing ran in this process
+    assert (out / "results.md").exists()
+
+
+def test_resume_runs_only_missing_episodes_and_skips_a_torn_line(tmp_path) -> None:
+    out = tmp_path / "sweep"
+    args = ["reproduce", "--out", str(out), "--policies", "heuristic,random", "--n", "5",
+            "--p-move", "0.88", "--obs-accuracy", "0.82,0.94", "--workers", "1", "--no-progress",
+            "--no-strip"]
+    assert main([*args, "--episodes", "3"]) == 0
+    first = _stored(out)
+    assert all(sorted(e["records"]) == [0, 1, 2] for e in first.values())
+    # A crash mid-write: the last line of one file is torn.
+    torn = sorted((out / "episodes").glob("heuristic-*.jsonl"))[0]
+    text = torn.read_text().splitlines()
+    torn.write_text("\n".join(text[:-1]) + "\n" + text[-1][: len(text[-1]) // 2])
+    assert main([*args, "--episodes", "5"]) == 0
+    second = _stored_tolerant(out)
+    for name, entry in second.items():
+        assert sorted(entry) == [0, 1, 2, 3, 4], name
+        for index, record in first[name]["records"].items():
+            assert {k: record[k] for k in COMPARED} == {k: entry[index][k] for k in COMPARED}
+    # Finished settings are not run again: the files do not change.
+    before = {p.name: p.read_bytes() for p in (out / "episodes").glob("*.jsonl")}
+    assert main([*args, "--episodes", "5"]) == 0
+    assert before == {p.name: p.read_bytes() for p in (out / "episodes").glob("*.jsonl")}
+
+
+def _stored_tolerant(out: Path) -> dict[str, dict[int, dict]]:
+    found = {}
+    for path in sorted((out / "episodes").glob("*.jsonl")):
+        records = {}
+        for line in path.read_text().splitlines()[1:]:
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            records.setdefault(record["index"], record)
+        found[path.name] = records
+    return found
+
+
+def test_pipeline_at_a_tiny_episode_count(tmp_path) -> None:
+    out = tmp_path / "sweep"
+    report = tmp_path / "docs" / "results.md"
+    code = main(["reproduce", "--out", str(out), "--report", str(report), "--episodes", "3",
+                 "--policies", "pomcp,heuristic,random", "--time-ms", "none", "--simulations", "20",
+                 "--workers", "1", "--no-progress"])
+    assert code == 0
+    for name in ("fig11_heatmaps.png", "fig12_lines.png", "belief_strip.png"):
+        data = (out / name).read_bytes()
+        assert data.startswith(b"\x89PNG") and len(data) > 5000, name
+    with open(out / "table3_averages.csv") as handle:
+        rows = {row["policy"]: row for row in csv.DictReader(handle)}
+    assert set(rows) >= {"pomcp@20sims", "heuristic", "random", "article: POMDP (SARSOP)"}
+    assert rows["article: heuristic"]["mean steps"] == "85.26"
+    # The grid average of the heuristic equals one computed here from run_episode itself.
+    per_setting = []
+    for setting in build_settings(algorithms=("heuristic",)):
+        model = ModelConfig.from_dict(setting.model)
+        planner = PlannerConfig.from_dict(setting.planner)
+        per_setting.append(summarise([run_episode(model, planner, i) for i in range(3)]).mean_steps)
+    assert float(rows["heuristic"]["mean steps"].split(" ± ")[0]) == pytest.approx(
+        np.mean(per_setting), abs=0.005)
+    assert rows["heuristic"]["settings"] == "25"
+    with open(out / "table1_looks_vs_obs_accuracy.csv") as handle:
+        looks = list(csv.reader(handle))
+    assert looks[0] == ["policy", "obs_accuracy 0.76", "obs_accuracy 0.82", "obs_accuracy 0.88",
+                        "obs_accuracy 0.94", "obs_accuracy 1"]
+    assert ["heuristic"] + ["0.50 ± 0.00"] * 5 in looks  # it looks every second step
+    text = report.read_text()
+    assert "](../sweep/fig11_heatmaps.png)" in text and "3.410" in text
+    assert len(list((out / "episodes").glob("*.jsonl"))) == 75
+    # --report-only rebuilds the same tables from the stored episodes without running.
+    shutil.copy(out / "table3_averages.csv", tmp_path / "before.csv")
+    assert main(["reproduce", "--out", str(out), "--episodes", "3", "--time-ms", "none",
+                 "--simulations", "20", "--report-only", "--no-strip", "--no-progress"]) == 0
+    assert (out / "table3_averages.csv").read_text() == (tmp_path / "before.csv").read_text()
+
+
+def test_belief_strip_trace_is_the_evaluated_episode() -> None:
+    setting = build_settings(algorithms=("pomcp",), time_ms=(), simulations=30,
+                             p_moves=(0.88,), obs_accuracies=(0.88,))[0]
+    steps, total = trace_episode(setting.model, setting.planner, 2)
+    record = run_episode(ModelConfig.from_dict(setting.model),
+                         PlannerConfig.from_dict(setting.planner), 2)
+    assert len(steps) == record.steps and total == record.discounted_return
+    assert sum(s.action == "look" for s in steps) == record.looks
+    assert steps[-1].done == record.found
+    for step in steps:
+        assert step.belief.sum() == pytest.approx(1.0)
+
+
+def test_alpha_vectors_take_part_with_a_policy_per_setting(tmp_path) -> None:
+    policies = tmp_path / "policies"
+    for obs_accuracy in (0.88, 1.0):
+        model = ModelConfig(n=3, p_move=0.88, obs_accuracy=obs_accuracy)
+        tables = build_tables(model)
+        beliefs = reachable_beliefs(tables.transition, tables.observation,
+                                    [tables.start] + list(np.eye(tables.n_states)), 120, 10)
+        vectors, actions = pbvi(tables.transition, tables.observation,
+                                expected_reward(tables.transition, tables.reward), 0.95, beliefs, 60)
+        write_policy(AlphaVectors(vectors, actions), policies / f"pm0.88-oa{obs_accuracy:.2f}.policy")
+    out = tmp_path / "sweep"
+    code = main(["reproduce", "--out", str(out), "--n", "3", "--p-move", "0.88",
+                 "--obs-accuracy", "0.88,1.0", "--policies", "heuristic", "--episodes", "20",
+                 "--policy-files", str(policies / "pm{p_move}-oa{obs_accuracy}.policy"),
+                 "--workers", "1", "--no-progress"])
+    assert code == 0
+    stored = _stored(out)
+    alpha = [e for e in stored.values() if e["header"]["label"] == "alpha-vectors"]
+    assert len(alpha) == 2 and all(len(e["records"]) == 20 for e in alpha)
+    assert all(e["header"]["policy_sha256"] for e in alpha)
+    assert "alpha-vectors" in (out / "table3_averages.csv").read_text()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--policies", "pomcp,magic"], "magic"),
+    (["--p-move", "0.88,1.5"], "p_move"),
+    (["--obs-accuracy", "high"], "--obs-accuracy"),
+    (["--policies", "alpha-vectors"], "policy-files"),
+    (["--policy-files", "nowhere/{p_move}-{obs_accuracy}.policy"], "not a file"),
+    (["--episodes", "0"], "--episodes"),
+    (["--n", "4"], "odd"),
+])
+def test_bad_input_is_refused_before_anything_runs(tmp_path, capsys, args, message) -> None:
+    out = tmp_path / "sweep"
+    assert main(["reproduce", "--out", str(out), "--workers", "1", "--no-progress", *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys) -> None:
+    out = tmp_path / "sweep"
+    code = main(["reproduce", "--out", str(out), "--policies", "heuristic", "--p-move", "0.88",
+                 "--obs-accuracy", "0.88", "--episodes", "1", "--scheduler",
+                 f"tcp://127.0.0.1:{_free_port()}", "--scheduler-timeout", "2", "--no-progress"])
+    assert code == 2
+    assert "cannot reach" in capsys.readouterr().err
+    assert not (out / "episodes").exists()

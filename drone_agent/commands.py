@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import logging
 import os
+import signal
 import sys
 from typing import Any
 
@@ -57,6 +58,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--keep-serving", action="store_true", help="keep the service running afterwards")
     demo.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     demo.set_defaults(func=run_demo)
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _setup_logging(level: str) -> None:
@@ -166,6 +171,9 @@ def run_demo(args: argparse.Namespace) -> int:
         return _fail(f"the demo needs the service and the agent: pip install 'uav-search[all]' ({error.name})")
     from drone_agent.demo import DemoOptions
     from drone_agent.demo import run_demo as fly_demo
+
+    # A plain `kill` must still stop the service child: make SIGTERM unwind like Ctrl-C.
+    signal.signal(signal.SIGTERM, _raise_interrupt)
 
     target = None
     if args.target:

@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import json
 import urllib.parse
+from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from http import HTTPStatus
@@ -163,6 +164,17 @@ class FakeLink:
 
     def events(self, name: str) -> list[dict[str, Any]]:
         return [t for t in self.telemetry if t.get("event") == name]
+
+
+def assert_steps_exact(link: FakeLink) -> None:
+    """No step lost or doubled: seqs contiguous, a resent seq carries the same observation."""
+    by_seq = defaultdict(list)
+    for seq, observation in link.observations:
+        by_seq[seq].append(observation)
+    assert sorted(by_seq) == list(range(len(by_seq)))
+    for seq, observations in by_seq.items():
+        assert all(o == observations[0] for o in observations), f"seq {seq} resent with another observation"
+    assert link.decided_seqs() == sorted(by_seq)
 
 
 async def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:

@@ -4,24 +4,20 @@ from __future__ import annotations
 
 import asyncio
 import threading
-from collections import defaultdict
 
 import pytest
-from agent_fakes import FakeLink, homing, make_agent, make_vehicle, scripted, wait_for
+from agent_fakes import (
+    FakeLink,
+    assert_steps_exact,
+    homing,
+    make_agent,
+    make_vehicle,
+    scripted,
+    wait_for,
+)
 
 from drone_agent.detectors import DetectorError, SimulatedDetector
 from drone_agent.grid import Cell
-
-
-def assert_steps_exact(link: FakeLink) -> None:
-    """No step lost or doubled: seqs contiguous, a resent seq carries the same observation."""
-    by_seq = defaultdict(list)
-    for seq, observation in link.observations:
-        by_seq[seq].append(observation)
-    assert sorted(by_seq) == list(range(len(by_seq)))
-    for seq, observations in by_seq.items():
-        assert all(o == observations[0] for o in observations), f"seq {seq} resent with another observation"
-    assert link.decided_seqs() == sorted(by_seq)
 
 
 def test_link_lost_holds_keeps_retrying_and_resumes_when_it_returns(grid):

@@ -5,8 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-from agent_fakes import FakeLink, homing, make_agent, make_vehicle, wait_for
-from test_failsafes import assert_steps_exact
+from agent_fakes import FakeLink, assert_steps_exact, homing, make_agent, make_vehicle, wait_for
 
 from drone_agent.agent import StepJournal
 from drone_agent.grid import Cell

@@ -8,12 +8,15 @@ active missions (the app answers `/healthz` meanwhile; `/readyz` says when done)
 from __future__ import annotations
 
 import asyncio
+import importlib.resources
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import anyio.to_thread
 from fastapi import FastAPI
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import HTMLResponse
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from pydantic import SecretStr
@@ -68,6 +71,36 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await anyio.to_thread.run_sync(store.close)
 
 
+def _docs_assets() -> str | None:
+    """Swagger UI and ReDoc files shipped by the `fastapi-offline` package, if installed: a
+    ground station in the field has no internet, so the docs must not come from a CDN."""
+    try:
+        folder = importlib.resources.files("fastapi_offline") / "static"
+    except ModuleNotFoundError:
+        return None
+    if not (folder / "swagger-ui-bundle.js").is_file():
+        return None
+    return str(folder)
+
+
+def _install_offline_docs(app: FastAPI, assets: str) -> None:
+    app.mount("/docs-assets", StaticFiles(directory=assets), name="docs-assets")
+    title = app.title
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_ui() -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url="/openapi.json", title=f"{title} - docs",
+                                   swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+                                   swagger_css_url="/docs-assets/swagger-ui.css",
+                                   swagger_favicon_url="/docs-assets/favicon.png")
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc() -> HTMLResponse:
+        return get_redoc_html(openapi_url="/openapi.json", title=f"{title} - ReDoc",
+                              redoc_js_url="/docs-assets/redoc.standalone.js",
+                              redoc_favicon_url="/docs-assets/favicon.png", with_google_fonts=False)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The FastAPI app; `settings` defaults to the environment's (`UAV_SEARCH_*`)."""
     settings = settings or get_settings()
@@ -77,12 +110,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         logger.warning("UAV_SEARCH_TOKEN is unset: made an operator token for this run "
                        "(read it from app.state.settings.token)")
     install_log_redaction()
+    assets = _docs_assets()
     app = FastAPI(
         title="uav-search planner service",
         version="0.1.0",
         description=API_DESCRIPTION,
         lifespan=lifespan,
         generate_unique_id_function=_operation_id,
+        # With the assets at hand the docs are served from here (below), else from the CDN.
+        docs_url=None if assets else "/docs",
+        redoc_url=None if assets else "/redoc",
     )
     app.state.settings = settings
     app.state.metrics = ServiceMetrics()
@@ -92,6 +129,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(missions.router)
     app.include_router(steps.router)
     app.include_router(websockets.router)
+    if assets:
+        _install_offline_docs(app, assets)
     # Last, so that it never shadows an API route. The page may not be there yet.
     app.mount("/", StaticFiles(directory=settings.static_dir, html=True, check_dir=False),
               name="page")

@@ -165,7 +165,8 @@ def test_history_limit_returns_the_last_steps(api):
 def test_health_ready_metrics_and_openapi(service, api):
     assert api.get("/healthz").json()["status"] == "ok"
     assert api.get("/readyz").json() == {"status": "ok"}
-    create(api, mission_body(PAPER))
+    mission = create(api, mission_body(PAPER, start={"z": 4}))
+    api.post(f"/api/v1/missions/{mission['id']}/steps", json={"seq": 0, "observation": {"z": 4}})
     metrics = api.get("/metrics")
     assert metrics.headers["content-type"].startswith("text/plain")
     text = metrics.text
@@ -178,7 +179,11 @@ def test_health_ready_metrics_and_openapi(service, api):
             "/api/v1/missions/{mission_id}/belief", "/api/v1/missions/{mission_id}/log"} <= set(openapi["paths"])
     operation = openapi["paths"]["/api/v1/missions"]["post"]
     assert operation["operationId"] == "create_mission" and "422" in operation["responses"]
-    assert api.get("/docs").status_code == 200
+    docs = api.get("/docs")
+    assert docs.status_code == 200 and "cdn." not in docs.text  # no internet in the field
+    assert api.get("/docs-assets/swagger-ui-bundle.js").status_code == 200
+    redoc = api.get("/redoc")
+    assert redoc.status_code == 200 and "cdn." not in redoc.text and "googleapis" not in redoc.text
 
 
 def test_the_page_is_served_at_the_root(service, api):

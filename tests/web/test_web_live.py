@@ -67,7 +67,9 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     page.click("#create-submit")
     expect(page.locator("#create-result")).to_contain_text("created")
     mission_token = page.locator("#created-token").inner_text()
-    mission_id = page.evaluate("() => decodeURIComponent(location.hash.split('=')[1])")
+    mission_id = page.locator("#create-result").get_attribute("data-mission-id")
+    assert mission_id is not None
+    expect(page.locator("#mission-title")).to_have_attribute("title", mission_id)
     expect(page.locator("#mission-state")).to_have_text("ready")
     row = page.locator(f"#missions-body tr[data-mission-id='{mission_id}']")
     expect(row).to_contain_text("ready")

@@ -129,7 +129,9 @@ def test_the_default_form_creates_the_models_default_field_mission(
     open_page(page, service)
     page.click("#create-submit")
     expect(page.locator("#create-result")).to_contain_text("created")
-    mission_id = page.evaluate("() => decodeURIComponent(location.hash.split('=')[1])")
+    mission_id = page.locator("#create-result").get_attribute("data-mission-id")
+    assert mission_id is not None
+    expect(page.locator("#mission-title")).to_have_attribute("title", mission_id)
     config = service.mission(mission_id)["config"]
     model, planner = ModelConfig(), PlannerConfig()
     assert config["model"]["variant"] == "field"
@@ -174,7 +176,9 @@ def test_every_parameter_of_the_form_reaches_the_mission(page: Page, service: Se
     page.select_option("#f-planner-belief", "particle")
     page.click("#create-submit")
     expect(page.locator("#create-result")).to_contain_text("created")
-    mission_id = page.evaluate("() => decodeURIComponent(location.hash.split('=')[1])")
+    mission_id = page.locator("#create-result").get_attribute("data-mission-id")
+    assert mission_id is not None
+    expect(page.locator("#mission-title")).to_have_attribute("title", mission_id)
     config = service.mission(mission_id)["config"]
     model, planner = config["model"], config["planner"]
     assert (model["n"], model["levels"], model["p_move"], model["obs_accuracy"]) == (7, 6, 0.9, 0.85)

@@ -6,9 +6,11 @@ import { drawChart } from "./chart.js";
 import { drawLegend } from "./colormap.js";
 import { EventFeed } from "./events.js";
 import { drawBeliefLayer, drawOverlay, gridLayout } from "./field_view.js";
-import { FIELD_GROUPS, buildMissionRequest, defaultValues, fieldId, fieldVisible } from "./mission_form.js";
+import { applyVariant, clearFormErrors, controlForField, fillForm, formValues, markFieldError, renderCreateForm } from "./form_view.js";
+import { buildMissionRequest, defaultValues } from "./mission_form.js";
+import { renderMind, renderTelemetry } from "./panels.js";
 import { drawSideView } from "./side_view.js";
-import { ACTION_NAMES, FINAL_STATES, Timeline, cellCentreNed, levelAltitude } from "./timeline.js";
+import { FINAL_STATES, Timeline, cellCentreNed, levelAltitude } from "./timeline.js";
 import { forgetToken, saveToken, takeToken } from "./token.js";
 
 const LIST_POLL_MS = 2000;
@@ -173,129 +175,6 @@ function onMissionRowActivated(event) {
 
 // ---------------------------------------------------------------- create form
 
-function renderCreateForm() {
-  const container = $("create-fields");
-  container.replaceChildren();
-  for (const group of FIELD_GROUPS) {
-    const fieldset = document.createElement(group.collapsed ? "details" : "fieldset");
-    fieldset.dataset.group = group.key;
-    if (group.variants) fieldset.dataset.variants = group.variants.join(" ");
-    const legend = document.createElement(group.collapsed ? "summary" : "legend");
-    legend.textContent = group.legend;
-    fieldset.append(legend);
-    for (const field of group.fields) {
-      const id = fieldId(group, field);
-      const row = document.createElement("div");
-      row.className = "field-row";
-      row.dataset.fieldId = id;
-      const label = document.createElement("label");
-      label.htmlFor = id;
-      label.textContent = field.label;
-      let control;
-      if (field.kind === "select") {
-        control = document.createElement("select");
-        for (const option of field.options) {
-          const element = document.createElement("option");
-          element.value = option;
-          element.textContent = option === "" ? "(default)" : option;
-          control.append(element);
-        }
-      } else if (field.kind === "list" && field.name === "prior") {
-        control = document.createElement("textarea");
-        control.rows = 2;
-      } else {
-        control = document.createElement("input");
-        control.type = "text";
-        control.inputMode = field.kind === "list" ? "text" : "decimal";
-        control.autocomplete = "off";
-        if (field.optional) control.placeholder = "default";
-      }
-      control.id = id;
-      control.name = id;
-      row.append(label, control);
-      const help = document.createElement("div");
-      help.className = "field-help";
-      help.id = `${id}-help`;
-      help.textContent = field.help ?? "";
-      help.hidden = !field.help;
-      control.setAttribute("aria-describedby", help.id);
-      row.append(help);
-      fieldset.append(row);
-    }
-    container.append(fieldset);
-  }
-  fillForm(defaultValues());
-}
-
-function fillForm(values) {
-  for (const [id, value] of Object.entries(values)) {
-    const control = $(id);
-    if (control) control.value = value;
-  }
-  clearFormErrors();
-  applyVariant();
-}
-
-function formValues() {
-  const values = {};
-  for (const group of FIELD_GROUPS) {
-    for (const field of group.fields) {
-      const id = fieldId(group, field);
-      values[id] = $(id)?.value ?? "";
-    }
-  }
-  return values;
-}
-
-function applyVariant() {
-  const variant = $("f-model-variant").value;
-  for (const group of FIELD_GROUPS) {
-    const groupVisible = !group.variants || group.variants.includes(variant);
-    for (const field of group.fields) {
-      const row = document.querySelector(`[data-field-id="${fieldId(group, field)}"]`);
-      if (row) row.hidden = !groupVisible || !fieldVisible(group, field, variant);
-    }
-  }
-  for (const fieldset of document.querySelectorAll("#create-fields [data-variants]")) {
-    fieldset.hidden = !fieldset.dataset.variants.split(" ").includes(variant);
-  }
-}
-
-function clearFormErrors() {
-  for (const control of document.querySelectorAll("#create-fields [aria-invalid]")) {
-    control.removeAttribute("aria-invalid");
-  }
-  for (const help of document.querySelectorAll("#create-fields .field-help")) {
-    const field = help.dataset.original;
-    if (field !== undefined) {
-      help.textContent = field;
-      help.hidden = field === "";
-      delete help.dataset.original;
-      help.classList.remove("form-error");
-    }
-  }
-  $("create-error").hidden = true;
-}
-
-function markFieldError(id, message) {
-  const control = $(id);
-  const help = $(`${id}-help`);
-  if (!control || !help) return;
-  control.setAttribute("aria-invalid", "true");
-  if (help.dataset.original === undefined) help.dataset.original = help.textContent;
-  help.textContent = message;
-  help.hidden = false;
-  help.classList.add("form-error");
-}
-
-/** The form control a service error names (`model.n` -> f-model-n), if any. */
-function controlForField(field) {
-  if (!field) return null;
-  const [section, name] = String(field).split(/[.[]/);
-  const id = `f-${section}-${name}`;
-  return $(id) ? id : null;
-}
-
 async function onCreateSubmit(event) {
   event.preventDefault();
   clearFormErrors();
@@ -317,11 +196,13 @@ async function onCreateSubmit(event) {
       document.createTextNode(`Mission ${created.id} created. Drone token (shown only now): `),
       Object.assign(document.createElement("code"), { id: "created-token", textContent: created.token ?? "–" }),
     );
+    result.dataset.missionId = created.id;
     result.hidden = false;
     // Room for the mission view; the result stays readable above the collapsed form.
     $("create-details").open = false;
+    const selected = selectMission(created.id);
     await refreshMissions();
-    selectMission(created.id);
+    await selected;
   } catch (error) {
     if (reportApiError(error, "creating the mission")) return;
     const field = error instanceof ApiError ? error.body?.error?.field : null;
@@ -665,9 +546,10 @@ function draw() {
   drawFound(mission, timeline);
   drawField(config, snapshot);
   drawSide(config, snapshot);
-  drawMind(snapshot);
+  const record = snapshot.record;
+  renderMind(record, record ? timeline.records[record.seq - 1] ?? null : null, config.planner.algorithm ?? mission?.algorithm);
   drawSeries(timeline, seq);
-  drawTelemetry();
+  renderTelemetry(page.telemetry, page.droneEvents);
 }
 
 function drawHeader(mission, timeline) {
@@ -776,108 +658,11 @@ function drawSide(config, snapshot) {
   $("level-text").textContent = `level ${z} of ${config.levels}${altitude !== null ? ` · ${altitude.toFixed(1)} m` : ""} · sees ${span}×${span} cells`;
 }
 
-function drawMind(snapshot) {
-  let record = snapshot.record;
-  let ended = false;
-  if (record && record.action === null && record.seq > 0) {
-    // The final record carries no decision: show the last one the planner made.
-    const before = page.timeline.records[record.seq - 1];
-    if (before) {
-      record = before;
-      ended = true;
-    }
-  }
-  const stats = record?.stats ?? {};
-  $("mind-seq").textContent = record ? `decision ${record.seq}: ${record.action ?? "none (ended)"}` : "";
-  $("mind-simulations").textContent = Number.isFinite(stats.simulations) ? stats.simulations.toLocaleString("en") : "–";
-  $("mind-time").textContent = Number.isFinite(stats.elapsed_ms) ? `${stats.elapsed_ms.toFixed(1)} ms` : "–";
-  $("mind-value").textContent = Number.isFinite(stats.value) ? stats.value.toFixed(3) : "–";
-  $("mind-tree").textContent = Number.isFinite(stats.tree_size)
-    ? `${stats.tree_size.toLocaleString("en")} nodes${Number.isFinite(stats.max_depth) ? `, depth ${stats.max_depth}` : ""}${stats.tree_full ? " (full)" : ""}`
-    : "–";
-  const values = Array.isArray(stats.action_values) ? stats.action_values : null;
-  const visits = Array.isArray(stats.visit_counts) ? stats.visit_counts : null;
-  const body = $("mind-body");
-  const rows = [];
-  if (values || visits) {
-    const totalVisits = visits ? visits.reduce((a, b) => a + (Number(b) || 0), 0) : 0;
-    let best = -1;
-    if (values) {
-      let bestValue = -Infinity;
-      values.forEach((v, i) => {
-        if (Number.isFinite(v) && v > bestValue) {
-          bestValue = v;
-          best = i;
-        }
-      });
-    }
-    ACTION_NAMES.forEach((name, i) => {
-      const tr = document.createElement("tr");
-      tr.dataset.action = name;
-      tr.dataset.best = String(i === best);
-      tr.dataset.chosen = String(record?.action === name);
-      const value = values?.[i];
-      const count = Number(visits?.[i] ?? 0);
-      const tdName = Object.assign(document.createElement("td"), { textContent: name });
-      const tdValue = Object.assign(document.createElement("td"), { textContent: Number.isFinite(value) ? value.toFixed(3) : "–" });
-      const tdVisits = Object.assign(document.createElement("td"), { textContent: visits ? count.toLocaleString("en") : "–" });
-      const tdBar = document.createElement("td");
-      const bar = document.createElement("div");
-      bar.className = "bar";
-      bar.style.width = `${totalVisits > 0 ? (100 * count) / totalVisits : 0}%`;
-      tdBar.append(bar);
-      tr.append(tdName, tdValue, tdVisits, tdBar);
-      rows.push(tr);
-    });
-  }
-  body.replaceChildren(...rows);
-  $("mind-table").hidden = rows.length === 0;
-  const algorithm = page.timeline?.config.planner.algorithm ?? page.mission?.algorithm;
-  const note = !record
-    ? "No decision yet."
-    : record.action === null
-      ? "The mission ended before any decision."
-      : rows.length === 0
-        ? `No search tree: the ${algorithm ?? "planner"} policy decides by rule.`
-        : "Root of the search tree: mean return and visits of each action.";
-  $("mind-note").textContent = ended ? `${note} The mission ended after this decision.` : note;
-}
-
 function drawSeries(timeline, seq) {
   const { ctx, width, height } = fitCanvas($("chart-canvas"));
   const { entropy, latency } = timeline.series();
   const cells = timeline.config.variant === "field" ? timeline.n * timeline.n : timeline.n * timeline.n;
   drawChart(ctx, width, height, { entropy, latency, cursor: timeline.lastSeq >= 0 ? seq : null, maxEntropy: Math.log2(cells) });
-}
-
-function drawTelemetry() {
-  const t = page.telemetry;
-  if (!t) {
-    $("telemetry-text").textContent = "No telemetry from the drone yet.";
-  } else {
-    const parts = [];
-    if (t.flight_mode) parts.push(`mode ${t.flight_mode}`);
-    if (typeof t.armed === "boolean") parts.push(t.armed ? (t.in_air ? "armed, in the air" : "armed, on the ground") : "disarmed");
-    if (Number.isFinite(t.battery_percent)) parts.push(`battery ${Math.round(t.battery_percent)}%`);
-    const p = t.position;
-    if (p && ["north_m", "east_m", "down_m"].every((k) => Number.isFinite(p[k]))) {
-      parts.push(`NED ${p.north_m.toFixed(1)} N, ${p.east_m.toFixed(1)} E, ${(-p.down_m).toFixed(1)} m up`);
-    }
-    if (t.cell && Number.isInteger(t.cell.x)) parts.push(`cell (${t.cell.x}, ${t.cell.y}, ${t.cell.z})`);
-    const at = Number.isFinite(t.received_at) ? ` at ${new Date(t.received_at * 1000).toLocaleTimeString("en-GB")}` : "";
-    $("telemetry-text").textContent = `Drone${at}: ${parts.length ? parts.join(" · ") : "telemetry received"}`;
-  }
-  const list = $("drone-events");
-  list.replaceChildren(
-    ...page.droneEvents.map((e) => {
-      const li = document.createElement("li");
-      li.dataset.event = e.event;
-      const time = Number.isFinite(e.received_at) ? `${new Date(e.received_at * 1000).toLocaleTimeString("en-GB")} ` : "";
-      li.textContent = `${time}${e.event}: ${e.message ?? ""}`;
-      return li;
-    }),
-  );
-  list.hidden = page.droneEvents.length === 0;
 }
 
 // ---------------------------------------------------------------- start

@@ -47,6 +47,8 @@ class Settings(BaseSettings):
     max_particles: int = Field(1_000_000, ge=10)
     rebuild_wait_s: float = Field(30.0, ge=0, description="a step for a mission still replaying "
                                   "its log after a restart waits this long, then gets 503")
+    max_telemetry_bytes: int = Field(16_384, ge=256, description="a telemetry frame's cap: it "
+                                     "goes to every watcher, several times a second")
     event_queue_size: int = Field(256, ge=8, description="frames buffered per watcher")
 
 

@@ -192,6 +192,11 @@ async def _read(websocket: WebSocket, manager: MissionManager, mission: Mission,
             continue
         kind = frame.get("type")
         if kind == "telemetry":
+            if len(text) > manager.settings.max_telemetry_bytes:
+                manager.send_to_link(link, error_frame(ApiError(
+                    413, "body_too_large", f"frame: telemetry over "
+                    f"{manager.settings.max_telemetry_bytes} bytes", "frame")))
+                continue
             manager.telemetry(mission, {k: v for k, v in frame.items() if k != "type"})
         elif kind == "observation":
             body = {k: v for k, v in frame.items() if k != "type"}

@@ -139,6 +139,9 @@ def test_frames_over_the_cap_are_refused(service, api):
     mission = create(api, mission_body(PAPER, start={"z": 4}))
     with link(service, mission) as ws:
         frames(ws, "hello")
+        ws.send(json.dumps({"type": "telemetry", "blob": "x" * 20_000}))
+        frame = json.loads(ws.recv(timeout=30))
+        assert frame["type"] == "error" and frame["status"] == 413
         ws.send(json.dumps({"type": "telemetry", "blob": "x" * 2_000_000}))
         with pytest.raises(ConnectionClosed) as closed:
             ws.recv(timeout=30)

@@ -182,7 +182,7 @@ class MissionManager:
         for stored in self.store.load_missions():
             try:
                 mission = self._from_stored(stored)
-            except ValueError as error:
+            except (ValueError, KeyError, TypeError) as error:
                 # A log written by an older planner whose config this one refuses.
                 logger.error("mission %s: config no longer valid (%s); marked failed", stored.id, error)
                 mission = self._from_stored(stored, trust_config=False)

@@ -5,11 +5,11 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 
-from service.deps import ManagerDep, StrictQuery
+from service.deps import ManagerDep
 from service.metrics import CONTENT_TYPE
 from service.schemas import ErrorBody, Health
 
-router = APIRouter(tags=["health"], dependencies=[StrictQuery])
+router = APIRouter(tags=["health"])  # probes may add cache-busting query strings: allowed
 
 
 @router.get("/healthz", response_model=Health)

@@ -245,6 +245,7 @@ def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], i
             tasks.append((setting, chunk))
     total = sum(len(chunk) for _, chunk in tasks)
     ran: dict[str, int] = {}
+    failures: list[tuple[Setting, list[int], BaseException]] = []
     bar = None
     if progress and total:
         from tqdm import tqdm
@@ -253,20 +254,47 @@ def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], i
     try:
         if client is None:
             for setting, chunk in tasks:
-                _store_chunk(store, setting, run_chunk(setting.model, setting.planner, chunk), ran, bar)
+                try:
+                    records = run_chunk(setting.model, setting.planner, chunk)
+                except Exception as error:  # one bad setting must not lose the others' episodes
+                    failures.append((setting, chunk, error))
+                    continue
+                _store_chunk(store, setting, records, ran, bar)
         else:
             from distributed import as_completed
 
             futures = {}
             for setting, chunk in tasks:
                 future = client.submit(run_chunk, setting.model, setting.planner, chunk, pure=False)
-                futures[future] = setting
+                futures[future] = (setting, chunk)
             for future in as_completed(futures):
-                _store_chunk(store, futures[future], future.result(), ran, bar)
+                setting, chunk = futures[future]
+                try:
+                    records = future.result()
+                except Exception as error:
+                    failures.append((setting, chunk, error))
+                    continue
+                _store_chunk(store, setting, records, ran, bar)
     finally:
         if bar is not None:
             bar.close()
+    if failures:
+        setting, chunk, error = failures[0]
+        episodes_failed = sum(len(c) for _, c, _ in failures)
+        raise SweepError(f"{len(failures)} task(s), {episodes_failed} episode(s) failed; first: "
+                         f"{setting.label} p_move {setting.p_move:g} obs_accuracy "
+                         f"{setting.obs_accuracy:g} episodes {chunk[0]}..{chunk[-1]}: "
+                         f"{type(error).__name__}: {error}. The other episodes are stored; "
+                         "rerun to retry the missing ones.", ran)
     return ran
+
+
+class SweepError(RuntimeError):
+    """Some tasks failed; `ran` counts the episodes that were stored."""
+
+    def __init__(self, message: str, ran: dict[str, int]) -> None:
+        super().__init__(message)
+        self.ran = ran
 
 
 def _store_chunk(store: ResultStore, setting: Setting, records: list[dict[str, Any]],

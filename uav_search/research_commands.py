@@ -143,8 +143,12 @@ def _reproduce(args: argparse.Namespace) -> int:
             if args.scheduler:
                 from distributed import Client
 
-                client = Client(args.scheduler, timeout=f"{args.scheduler_timeout}s")
-                cluster_note = f"Dask cluster at {args.scheduler} ({len(client.scheduler_info()['workers'])} workers)"
+                try:
+                    client = Client(args.scheduler, timeout=f"{args.scheduler_timeout}s")
+                except (OSError, TimeoutError, ValueError) as error:
+                    return _fail(f"--scheduler: cannot reach {args.scheduler}: {error}")
+                workers = len(client.scheduler_info()["workers"])
+                cluster_note = f"Dask cluster at {args.scheduler} ({workers} workers)"
             elif (args.workers or os.cpu_count() or 1) > 1:
                 from distributed import Client, LocalCluster
 
@@ -155,8 +159,9 @@ def _reproduce(args: argparse.Namespace) -> int:
                 cluster_note = f"Dask LocalCluster, {workers} worker processes, 1 thread each"
             ran = sweep.run_sweep(settings, episodes, store, client=client, chunk_size=args.chunk,
                                   progress=not args.no_progress)
-        except (OSError, TimeoutError) as error:
-            return _fail(f"--scheduler: cannot reach {args.scheduler}: {error}")
+        except sweep.SweepError as error:
+            print(f"uav-search: error: {error}", file=sys.stderr)
+            return 1
         finally:
             if client is not None:
                 client.close()

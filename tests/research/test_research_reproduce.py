@@ -264,3 +264,36 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys) -> None:
     assert code == 2
     assert "cannot reach" in capsys.readouterr().err
     assert not (out / "episodes").exists()
+
+
+def test_a_failing_setting_loses_no_other_episodes(tmp_path) -> None:
+    from uav_search.reproduce import ResultStore, SweepError, run_sweep
+
+    policy = tmp_path / "p.policy"
+    write_policy(AlphaVectors(np.zeros((1, 28)), np.array([6])), policy)
+    settings = build_settings(n=3, p_moves=(0.88,), obs_accuracies=(0.88,),
+                              algorithms=("heuristic", "alpha-vectors"), policy_files=str(policy))
+    policy.unlink()  # the file goes away between planning the sweep and running it
+    store = ResultStore(tmp_path / "sweep")
+    with pytest.raises(SweepError, match="alpha-vectors.*policy_file") as error:
+        run_sweep(settings, 6, store, chunk_size=2, progress=False)
+    heuristic = next(s for s in settings if s.label == "heuristic")
+    assert sorted(store.load(heuristic)) == list(range(6))
+    assert error.value.ran == {heuristic.filename: 6}
+
+
+@pytest.mark.slow
+def test_default_local_cluster_runs_the_sweep(tmp_path) -> None:
+    out = tmp_path / "sweep"
+    code = main(["reproduce", "--out", str(out), "--policies", "heuristic", "--n", "5",
+                 "--p-move", "0.88", "--obs-accuracy", "0.88,1.0", "--episodes", "6", "--chunk", "2",
+                 "--workers", "2", "--no-progress", "--no-strip"])
+    assert code == 0
+    stored = _stored(out)
+    assert len(stored) == 2
+    pids = {r["pid"] for e in stored.values() for r in e["records"].values()}
+    assert os.getpid() not in pids
+    for entry in stored.values():
+        for index, record in entry["records"].items():
+            assert {k: record[k] for k in COMPARED} == _single_process(entry["header"], index)
+    assert "LocalCluster, 2 worker processes" in (out / "results.md").read_text()

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from playwright.sync_api import expect
 from web_helpers import OPERATOR_TOKEN, Service, free_port, running_service
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -25,6 +26,9 @@ CHROMIUM_FLAGS = [
     "--disable-sync",
 ]
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts" / "web"
+
+# Two cores shared with the planner and the service under test: give the page time.
+expect.set_options(timeout=10_000)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -142,7 +142,7 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     # Where to send the ground team: cell (5, 4) of 10 m cells from the corner at home,
     # heading 0: 45 m north (y), 55 m east (x), the cell's centre.
     expect(page.locator("#found-banner")).to_have_text(
-        f"Target found at cell (5, 4) after {len(flight.decisions) - 1} steps: "
+        f"Target found at cell (5, 4) after {len(flight.decisions) - 1} actions: "
         "45.0 m north, 55.0 m east of home (cell centre).")
     expect(page.locator("#abort-button")).to_be_disabled()
     page.screenshot(path=str(artifacts / "mission-found.png"), full_page=True)

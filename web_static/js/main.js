@@ -591,14 +591,14 @@ function drawFound(mission, timeline) {
   const { config } = timeline;
   const steps = timeline.derive().foundSeq;
   if (config.variant !== "field") {
-    banner.textContent = `Target found, under the drone, after ${steps} steps (paper variant: no ground position).`;
+    banner.textContent = `Target found, under the drone, after ${steps} actions (paper variant: no ground position).`;
   } else {
     const { x, y } = found.target;
     const ned = cellCentreNed(config, x, y);
     const where = ned
       ? `: ${Math.abs(ned.north).toFixed(1)} m ${ned.north >= 0 ? "north" : "south"}, ${Math.abs(ned.east).toFixed(1)} m ${ned.east >= 0 ? "east" : "west"} of home (cell centre)`
       : "";
-    banner.textContent = `Target found at cell (${x}, ${y}) after ${steps} steps${where}.`;
+    banner.textContent = `Target found at cell (${x}, ${y}) after ${steps} actions${where}.`;
   }
   banner.hidden = false;
 }

@@ -150,6 +150,7 @@ async def verify(http: httpx.AsyncClient, drones: list[Drone]) -> tuple[int, int
 
 
 async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
+    load_before = round(os.getloadavg()[0], 2)
     headers = {"Authorization": f"Bearer {TOKEN if args.url is None else args.token}"}
     ws_url = url.replace("http://", "ws://")
     drones = [Drone(i) for i in range(args.missions)]
@@ -173,7 +174,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
     cores = os.cpu_count() or 1
     bound = args.time_ms * (args.missions / cores) + 50.0
     return {
-        "missions_at_once": args.missions, "cores": cores, "budget_ms": args.time_ms,
+        "missions_at_once": args.missions, "cores": cores, "load_average_before": load_before, "budget_ms": args.time_ms,
         "algorithm": args.algorithm, "seconds": round(elapsed, 2), "decisions": decisions,
         "decisions_per_s": round(decisions / elapsed, 1),
         "round_trip_ms": {"p50": round(percentile(trips, 50), 1),
@@ -264,9 +265,11 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     else:
         rt, hz = result["round_trip_ms"], result["healthz_ms"]
-        print(f"{result['missions_at_once']} drones at once, {result['algorithm']} "
-              f"{result['budget_ms']:g} ms per decision, {result['cores']} cores, "
-              f"{result['seconds']} s")
+        budget = (f"{result['budget_ms']:g} ms per decision" if args.algorithm == "pomcp"
+                  else "no search budget")
+        print(f"{result['missions_at_once']} drones at once, {result['algorithm']} {budget}, "
+              f"{result['cores']} cores, {result['seconds']} s, load average before "
+              f"{result['load_average_before']}")
         print(f"  decisions          {result['decisions']} ({result['decisions_per_s']}/s), "
               f"fewest by one drone {result['fewest_decisions_of_a_drone']}, "
               f"simulations/decision {result['simulations_per_decision_mean']}")

@@ -14,13 +14,20 @@ there. Leaf values:
 - `rollout-policy`: the model's default policy (search: descend to level 1,
   then random horizontal moves; RockSample and Tiger: random legal actions).
 - `mdp`: the fully observable MDP's value of the sampled state.
-- `belief` (search models): the value of an exact belief, which the
-  simulation carries down its path (every node's belief is exact). The value is
-  that of a greedy ground search that looks no more: descend, then visit cells
-  in the order that maximises belief mass discounted by travel, over the
-  `leaf_cells` most likely cells, with moves costing `1 + 2 (1 - p_move) / p_move`
-  steps for the noise. It is convex in the belief, so a look that sharpens the
-  belief is worth something, which the MDP value never says.
+- `belief` (search models, the default): every node's exact belief is known
+  (the simulation carries it down its path, or reads it where the tree stored
+  it), and the leaf value is that of a greedy ground search actually flown from
+  there: descend, then step toward the cell with the most belief discounted by
+  distance, with the model's own noisy moves and exact belief updates, for
+  `rollout_steps` steps, then the `belief-tour` value of the belief reached. It
+  never looks, so it is the value of a real policy: a look is worth exactly
+  what it adds to that policy's prospects, and stalling is never free.
+- `belief-tour`: the cheaper, optimistic variant: the value of an exact belief
+  as a greedy tour over the `leaf_cells` most likely cells (descend, then visit
+  cells in the order that maximises belief mass discounted by travel, with
+  moves costing `leaf_move_cost` steps). Convex in the belief, so a look that
+  sharpens it is worth something; but it ignores the noise of the moves it
+  plans, so on noisy settings the search prefers looking to moving, forever.
 
 Budgets: a number of simulations, milliseconds, or both (whichever ends first).
 The kernel runs batches of simulations; Python checks the clock between them,
@@ -57,8 +64,9 @@ LEAF_ROLLOUT = 0
 LEAF_ROLLOUT_POLICY = 1
 LEAF_MDP = 2
 LEAF_BELIEF = 3
+LEAF_BELIEF_ROLLOUT = 4
 LEAF_KINDS = {"rollout": LEAF_ROLLOUT, "rollout-policy": LEAF_ROLLOUT_POLICY, "mdp": LEAF_MDP,
-              "belief": LEAF_BELIEF}
+              "belief-tour": LEAF_BELIEF, "belief": LEAF_BELIEF_ROLLOUT}
 
 # counters[]: number of nodes, whether the tree filled up, deepest simulated depth, belief rows used.
 C_NODES, C_FULL, C_DEPTH, C_ROWS = 0, 1, 2, 3
@@ -85,6 +93,7 @@ class SearchSettings:
     leaf_cells: int = 32
     leaf_move_cost: float | None = 1.0
     belief_memory_mb: float = 16.0
+    rollout_steps: int = 30
     batch: int = 4096
 
 
@@ -203,6 +212,79 @@ def _rollout(ip: np.ndarray, fp: np.ndarray, s: int, depth: int, max_depth: int,
 
 
 @jit
+def _greedy_target_move(ip: np.ndarray, belief: np.ndarray, where: int,
+                        gamma_power: np.ndarray) -> int:
+    """Down until level 1, then a step toward the cell with most belief discounted by distance."""
+    n = ip[IP_N]
+    m = n * n
+    if ip[0] == KIND_PAPER:
+        z = where
+        x0 = 0
+        y0 = 0
+    else:
+        x0 = where % n
+        y0 = (where // n) % n
+        z = where // m + 1
+    if z > 1:
+        return 5
+    h = ip[IP_HALF]
+    last = gamma_power.shape[0] - 1
+    best_score = -1.0
+    best_x = 0
+    best_y = 0
+    for i in range(m):
+        w = belief[i]
+        if w <= 0.0:
+            continue
+        if ip[0] == KIND_PAPER:
+            tx = -(i % n - h)
+            ty = -(i // n - h)
+        else:
+            tx = i % n - x0
+            ty = i // n - y0
+        score = w * gamma_power[min(abs(tx) + abs(ty), last)]
+        if score > best_score:
+            best_score = score
+            best_x = tx
+            best_y = ty
+    if abs(best_x) >= abs(best_y):
+        return 2 if best_x > 0 else 3
+    return 0 if best_y > 0 else 1
+
+
+@jit
+def _belief_rollout(ip: np.ndarray, fp: np.ndarray, s: int, belief: np.ndarray, where: int,
+                    steps: int, discount: float, gamma_power: np.ndarray, leaf_cells: int,
+                    buffer_a: np.ndarray, buffer_b: np.ndarray, scratch: np.ndarray,
+                    sel_w: np.ndarray, sel_x: np.ndarray, sel_y: np.ndarray,
+                    rng: np.ndarray) -> float:
+    """Value of the greedy ground search actually flown: real noisy moves, exact belief updates.
+
+    It never looks, so it is a policy's value (no optimism about noise or
+    information); after `steps` steps the tour value of the belief reached ends it.
+    """
+    for i in range(belief.shape[0]):
+        buffer_a[i] = belief[i]
+    current = buffer_a
+    following = buffer_b
+    total = 0.0
+    weight = 1.0
+    for _ in range(steps):
+        a = _greedy_target_move(ip, current, where, gamma_power)
+        s, o, r, done = model_step(ip, fp, s, a, rng)
+        total += weight * r
+        weight *= discount
+        if done:
+            return total
+        if search_belief_update(ip, fp, current, where, a, o, following, scratch) <= 0.0:
+            return total
+        current, following = following, current
+        where = o // 4
+    return total + weight * search_belief_value(ip, fp, current, where, gamma_power, leaf_cells,
+                                                sel_w, sel_x, sel_y)
+
+
+@jit
 def _mdp_leaf(ip: np.ndarray, fp: np.ndarray, s: int, mdp_value: np.ndarray,
               gamma_power: np.ndarray) -> float:
     if mdp_value.shape[0] > 0:
@@ -317,7 +399,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
               rng: np.ndarray, path_node: np.ndarray, path_action: np.ndarray,
               path_reward: np.ndarray, belief_a: np.ndarray, belief_b: np.ndarray,
               scratch: np.ndarray, sel_w: np.ndarray, sel_x: np.ndarray,
-              sel_y: np.ndarray) -> int:
+              sel_y: np.ndarray, rollout_steps: int, rollout_a: np.ndarray,
+              rollout_b: np.ndarray) -> int:
     """Run `simulations` simulations from the root (node 0); return how many ran.
 
     With the `belief` leaf, the exact belief of every node on the path is known:
@@ -326,7 +409,7 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
     """
     max_nodes = node_visits.shape[0]
     max_rows = belief_rows.shape[0]
-    use_belief = leaf_kind == LEAF_BELIEF
+    use_belief = leaf_kind == LEAF_BELIEF or leaf_kind == LEAF_BELIEF_ROLLOUT
     for _ in range(simulations):
         s = root_states[sample_cdf(rng, root_cdf)]
         node = 0
@@ -398,12 +481,16 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
             if depth >= max_depth:
                 break
             if child == NO_NODE or created:
-                if leaf_kind == LEAF_BELIEF:
-                    if carry_belief:
-                        tail = search_belief_value(ip, fp, current, where, gamma_power,
-                                                   leaf_cells, sel_w, sel_x, sel_y)
-                    else:
-                        tail = _mdp_leaf(ip, fp, s2, mdp_value, gamma_power)
+                if use_belief and not carry_belief:
+                    tail = _mdp_leaf(ip, fp, s2, mdp_value, gamma_power)
+                elif leaf_kind == LEAF_BELIEF:
+                    tail = search_belief_value(ip, fp, current, where, gamma_power,
+                                               leaf_cells, sel_w, sel_x, sel_y)
+                elif leaf_kind == LEAF_BELIEF_ROLLOUT:
+                    tail = _belief_rollout(ip, fp, s2, current, where,
+                                           min(rollout_steps, max_depth - depth), discount,
+                                           gamma_power, leaf_cells, rollout_a, rollout_b,
+                                           scratch, sel_w, sel_x, sel_y, rng)
                 elif leaf_kind == LEAF_MDP:
                     tail = _mdp_leaf(ip, fp, s2, mdp_value, gamma_power)
                 else:
@@ -592,7 +679,7 @@ class POMCP:
                  reuse_tree: bool = True) -> None:
         if settings.leaf not in LEAF_KINDS:
             raise ValueError(f"leaf: {settings.leaf!r} is not one of {tuple(LEAF_KINDS)}")
-        if settings.leaf == "belief" and problem.kind not in (KIND_PAPER, KIND_FIELD):
+        if settings.leaf.startswith("belief") and problem.kind not in (KIND_PAPER, KIND_FIELD):
             raise ValueError("leaf: the 'belief' leaf value needs the search model")
         if settings.exploration < 0:
             raise ValueError("exploration: must be non-negative")
@@ -604,7 +691,7 @@ class POMCP:
         self.leaf_kind = LEAF_KINDS[settings.leaf]
         cells = problem.n * problem.n if problem.kind in (KIND_PAPER, KIND_FIELD) else 1
         rows = 0
-        if self.leaf_kind == LEAF_BELIEF:
+        if self.leaf_kind in (LEAF_BELIEF, LEAF_BELIEF_ROLLOUT):
             rows = min(max_nodes, int(settings.belief_memory_mb * 2**20) // (8 * cells))
         self.tree = SearchTree(max_nodes, problem.n_actions, cells if rows else 0, rows)
         depth = settings.max_depth + 1
@@ -613,6 +700,8 @@ class POMCP:
         self._path_reward = np.zeros(depth)
         self._belief_a = np.zeros(cells)
         self._belief_b = np.zeros(cells)
+        self._rollout_a = np.zeros(cells)
+        self._rollout_b = np.zeros(cells)
         self._scratch = np.zeros(cells)
         leaf_cells = max(1, min(settings.leaf_cells, cells))
         self._leaf_cells = leaf_cells
@@ -653,7 +742,7 @@ class POMCP:
         if root_states.shape[0] == 0 or not root_cdf[-1] > 0:
             raise ValueError("belief: empty, nothing to plan from")
         root_belief_given = root_belief is not None and self.problem.kind in (KIND_PAPER, KIND_FIELD)
-        if self.leaf_kind == LEAF_BELIEF:
+        if self.leaf_kind in (LEAF_BELIEF, LEAF_BELIEF_ROLLOUT):
             if root_belief is None:
                 raise ValueError("belief: the 'belief' leaf needs the exact root belief")
         elif root_belief is None:
@@ -664,7 +753,7 @@ class POMCP:
         tree = self.tree
         tree.counters[C_FULL] = 0
         tree.counters[C_DEPTH] = 0
-        have_belief = self.leaf_kind == LEAF_BELIEF or root_belief_given
+        have_belief = self.leaf_kind in (LEAF_BELIEF, LEAF_BELIEF_ROLLOUT) or root_belief_given
         tree.arrays[7][0] = allowed_actions(self.problem.ip, self.problem.n_actions,
                                             root_belief, int(root_where), have_belief)
         done = 0
@@ -681,7 +770,8 @@ class POMCP:
                 float(settings.exploration), float(self.problem.discount),
                 int(settings.max_depth), int(batch), rng, self._path_node, self._path_action,
                 self._path_reward, self._belief_a, self._belief_b, self._scratch, self._sel_w,
-                self._sel_x, self._sel_y)
+                self._sel_x, self._sel_y, int(settings.rollout_steps), self._rollout_a,
+                self._rollout_b)
             now = time.perf_counter_ns()
             if deadline is not None:
                 left = deadline - now

@@ -319,6 +319,46 @@ def rows_csv(results: Sequence[SettingResult]) -> str:
     return out.getvalue()
 
 
+def findings(results: Sequence[SettingResult], complete: int, article_episodes: int = 1000,
+             pomcp_target: int = 200) -> list[str]:
+    """Plain sentences computed from the results: the comparison, and how far the run is."""
+    lines: list[str] = []
+    labels = labels_of(results)
+    by_label = {label: [r for r in results if r.label == label] for label in labels}
+    heuristic = by_label.get("heuristic")
+    if heuristic:
+        h_steps, h_ci = grid_average(heuristic, "mean_steps")
+        for label in labels:
+            if label in ("heuristic",):
+                continue
+            mine = by_label[label]
+            steps, ci = grid_average(mine, "mean_steps")
+            shared = [r for r in mine if _find(heuristic, "heuristic", r.p_move, r.obs_accuracy)]
+            better = sum(1 for r in shared
+                         if r.mean_steps + r.steps_ci95
+                         < (h := _find(heuristic, "heuristic", r.p_move, r.obs_accuracy)).mean_steps
+                         - h.steps_ci95)
+            worse = sum(1 for r in shared
+                        if r.mean_steps - r.steps_ci95
+                        > (h := _find(heuristic, "heuristic", r.p_move, r.obs_accuracy)).mean_steps
+                        + h.steps_ci95)
+            lines.append(
+                f"- {label}: {_pm(steps, ci)} steps on average over {len(mine)} settings against "
+                f"the heuristic's {_pm(h_steps, h_ci)} ({h_steps / steps:.2f}x as fast); fewer "
+                f"steps than the heuristic, CIs apart, in {better} of {len(shared)} settings, "
+                f"more in {worse}.")
+        lines.append("- The article: SARSOP 25.2 steps against its heuristic's 85.26 (3.4x as fast), "
+                     "random 142.05.")
+    for label, mine in by_label.items():
+        fewest = min(r.episodes for r in mine)
+        target = pomcp_target if label.startswith("pomcp") else article_episodes
+        if fewest < target or len(mine) < complete:
+            lines.append(f"- Not the full study: {label} has {fewest} episodes in its smallest "
+                         f"setting (the issue asks for {target}) and {len(mine)} of {complete} "
+                         "settings; its CIs are correspondingly wide.")
+    return lines
+
+
 def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out: Path,
                  report: Path, *, p_moves: Sequence[float], obs_accuracies: Sequence[float],
                  command: str, wall_seconds: float, strip: tuple[Any, int] | None,
@@ -355,6 +395,8 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
             belief_strip(steps, int(setting.model["n"]), title, out / "belief_strip.png")
     written += list(figures.values())
 
+    load_average = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+
     def rel(path: Path) -> str:
         return os.path.relpath(path, report.parent)
 
@@ -365,7 +407,9 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
         f"in `{rel(out / 'episodes')}`.",
         "",
         f"- Command: `{command}`",
-        f"- Machine: {machine_description()}; {cluster_note}",
+        f"- Machine: {machine_description()}; {cluster_note}; load average at the start "
+        f"{load_average:.1f} (a time budget buys fewer simulations on a busy machine: see "
+        "'simulations per decision')",
         f"- Episodes: {episodes_note}",
         f"- Wall time of the last invocation: {wall_seconds:.1f} s; time inside episodes per "
         "policy (all invocations): " + ", ".join(
@@ -374,13 +418,21 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
         "- Article: SARSOP policy solved for 2 hours per setting, 1,000 episodes per setting "
         "(its tables 1-3, shared/spec/model.md).",
         "",
+        "## What it shows",
+        "",
+        *findings(results, complete),
+        "",
+        "## Tables",
+        "",
     ]
     for name, table in tables.items():
         if name == "settings":
             continue
         lines += [table.markdown(), "", f"CSV: `{rel(out / (name + '.csv'))}`", ""]
+    lines += ["## Figures", ""]
     for caption, path in figures.items():
         lines += [f"**{caption}**", "", f"![{caption}]({rel(path)})", ""]
+    lines += ["## Every setting", ""]
     lines += [tables["settings"].markdown(), "", f"CSV: `{rel(out / 'settings.csv')}`", ""]
     write_text(report, "\n".join(lines))
     written.append(report)

@@ -14,7 +14,7 @@ from planner.problem import RockSampleProblem, TigerProblem
 PAPER = ModelConfig(variant="paper", n=7)
 
 
-@pytest.mark.parametrize("leaf", ["belief", "mdp", "rollout", "rollout-policy"])
+@pytest.mark.parametrize("leaf", ["belief", "belief-tour", "mdp", "rollout", "rollout-policy"])
 def test_same_seed_and_simulations_give_the_same_decisions(leaf: str) -> None:
     runs = []
     for _ in range(2):

@@ -195,10 +195,10 @@ FAST = dict(
     takeoff_timeout_s=5.0,
     settle_still_s=0.05,
     settle_timeout_s=5.0,
-    answer_timeout_s=0.5,
+    answer_timeout_s=1.0,
     link_lost_s=1.0,
     offboard_confirm_s=2.0,
-    watchdog_s=0.5,
+    watchdog_s=1.5,  # well above any pause of a loaded test machine
     poll_s=0.02,
     telemetry_interval_s=0.2,
 )

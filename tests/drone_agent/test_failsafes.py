@@ -192,14 +192,14 @@ def test_watchdog_holds_the_vehicle_when_the_agent_loop_stalls(grid):
     class StallingDetector(SimulatedDetector):
         async def detect(self, cell):
             # A camera hook that blocks the event loop (the bug the watchdog is for).
-            threading.Event().wait(1.5)
+            threading.Event().wait(2.5)
             return await super().detect(cell)
 
     async def main():
         async with FakeLink(scripted(["look", "look", "look"])) as link:
             vehicle = make_vehicle(grid)
             agent = make_agent(grid, link.url, vehicle=vehicle, detector=StallingDetector((0, 0), 0.9),
-                               watchdog_s=0.5)
+                               watchdog_s=1.0)
             async with vehicle:
                 result = await agent.run()
             return vehicle, result

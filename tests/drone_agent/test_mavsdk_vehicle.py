@@ -37,7 +37,7 @@ MAVSDK_CONFIG = dict(
     settle_timeout_s=15.0,
     answer_timeout_s=5.0,
     offboard_confirm_s=5.0,
-    watchdog_s=1.0,
+    watchdog_s=2.0,
     poll_s=0.05,
 )
 

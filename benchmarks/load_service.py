@@ -87,7 +87,7 @@ async def fly(drone: Drone, http: httpx.AsyncClient, ws_url: str, args: argparse
         answers = drone.answers.setdefault(mission["id"], [])
         observation: dict[str, Any] = world.start_observation()
         seq = 0
-        drop_at = rng.randrange(2, 8) if drone.reconnects == 0 else -1
+        drop_at = rng.randrange(1, 4) if drone.reconnects == 0 else -1
         ended = False
         while not ended:
             async with websockets.connect(link_url, max_size=2**20, open_timeout=30) as ws:
@@ -210,11 +210,11 @@ def start_service(folder: Path, threads: int | None) -> tuple[subprocess.Popen[b
     env["UAV_SEARCH_MAX_ACTIVE_MISSIONS"] = "1000"
     if threads is not None:
         env["UAV_SEARCH_PLANNING_THREADS"] = str(threads)
-    log = (folder / "service.log").open("wb")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "uav_search", "serve", "--host", "127.0.0.1", "--port", str(port),
-         "--db", str(folder / "missions.sqlite3"), "--log-level", "warning"],
-        cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    with (folder / "service.log").open("wb") as log:  # the child keeps its own descriptor
+        process = subprocess.Popen(
+            [sys.executable, "-m", "uav_search", "serve", "--host", "127.0.0.1", "--port",
+             str(port), "--db", str(folder / "missions.sqlite3"), "--log-level", "warning"],
+            cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline:

@@ -339,7 +339,6 @@ function startFeed(id) {
       $("feed-status").textContent = { open: "live", connecting: "connecting…", retrying: detail ?? "retrying", closed: "closed", auth: "token refused" }[status] ?? status;
       $("feed-status").dataset.status = status;
       if (status === "auth") showAuthProblem("refused", detail);
-
     },
     shouldReconnect: () => page.selectedId === id && page.mission && !FINAL_STATES.has(page.mission.state),
   });
@@ -374,7 +373,8 @@ function handleFrame(frame) {
     if (typeof frame.event === "string") page.droneEvents = [frame, ...page.droneEvents].slice(0, 6);
     changed = true;
   }
-  const state = frame.state ?? frame.mission?.state;
+  // Only the service's own frames speak for the mission's state (telemetry is the drone's).
+  const state = type === "snapshot" ? frame.mission?.state : type === "step" || type === "state" ? frame.state : undefined;
   if (page.mission && typeof state === "string" && state !== page.mission.state) {
     page.mission.state = state;
     changed = true;
@@ -661,7 +661,8 @@ function drawSide(config, snapshot) {
 function drawSeries(timeline, seq) {
   const { ctx, width, height } = fitCanvas($("chart-canvas"));
   const { entropy, latency } = timeline.series();
-  const cells = timeline.config.variant === "field" ? timeline.n * timeline.n : timeline.n * timeline.n;
+  // Both variants' beliefs are over n*n cells: log2 of that is the entropy of a flat one.
+  const cells = timeline.n * timeline.n;
   drawChart(ctx, width, height, { entropy, latency, cursor: timeline.lastSeq >= 0 ? seq : null, maxEntropy: Math.log2(cells) });
 }
 

@@ -201,6 +201,36 @@ class ResultStore:
                 records.setdefault(data["index"], data)
         return records
 
+    @property
+    def runs_path(self) -> Path:
+        return self.folder / "runs.jsonl"
+
+    def log_run(self, command: str, wall_seconds: float, ran: dict[str, int], where: str,
+                load_average: float, failed: str | None = None) -> None:
+        """One line per invocation that ran episodes: when, how long, where, how busy."""
+        import datetime
+
+        entry = {"utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+                 "command": command, "wall_seconds": round(wall_seconds, 1),
+                 "episodes_ran": sum(ran.values()), "where": where,
+                 "load_average": round(load_average, 2), "failed": failed}
+        self.folder.mkdir(parents=True, exist_ok=True)
+        with open(self.runs_path, "a", encoding="utf-8") as handle:
+            handle.write(json.dumps(entry, sort_keys=True) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+
+    def runs(self) -> list[dict[str, Any]]:
+        if not self.runs_path.exists():
+            return []
+        out = []
+        for line in self.runs_path.read_text(encoding="utf-8").splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return out
+
     def append(self, setting: Setting, records: Iterable[dict[str, Any]]) -> None:
         path = self.path(setting)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -361,8 +361,8 @@ def findings(results: Sequence[SettingResult], complete: int, article_episodes: 
 
 def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out: Path,
                  report: Path, *, p_moves: Sequence[float], obs_accuracies: Sequence[float],
-                 command: str, wall_seconds: float, strip: tuple[Any, int] | None,
-                 episodes_note: str, cluster_note: str) -> list[Path]:
+                 command: str, strip: tuple[Any, int] | None, episodes_note: str,
+                 runs: Sequence[dict[str, Any]] = ()) -> list[Path]:
     """Write the tables (Markdown in `report`, CSV in `out`) and figures (PNG in `out`)."""
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -395,8 +395,6 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
             belief_strip(steps, int(setting.model["n"]), title, out / "belief_strip.png")
     written += list(figures.values())
 
-    load_average = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
-
     def rel(path: Path) -> str:
         return os.path.relpath(path, report.parent)
 
@@ -407,17 +405,19 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
         f"in `{rel(out / 'episodes')}`.",
         "",
         f"- Command: `{command}`",
-        f"- Machine: {machine_description()}; {cluster_note}; load average at the start "
-        f"{load_average:.1f} (a time budget buys fewer simulations on a busy machine: see "
-        "'simulations per decision')",
+        f"- Machine: {machine_description()}",
         f"- Episodes: {episodes_note}",
-        f"- Wall time of the last invocation: {wall_seconds:.1f} s; time inside episodes per "
-        "policy (all invocations): " + ", ".join(
+        "- Time inside episodes per policy (all runs, summed over processes): " + ", ".join(
             f"{label} {sum(r.episode_seconds for r in results if r.label == label):.1f} s"
             for label in labels_of(results)),
         "- Article: SARSOP policy solved for 2 hours per setting, 1,000 episodes per setting "
         "(its tables 1-3, shared/spec/model.md).",
         "",
+        *([ "Runs that filled the episode files (`runs.jsonl`):", ""] + [
+            f"- {run['utc']}: {run['episodes_ran']} episodes in {run['wall_seconds']:.0f} s wall, "
+            f"{run['where']}, load average {run['load_average']:.1f} at the start "
+            "(a time budget buys fewer simulations on a busy machine: see 'simulations per "
+            "decision')" for run in runs] + [""] if runs else []),
         "## What it shows",
         "",
         *findings(results, complete),

@@ -89,9 +89,20 @@ def _floats(text: str, name: str) -> list[float]:
     return values
 
 
+def command_line(args: argparse.Namespace) -> str:
+    """The command as the user typed it (for the report), or --command-line."""
+    import shlex
+
+    if args.command_line:
+        return args.command_line
+    argv = sys.argv[1:]
+    if "reproduce" in argv:
+        argv = argv[argv.index("reproduce") + 1:]
+    return "uav-search reproduce " + " ".join(shlex.quote(a) for a in argv)
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     import os
-    import shlex
     import time
     from pathlib import Path
 
@@ -137,6 +148,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as error:
         return _fail(f"--out: {error}")
     cluster_note = "in this process (--workers 1)"
+    load_average = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     if not args.report_only:
         client = cluster = None
         try:
@@ -157,11 +169,17 @@ def _reproduce(args: argparse.Namespace) -> int:
                                        dashboard_address=None)
                 client = Client(cluster)
                 cluster_note = f"Dask LocalCluster, {workers} worker processes, 1 thread each"
-            ran = sweep.run_sweep(settings, episodes, store, client=client, chunk_size=args.chunk,
-                                  progress=not args.no_progress)
-        except sweep.SweepError as error:
-            print(f"uav-search: error: {error}", file=sys.stderr)
-            return 1
+            try:
+                ran = sweep.run_sweep(settings, episodes, store, client=client,
+                                      chunk_size=args.chunk, progress=not args.no_progress)
+            except sweep.SweepError as error:
+                store.log_run(command_line(args), time.perf_counter() - began, error.ran,
+                              cluster_note, load_average, failed=str(error))
+                print(f"uav-search: error: {error}", file=sys.stderr)
+                return 1
+            if ran:
+                store.log_run(command_line(args), time.perf_counter() - began, ran, cluster_note,
+                              load_average)
         finally:
             if client is not None:
                 client.close()
@@ -181,15 +199,10 @@ def _reproduce(args: argparse.Namespace) -> int:
         strip = (chosen, args.strip_episode)
     pomcp_note = "" if args.pomcp_episodes is None else f", POMCP {args.pomcp_episodes}"
     report = Path(args.report) if args.report else out / "results.md"
-    command = "uav-search reproduce " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
-        if len(sys.argv) > 1 and sys.argv[1] == "reproduce" else "uav-search reproduce ..."
-    if args.command_line:
-        command = args.command_line
     written = write_report(settings, results, out, report, p_moves=p_moves,
-                           obs_accuracies=obs_accuracies, command=command,
-                           wall_seconds=time.perf_counter() - began, strip=strip,
-                           episodes_note=f"{args.episodes} per setting{pomcp_note}; seed {args.seed}",
-                           cluster_note=cluster_note)
+                           obs_accuracies=obs_accuracies, command=command_line(args),
+                           strip=strip, runs=store.runs(),
+                           episodes_note=f"{args.episodes} per setting{pomcp_note}; seed {args.seed}")
     print(f"wrote {len(written)} files; report {report}")
     return 0
 

@@ -25,8 +25,8 @@ no observed state variable) is handled one of three ways:
   there and sees `start`. After that one step the solver's belief is exactly the
   agent's start belief given its level (uniform over the level's non-terminal
   offsets), so the policy is optimised at every start level and nowhere assumes
-  z unknown. The cost is one step of discount: V(start) = gamma * mean over the
-  start levels of V(start belief). A policy uses the vectors from the next
+  z unknown. The cost is one step of discount: V(start) = gamma * E[V(start
+  belief at level z)], z as the uniform start over non-terminal states draws it. A policy uses the vectors from the next
   belief on (the `start` entry is 0 in every belief it sees).
 - `uniform`: the start distribution is uniform over the non-terminal states
   and z is not known to the solver until its first observation (an
@@ -80,15 +80,21 @@ def state_name(n: int, state: int) -> str:
     return f"x{signed(dx)}_y{signed(dy)}_z{z}"
 
 
+Row = tuple[np.ndarray, np.ndarray]
+DENSE_LIMIT = 5000  # states; dense tables are for small models (tests, small solvers)
+
+
 @dataclass(frozen=True)
 class PomdpTables:
-    """The exported POMDP as dense tables (index order as in the file).
+    """The exported POMDP as sparse rows (index order as in the file).
 
-    T[a, s, s2] = P(s2 | s, a); O[a, s2, o] = P(o | s2, a) (Cassandra's convention:
-    the observation depends on the action and the state reached);
-    R[a, s, s2] = expected reward of the step given s2; start[s].
+    `transitions[a][s] = (successors, probabilities, rewards)`: P(s2 | s, a) and
+    the expected reward of the step given s2; `observations[a][s2] =
+    (observation indices, probabilities)`: P(o | s2, a) (Cassandra's convention:
+    the observation depends on the action and the state reached); `start[s]`.
     `kernel_observation[o]` is the kernel's encoded observation of exported
-    observation o (-1 for `start`, which the kernel has none of).
+    observation o (-1 for `start`, which the kernel has none of). `transition`,
+    `observation` and `reward` give dense arrays for small models.
     """
 
     model: ModelConfig
@@ -97,14 +103,45 @@ class PomdpTables:
     action_names: tuple[str, ...]
     observation_names: tuple[str, ...]
     kernel_observation: tuple[int, ...]
-    transition: np.ndarray
-    observation: np.ndarray
-    reward: np.ndarray
+    transitions: tuple[tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...], ...]
+    observations: tuple[tuple[Row, ...], ...]
     start: np.ndarray
 
     @property
     def n_states(self) -> int:
         return len(self.state_names)
+
+    def _dense(self, shape: tuple[int, ...]) -> np.ndarray:
+        if self.n_states > DENSE_LIMIT:
+            raise ValueError(f"n: {self.n_states} states are too many for dense tables")
+        return np.zeros(shape)
+
+    @property
+    def transition(self) -> np.ndarray:
+        """T[a, s, s2]."""
+        out = self._dense((len(self.action_names), self.n_states, self.n_states))
+        for a, rows in enumerate(self.transitions):
+            for s, (successors, probabilities, _) in enumerate(rows):
+                out[a, s, successors] = probabilities
+        return out
+
+    @property
+    def reward(self) -> np.ndarray:
+        """R[a, s, s2]."""
+        out = self._dense((len(self.action_names), self.n_states, self.n_states))
+        for a, rows in enumerate(self.transitions):
+            for s, (successors, _, rewards) in enumerate(rows):
+                out[a, s, successors] = rewards
+        return out
+
+    @property
+    def observation(self) -> np.ndarray:
+        """O[a, s2, o]."""
+        out = self._dense((len(self.action_names), self.n_states, len(self.observation_names)))
+        for a, rows in enumerate(self.observations):
+            for s2, (indices, probabilities) in enumerate(rows):
+                out[a, s2, indices] = probabilities
+        return out
 
 
 def observation_layout(n: int, reveal: bool) -> tuple[tuple[str, ...], tuple[int, ...]]:
@@ -123,7 +160,7 @@ def observation_layout(n: int, reveal: bool) -> tuple[tuple[str, ...], tuple[int
 
 
 def build_tables(model: ModelConfig, start: str | int = "reveal") -> PomdpTables:
-    """The paper variant of `model` as dense POMDP tables, from the jitted model."""
+    """The paper variant of `model` as POMDP rows, from the jitted model."""
     from planner.problem import SearchProblem
 
     if model.variant != "paper":
@@ -135,39 +172,46 @@ def build_tables(model: ModelConfig, start: str | int = "reveal") -> PomdpTables
     base = problem.n_states
     terminal = ((n - 1) // 2) * n + (n - 1) // 2
     reveal = start == "reveal"
-    n_states = base + 1 if reveal else base
     obs_names, kernel_obs = observation_layout(n, reveal)
     obs_index = {o: i for i, o in enumerate(kernel_obs) if o >= 0}
-    n_obs = len(obs_names)
-    transition = np.zeros((7, n_states, n_states))
-    observation = np.zeros((7, n_states, n_obs))
-    reward = np.zeros((7, n_states, n_states))
+    found = obs_index[4 + 3]
     non_terminal = np.array([s for s in range(base) if s != terminal], dtype=np.int64)
+    one = np.ones(1)
+    zero = np.zeros(1)
 
+    transitions = []
+    observations = []
     for a in range(7):
+        t_rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        o_rows: list[Row] = []
         for s in range(base):
             if s == terminal:
-                transition[a, s, s] = 1.0
-                continue
-            successors, probabilities, rewards = problem.transitions(s, a)
-            transition[a, s, successors] = probabilities
-            reward[a, s, successors] = rewards
+                t_rows.append((np.array([s]), one, zero))
+            else:
+                t_rows.append(problem.transitions(s, a))
         for s2 in range(base):
-            # O(o | a, s2): from any s that reaches s2 under a; for a move the detection is
-            # none (or found), for a look s2 == s, so obs_prob(s2, a, s2, o) is the row.
+            # O(o | a, s2): for a move the detection is none (or found), for a look s2 == s,
+            # so obs_prob(s2, a, s2, o) is the row; only s2's own level can be observed.
             if s2 == terminal:
-                observation[a, s2, obs_index[4 + 3]] = 1.0
+                o_rows.append((np.array([found]), one))
                 continue
-            for o, index in obs_index.items():
-                observation[a, s2, index] = problem.obs_prob(s2, a, s2, o)
+            z = s2 // (n * n) + 1
+            candidates = [obs_index[4 * z + d] for d in range(3)]
+            probabilities = np.array([problem.obs_prob(s2, a, s2, kernel_obs[i]) for i in candidates])
+            keep = probabilities > 0.0
+            o_rows.append((np.array(candidates)[keep], probabilities[keep]))
         if reveal:
             start_state = base
-            observation[a, start_state, obs_names.index("start")] = 1.0
             if a == LOOK:
-                transition[a, start_state, start_state] = 1.0
+                t_rows.append((np.array([start_state]), one, zero))
             else:
-                transition[a, start_state, non_terminal] = 1.0 / len(non_terminal)
+                t_rows.append((non_terminal, np.full(len(non_terminal), 1.0 / len(non_terminal)),
+                               np.zeros(len(non_terminal))))
+            o_rows.append((np.array([obs_names.index("start")]), one))
+        transitions.append(tuple(t_rows))
+        observations.append(tuple(o_rows))
 
+    n_states = base + 1 if reveal else base
     start_distribution = np.zeros(n_states)
     if reveal:
         start_distribution[base] = 1.0
@@ -179,8 +223,8 @@ def build_tables(model: ModelConfig, start: str | int = "reveal") -> PomdpTables
         start_distribution[at_level] = 1.0 / len(at_level)
 
     names = tuple(state_name(n, s) for s in range(base)) + (("start",) if reveal else ())
-    return PomdpTables(model, start, names, ACTION_NAMES, obs_names, kernel_obs, transition,
-                       observation, reward, start_distribution)
+    return PomdpTables(model, start, names, ACTION_NAMES, obs_names, kernel_obs,
+                       tuple(transitions), tuple(observations), start_distribution)
 
 
 def _number(value: float) -> str:
@@ -204,18 +248,18 @@ def pomdp_lines(tables: PomdpTables) -> Iterator[str]:
     yield ""
     states = tables.state_names
     for a, action in enumerate(tables.action_names):
-        for s in range(tables.n_states):
-            for s2 in np.flatnonzero(tables.transition[a, s]):
-                yield f"T: {action} : {states[s]} : {states[s2]} {_number(tables.transition[a, s, s2])}"
+        for s, (successors, probabilities, _) in enumerate(tables.transitions[a]):
+            for s2, p in zip(successors.tolist(), probabilities.tolist(), strict=True):
+                yield f"T: {action} : {states[s]} : {states[s2]} {_number(p)}"
     for a, action in enumerate(tables.action_names):
-        for s2 in range(tables.n_states):
-            for o in np.flatnonzero(tables.observation[a, s2]):
-                yield (f"O: {action} : {states[s2]} : {tables.observation_names[o]} "
-                       f"{_number(tables.observation[a, s2, o])}")
+        for s2, (indices, probabilities) in enumerate(tables.observations[a]):
+            for o, p in zip(indices.tolist(), probabilities.tolist(), strict=True):
+                yield f"O: {action} : {states[s2]} : {tables.observation_names[o]} {_number(p)}"
     for a, action in enumerate(tables.action_names):
-        for s in range(tables.n_states):
-            for s2 in np.flatnonzero(tables.reward[a, s]):
-                yield f"R: {action} : {states[s]} : {states[s2]} : * {_number(tables.reward[a, s, s2])}"
+        for s, (successors, _, rewards) in enumerate(tables.transitions[a]):
+            for s2, r in zip(successors.tolist(), rewards.tolist(), strict=True):
+                if r != 0.0:
+                    yield f"R: {action} : {states[s]} : {states[s2]} : * {_number(r)}"
 
 
 def write_pomdp(tables: PomdpTables, path: str | Path) -> Path:
@@ -230,6 +274,8 @@ def write_pomdp(tables: PomdpTables, path: str | Path) -> Path:
                 out.write("\n")
             out.flush()
             os.fsync(out.fileno())
+        # mkstemp makes the file private; give it the usual mode of a written file.
+        os.chmod(temporary, path.stat().st_mode & 0o777 if path.exists() else 0o644)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

@@ -156,6 +156,8 @@ def write_policy(vectors: AlphaVectors, path: str | os.PathLike[str],
             out.write(policy_xml(vectors, model_name))
             out.flush()
             os.fsync(out.fileno())
+        # mkstemp makes the file private; give it the usual mode of a written file.
+        os.chmod(temporary, path.stat().st_mode & 0o777 if path.exists() else 0o644)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

@@ -202,3 +202,13 @@ def test_unwritable_output_is_a_clear_error(tmp_path, capsys) -> None:
     code = main(["export-pomdp", "--n", "3", "-o", str(blocker / "model.pomdp")])
     assert code == 2
     assert "cannot write" in capsys.readouterr().err
+
+
+def test_written_file_has_the_usual_mode_and_larger_grids_export(tmp_path) -> None:
+    text, code = _export(tmp_path, "--n", "9", "--start", "uniform")
+    assert code == 0
+    assert (tmp_path / "model.pomdp").stat().st_mode & 0o777 == 0o644
+    parsed = read_pomdp(text)
+    assert len(parsed.states) == 729
+    assert np.allclose(parsed.transition.sum(axis=2), 1.0, atol=1e-12)
+    assert np.allclose(parsed.observation.sum(axis=2), 1.0, atol=1e-12)

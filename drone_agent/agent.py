@@ -275,7 +275,8 @@ class StepJournal:
             except json.JSONDecodeError:
                 continue
             if isinstance(entry, dict) and isinstance(entry.get("seq"), int):
-                entries[entry["seq"]] = entry
+                # A seq is journaled when its observation is sent, and again with its decision.
+                entries[entry["seq"]] = {**entries.get(entry["seq"], {}), **entry}
         return entries
 
 
@@ -536,7 +537,10 @@ class Agent:
         if not isinstance(next_seq, int) or next_seq <= 0:
             return None
         entry = None if self.journal is None else (await asyncio.to_thread(self.journal.load)).get(next_seq - 1)
-        if entry is None:
+        last = hello.get("last_decision")
+        if entry is not None and "action" not in entry and isinstance(last, dict) and last.get("seq") == next_seq - 1:
+            entry = {**entry, "action": last.get("action")}  # decided, but the answer never arrived
+        if entry is None or entry.get("action") is None:
             raise NotStarted(
                 f"the mission is already at step {next_seq} and this agent's journal does not have "
                 "its last decision: it was flown by another agent (or without --journal)"
@@ -566,6 +570,10 @@ class Agent:
         config = self.config
         self.cell = cell
         while True:
+            if self.journal is not None:
+                # The observation before it is sent: the service may decide on it and the
+                # agent die before the answer arrives (the hello then names the decision).
+                await asyncio.to_thread(self.journal.append, {"seq": seq, "observation": observation})
             answer = await self._exchange(seq, observation)
             kind = answer.get("type")
             if kind == "error":

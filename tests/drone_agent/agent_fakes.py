@@ -127,7 +127,9 @@ class FakeLink:
     async def _serve(self, ws: ServerConnection) -> None:
         self.connections += 1
         self._current = ws
-        await ws.send(json.dumps({"type": "hello", "next_seq": len(self.decisions), "state": self.state}))
+        last = self.decisions.get(len(self.decisions) - 1)
+        await ws.send(json.dumps({"type": "hello", "next_seq": len(self.decisions), "state": self.state,
+                                  "last_decision": last}))
         async for message in ws:
             frame = json.loads(message)
             if frame["type"] == "telemetry":

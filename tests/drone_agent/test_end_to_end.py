@@ -206,8 +206,13 @@ def test_the_agent_command_flies_a_mission_from_its_config_file(service, tmp_pat
     assert "found" in completed.stderr and "end action land" in completed.stderr
     status, mission = service.request("GET", f"/api/v1/missions/{created['id']}")
     assert mission["state"] == "found"
-    journaled = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
-    assert [entry["seq"] for entry in journaled] == list(range(len(mission["history"]) - 1))
+    from drone_agent.agent import StepJournal
+
+    journaled = StepJournal(tmp_path / "journal.jsonl").load()
+    history = mission["history"]
+    assert sorted(journaled) == [step["seq"] for step in history]
+    for step in history[:-1]:  # each decision journaled before it was flown
+        assert journaled[step["seq"]]["action"] == step["action"]
 
 
 @pytest.mark.parametrize(
@@ -245,3 +250,39 @@ def test_demo_finds_the_target_and_repeats_with_the_same_seed():
     first = fly()
     assert len(first) >= 3
     assert first == fly()
+
+
+def test_an_agent_restarted_mid_mission_takes_over_from_its_journal(service, tmp_path):
+    from drone_agent.agent import StepJournal
+
+    created, spec = create_mission(service, seed=9)
+    target = (0, 4)
+    journal = StepJournal(tmp_path / "journal.jsonl")
+
+    async def main():
+        vehicle = make_vehicle(spec.grid, spec.p_move, seed=5, speed_m_s=60.0)
+        async with vehicle:
+            first = make_real_agent(service, created, spec, target, vehicle=vehicle)
+            first.journal = journal
+            task = asyncio.create_task(first.run())
+            await wait_for(lambda: len(first.result.steps) >= 3, timeout_s=60)
+            task.cancel()  # the agent dies; the vehicle is left holding in the air
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            assert vehicle.mode == "hold" and vehicle.status().in_air
+            second = make_real_agent(service, created, spec, target, vehicle=vehicle)
+            second.journal = journal
+            return first.result, await second.run()
+
+    before, after = asyncio.run(main())
+    assert after.outcome == "found", after.reason
+    assert after.steps[0].seq >= 3
+    status, mission = service.request("GET", f"/api/v1/missions/{created['id']}")
+    history = mission["history"]
+    assert mission["state"] == "found"
+    assert [step["seq"] for step in history] == list(range(len(history)))
+    # every decision the service made was answered once, by one agent or the other
+    flown = {r.seq: r for r in before.steps} | {r.seq: r for r in after.steps}
+    assert sorted(flown) == [step["seq"] for step in history]
+    for step in history:
+        assert normalised(step["observation"]) == normalised(flown[step["seq"]].observation)

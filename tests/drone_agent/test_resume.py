@@ -77,6 +77,29 @@ def test_killed_agent_restarted_finishes_the_mission(grid, tmp_path):
     assert_steps_exact(link)
 
 
+def test_resume_when_the_decision_was_made_but_its_answer_never_arrived(grid, tmp_path):
+    """The agent journaled observation 1 and died before decision 1 reached it: the
+    service's greeting names that decision, and the new agent carries it out."""
+    journal = StepJournal(tmp_path / "journal.jsonl")
+
+    async def main():
+        async with FakeLink(homing((4, 2))) as link:
+            flown_mission(link, journal, [({"x": 2, "y": 2, "z": 3, "detection": None}, "east")])
+            link.observations.append((1, {"x": 3, "y": 2, "z": 3, "detection": None}))
+            link.decisions[1] = {"type": "action", "seq": 1, "action": "east", "state": "flying"}
+            journal.append({"seq": 1, "observation": {"x": 3, "y": 2, "z": 3, "detection": None}})
+            vehicle = await hovering_at(grid, Cell(3, 2, 3))
+            agent = make_agent(grid, link.url, vehicle=vehicle, journal=journal, target=(4, 2))
+            async with vehicle:
+                result = await agent.run()
+            return link, result
+
+    link, result = asyncio.run(main())
+    assert result.outcome == "found", result.reason
+    assert link.observations[2] == (2, {"x": 4, "y": 2, "z": 3, "detection": None})
+    assert_steps_exact(link)
+
+
 def test_a_mission_in_flight_is_not_taken_over_without_the_journal(grid):
     async def main():
         async with FakeLink(homing((4, 2))) as link:

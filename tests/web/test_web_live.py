@@ -103,6 +103,12 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     last_obs = flight.observations[-1]
     expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", f"{last_obs['x']},{last_obs['y']},{last_obs['z']}")
     assert canvas_png(page, "#belief-layer") != heat_before
+    # The legend names the likeliest cell, as the service's belief has it.
+    grid = service.belief(mission_id)["grid"]
+    peak = max(grid[y][x] for y in range(7) for x in range(7))
+    peaks = [f"cell ({x}, {y})" for y in range(7) for x in range(7) if grid[y][x] == peak]
+    legend = page.locator("#legend-text").inner_text()
+    assert any(f"likeliest {cell}" in legend for cell in peaks), (legend, peaks)
     assert canvas_png(page, "#overlay-layer") != overlay_before
     if page.locator("#overlay-layer").get_attribute("data-drone") != drone_before:
         assert overlay_pixel_at_drone(page) == DRONE_BLUE

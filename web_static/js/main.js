@@ -616,7 +616,7 @@ function drawField(config, snapshot) {
     beliefCanvas.dataset.n = String(config.n);
     beliefCanvas.dataset.beliefSource = snapshot.beliefSource ?? "";
     $("legend-text").textContent = snapshot.belief
-      ? `0 … ${percentText(scaleMax / (total || 1))} and up · likeliest cell ${percentText(max / (total || 1))}${snapshot.beliefSeq !== snapshot.seq ? ` · belief of step ${snapshot.beliefSeq}` : ""}${snapshot.beliefSource === "page" ? " · recomputed from the log" : ""}`
+      ? `0 … ${percentText(scaleMax / (total || 1))} and up · likeliest ${likeliestText(config, snapshot.belief)} ${percentText(max / (total || 1))}${snapshot.beliefSeq !== snapshot.seq ? ` · belief of step ${snapshot.beliefSeq}` : ""}${snapshot.beliefSource === "page" ? " · recomputed from the log" : ""}`
       : "belief not known yet";
   }
   const overlay = fitCanvas($("overlay-layer"));
@@ -638,6 +638,19 @@ function drawField(config, snapshot) {
     config.variant === "field"
       ? `x east →, y north ↑ · ${snapshot.looks.length} looks (${seen} seen)${snapshot.target ? ` · target at (${snapshot.target.x}, ${snapshot.target.y})` : ""}`
       : `centred on the drone: where the target lies from it${snapshot.target ? " · target found" : ""}`;
+}
+
+/** Where the belief peaks: the target's cell (field) or its offset from the drone (paper). */
+function likeliestText(config, belief) {
+  let best = 0;
+  for (let i = 1; i < belief.length; i += 1) if (belief[i] > belief[best]) best = i;
+  const n = config.n;
+  const x = best % n;
+  const y = Math.floor(best / n);
+  if (config.variant === "field") return `cell (${x}, ${y})`;
+  // The belief is over the drone's offset from the target; the target is the other way.
+  const h = (n - 1) / 2;
+  return `target at (${h - x}, ${h - y}) from the drone`;
 }
 
 function percentText(share) {

@@ -201,6 +201,30 @@ class ResultStore:
                 records.setdefault(data["index"], data)
         return records
 
+    def lock(self) -> Any:
+        """Hold the folder for one invocation; `ValueError` if another one holds it.
+
+        Returns the open lock file (close it to release); the lock also goes with the
+        process, however it dies.
+        """
+        import fcntl
+
+        self.folder.mkdir(parents=True, exist_ok=True)
+        handle = open(self.folder / ".reproduce.lock", "a+", encoding="utf-8")  # noqa: SIM115
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "?"
+            handle.close()
+            raise ValueError(f"{self.folder}: another uav-search reproduce (pid {holder}) is "
+                             "writing to this folder") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        return handle
+
     @property
     def runs_path(self) -> Path:
         return self.folder / "runs.jsonl"

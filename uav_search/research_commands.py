@@ -102,12 +102,10 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    import os
     import time
     from pathlib import Path
 
     from uav_search import reproduce as sweep
-    from uav_search.reproduce_report import write_report
 
     began = time.perf_counter()
     try:
@@ -128,6 +126,8 @@ def _reproduce(args: argparse.Namespace) -> int:
             raise ValueError("--workers: must be at least 1")
         if args.chunk is not None and args.chunk < 1:
             raise ValueError("--chunk: must be at least 1")
+        if args.strip_episode < 0:
+            raise ValueError("--strip-episode: must be at least 0")
         settings = sweep.build_settings(n=args.n, p_moves=p_moves, obs_accuracies=obs_accuracies,
                                         algorithms=algorithms, time_ms=time_ms,
                                         simulations=args.simulations, seed=args.seed,
@@ -145,8 +145,25 @@ def _reproduce(args: argparse.Namespace) -> int:
     try:
         for setting in settings:  # a mismatched or unreadable folder fails before any run
             store.load(setting)
+        lock = store.lock()
     except (OSError, ValueError) as error:
         return _fail(f"--out: {error}")
+    try:
+        return _run_and_report(args, settings, store, episodes, began, p_moves, obs_accuracies)
+    finally:
+        lock.close()
+
+
+def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episodes: Any,
+                    began: float, p_moves: list[float], obs_accuracies: list[float]) -> int:
+    import os
+    import time
+    from pathlib import Path
+
+    from uav_search import reproduce as sweep
+    from uav_search.reproduce_report import averages_table, write_report
+
+    out = store.folder
     cluster_note = "in this process (--workers 1)"
     load_average = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     if not args.report_only:
@@ -203,7 +220,8 @@ def _reproduce(args: argparse.Namespace) -> int:
                            obs_accuracies=obs_accuracies, command=command_line(args),
                            strip=strip, runs=store.runs(),
                            episodes_note=f"{args.episodes} per setting{pomcp_note}; seed {args.seed}")
-    print(f"wrote {len(written)} files; report {report}")
+    print(averages_table(results, len(p_moves) * len(obs_accuracies)).markdown())
+    print(f"\nwrote {len(written)} files; report {report}")
     return 0
 
 

@@ -297,3 +297,22 @@ def test_default_local_cluster_runs_the_sweep(tmp_path) -> None:
         for index, record in entry["records"].items():
             assert {k: record[k] for k in COMPARED} == _single_process(entry["header"], index)
     assert "LocalCluster, 2 worker processes" in (out / "results.md").read_text()
+
+
+def test_a_second_run_on_the_same_folder_is_refused_while_one_runs(tmp_path, capsys) -> None:
+    from uav_search.reproduce import ResultStore
+
+    out = tmp_path / "sweep"
+    held = ResultStore(out).lock()  # as a running invocation holds it
+    try:
+        code = main(["reproduce", "--out", str(out), "--policies", "heuristic", "--p-move", "0.88",
+                     "--obs-accuracy", "0.88", "--episodes", "1", "--workers", "1", "--no-progress"])
+        assert code == 2
+        assert "another uav-search reproduce" in capsys.readouterr().err
+        assert not (out / "episodes").exists()
+    finally:
+        held.close()
+    assert main(["reproduce", "--out", str(out), "--policies", "heuristic", "--p-move", "0.88",
+                 "--obs-accuracy", "0.88", "--episodes", "1", "--workers", "1", "--no-progress",
+                 "--no-strip"]) == 0
+    assert "| heuristic |" in capsys.readouterr().out

@@ -391,7 +391,10 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
         steps, total = trace_episode(setting.model, setting.planner, index)
         title = (f"{setting.label}, p_move {setting.p_move:g}, obs_accuracy {setting.obs_accuracy:g}, "
                  f"episode {index}: {len(steps)} steps, return {total:.2f}")
-        figures["Belief before each action of one episode (the article's figures 8 and 9)"] = \
+        figures["Belief before each action of one episode (the article's figures 8 and 9; "
+                "green frame: a look that saw the target, red: one that did not, blue: a move; "
+                "red cross: the drone's true offset; each panel has its own colour scale; the "
+                "episode is replayed, which under a time budget may differ from the stored one)"] = \
             belief_strip(steps, int(setting.model["n"]), title, out / "belief_strip.png")
     written += list(figures.values())
 

@@ -359,6 +359,25 @@ def _store_chunk(store: ResultStore, setting: Setting, records: list[dict[str, A
         bar.update(len(records))
 
 
+def plan(settings: Sequence[Setting], episodes: int | Callable[[Setting], int],
+         store: ResultStore) -> list[dict[str, Any]]:
+    """Per policy label: settings, episodes stored and missing, and the stored seconds per episode."""
+    rows: dict[str, dict[str, Any]] = {}
+    for setting in settings:
+        wanted = episodes(setting) if callable(episodes) else episodes
+        have = store.load(setting)
+        row = rows.setdefault(setting.label, {"label": setting.label, "settings": 0, "stored": 0,
+                                              "missing": 0, "seconds": 0.0, "timed": 0})
+        row["settings"] += 1
+        row["stored"] += sum(1 for i in range(wanted) if i in have)
+        row["missing"] += sum(1 for i in range(wanted) if i not in have)
+        row["seconds"] += sum(r.get("seconds", 0.0) for r in have.values())
+        row["timed"] += len(have)
+    for row in rows.values():
+        row["seconds_per_episode"] = row["seconds"] / row["timed"] if row["timed"] else None
+    return list(rows.values())
+
+
 # --- statistics ----------------------------------------------------------------------------
 
 @dataclass(frozen=True)

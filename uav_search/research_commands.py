@@ -164,6 +164,18 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
     from uav_search.reproduce_report import averages_table, write_report
 
     out = store.folder
+    if args.dry_run:
+        workers = args.workers or os.cpu_count() or 1
+        print("| policy | settings | episodes stored | episodes to run | s per episode (stored) "
+              f"| estimated wall time on {workers} workers |")
+        print("| --- | --- | --- | --- | --- | --- |")
+        for row in sweep.plan(settings, episodes, store):
+            per = row["seconds_per_episode"]
+            estimate = "unknown (none stored yet)" if per is None else \
+                f"{per * row['missing'] / workers / 60:.1f} min"
+            print(f"| {row['label']} | {row['settings']} | {row['stored']} | {row['missing']} | "
+                  f"{'n/a' if per is None else f'{per:.3f}'} | {estimate} |")
+        return 0
     cluster_note = "in this process (--workers 1)"
     load_average = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     if not args.report_only:
@@ -283,6 +295,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="LocalCluster worker processes (default: one per core; 1: in this process)")
     rep.add_argument("--chunk", type=int, default=None,
                      help="episodes per task (default 4 for POMCP, 100 otherwise)")
+    rep.add_argument("--dry-run", action="store_true",
+                     help="run nothing: print what is stored, what is missing and an estimate "
+                          "of the time from the stored episodes")
     rep.add_argument("--report-only", action="store_true",
                      help="run nothing: rebuild tables and figures from the stored episodes")
     rep.add_argument("--strip-episode", type=int, default=0,

@@ -316,3 +316,16 @@ def test_a_second_run_on_the_same_folder_is_refused_while_one_runs(tmp_path, cap
                  "--obs-accuracy", "0.88", "--episodes", "1", "--workers", "1", "--no-progress",
                  "--no-strip"]) == 0
     assert "| heuristic |" in capsys.readouterr().out
+
+
+def test_dry_run_counts_stored_and_missing_episodes_and_runs_nothing(tmp_path, capsys) -> None:
+    out = tmp_path / "sweep"
+    args = ["reproduce", "--out", str(out), "--policies", "heuristic,random", "--p-move", "0.88",
+            "--obs-accuracy", "0.82,0.88", "--workers", "1", "--no-progress", "--no-strip"]
+    assert main([*args, "--episodes", "3"]) == 0
+    before = {p.name: p.read_bytes() for p in (out / "episodes").glob("*.jsonl")}
+    capsys.readouterr()
+    assert main([*args, "--episodes", "10", "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert "| heuristic | 2 | 6 | 14 |" in printed and "| random | 2 | 6 | 14 |" in printed
+    assert before == {p.name: p.read_bytes() for p in (out / "episodes").glob("*.jsonl")}

@@ -161,6 +161,13 @@ class FakeLink:
         assert self._current is not None
         await self._current.send(json.dumps({"type": "done", "state": "aborted"}))
 
+    def reported(self) -> list[dict[str, Any]]:
+        """The observation of each seq, in seq order: resends (same seq, same frame) counted once."""
+        first: dict[int, dict[str, Any]] = {}
+        for seq, observation in self.observations:
+            first.setdefault(seq, observation)
+        return [first[seq] for seq in sorted(first)]
+
     def decided_seqs(self) -> list[int]:
         return sorted(self.decisions)
 

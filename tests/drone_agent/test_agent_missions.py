@@ -31,7 +31,7 @@ def test_mission_flies_until_found_and_holds_over_the_target(grid):
     assert result.target.latitude_deg is not None and result.target.longitude_deg is not None
     # p_move = 1: east twice, south once, down twice, then found on arrival at level 1.
     assert [s.action for s in result.steps] == ["east", "east", "south", "down", "down", None]
-    assert link.observations[-1][1] == {"x": 4, "y": 1, "z": 1, "found": True}
+    assert link.reported()[-1] == {"x": 4, "y": 1, "z": 1, "found": True}
     assert link.decided_seqs() == list(range(6))
     assert link.events("target") and link.events("target")[0]["target"]["cell"] == {"x": 4, "y": 1}
     assert vehicle.commands[:4] == ["connect", "wait_healthy", "arm", "takeoff"]
@@ -53,7 +53,7 @@ def test_every_observation_is_the_cell_the_vehicle_reached_under_move_noise(grid
     assert result.outcome == "found", result.reason
     noisy = [m for m in vehicle.moves if m[1] != m[2]]
     assert noisy, "with p_move 0.5 some moves must go elsewhere"
-    for (_, observation), (frm, _, flown) in zip(link.observations[1:], vehicle.moves, strict=False):
+    for observation, (frm, _, flown) in zip(link.reported()[1:], vehicle.moves, strict=False):
         assert (observation["x"], observation["y"], observation["z"]) == (flown.x, flown.y, flown.z)
         assert frm != flown
 
@@ -70,7 +70,7 @@ def test_looks_report_the_detector_and_moves_report_none(grid):
     link, result, detector = asyncio.run(main())
     assert result.outcome == "exhausted"
     assert result.end_action == "return"
-    observations = [o for _, o in link.observations]
+    observations = link.reported()
     assert observations == [
         {"x": 2, "y": 2, "z": 3, "detection": None},
         {"x": 2, "y": 2, "z": 3, "detection": True},

@@ -107,7 +107,7 @@ def test_a_move_out_of_the_field_is_refused_reported_and_the_drone_stays(grid):
     # west from x=0, and up from the top level 5, are refused; the one up to 5 is flown
     assert len(result.refusals) == 4
     assert len(link.events("refused")) == 4
-    observations = [o for _, o in link.observations]
+    observations = link.reported()
     assert observations[1] == {"x": 0, "y": 2, "z": 4, "detection": None}  # stayed after west
     assert observations[2] == {"x": 0, "y": 2, "z": 5, "detection": None}
     assert observations[3] == observations[4] == observations[5] == {"x": 0, "y": 2, "z": 5, "detection": None}
@@ -258,7 +258,7 @@ def test_a_failing_detector_ends_the_flight_and_makes_nothing_up(grid):
 
     result, link = asyncio.run(main())
     assert result.outcome == "fault" and "camera unplugged" in result.reason
-    assert len(link.observations) == 1  # no detection was reported
+    assert len(link.reported()) == 1  # no detection was reported
 
 
 def test_vehicle_refusing_to_arm_flies_nothing(grid):
@@ -345,11 +345,12 @@ def test_nothing_the_service_sends_flies_the_vehicle_out_of_the_field(grid):
 
     link, result, setpoints, positions = asyncio.run(main())
     assert result.outcome == "exhausted", result.reason
-    assert len(link.observations) == 301
+    assert len(link.reported()) == 301
+    assert_steps_exact(link)
     assert result.refusals, "the random walk must have pushed at the edges"
     assert all(grid.fence.contains(p) for p in setpoints)
     assert all(grid.fence.contains(p) for p in positions if p.down_m < -0.5)
-    for _, observation in link.observations:
+    for observation in link.reported():
         assert grid.in_bounds(Cell(observation["x"], observation["y"], observation["z"]))
 
 

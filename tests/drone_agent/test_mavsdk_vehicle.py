@@ -87,7 +87,7 @@ def test_a_short_mission_through_mavsdk_until_found_then_return_and_land():
     result, px4, link, status = asyncio.run(main())
     assert result.outcome == "found", result.reason
     assert [s.action for s in result.steps] == ["east", "down", None]
-    assert link.observations[-1][1] == {"x": 2, "y": 1, "z": 1, "found": True}
+    assert link.reported()[-1] == {"x": 2, "y": 1, "z": 1, "found": True}
     assert result.target is not None and result.target.cell == Cell(2, 1, 1)
     # The fake's home is the default of FakePx4: the target's latitude is north of it.
     assert result.target.latitude_deg == pytest.approx(47.397742 + 15.0 / 111_194.9, abs=1e-6)

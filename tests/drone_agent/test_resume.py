@@ -45,8 +45,7 @@ def test_resume_flies_the_owed_decision_exactly_once(grid, tmp_path, hovering, f
 
     link, vehicle, result = asyncio.run(main())
     assert result.outcome == "found", result.reason
-    seq, observation = link.observations[1]
-    assert seq == 1
+    observation = link.reported()[1]
     assert (observation["x"], observation["y"], observation["z"]) == (first_report.x, first_report.y, first_report.z)
     assert vehicle.commands.count("arm") == 1 and "takeoff" not in vehicle.commands  # armed before the restart
     assert_steps_exact(link)
@@ -96,7 +95,7 @@ def test_resume_when_the_decision_was_made_but_its_answer_never_arrived(grid, tm
 
     link, result = asyncio.run(main())
     assert result.outcome == "found", result.reason
-    assert link.observations[2] == (2, {"x": 4, "y": 2, "z": 3, "detection": None})
+    assert link.reported()[2] == {"x": 4, "y": 2, "z": 3, "detection": None}
     assert_steps_exact(link)
 
 

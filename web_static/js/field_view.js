@@ -202,7 +202,27 @@ export function drawOverlay(ctx, layout, view) {
     ctx.strokeRect(sx - half, sy - half, 2 * half, 2 * half);
   }
 
-  // Looks: the latest per cell, in the cell's lower-left corner; filled = seen, ring with a cross = not seen.
+  if (view.target) {
+    // Paper: once found the target is right under the drone, at the centre.
+    const [tx, ty] = field ? cellCentre(layout, view.target.x, view.target.y) : cellCentre(layout, centre, centre);
+    drawStar(ctx, tx, ty, Math.max(8, cell * 0.42));
+  }
+
+  if (hasDrone) {
+    const [cx, cy] = cellCentre(layout, droneX, droneY);
+    const r = Math.max(7, Math.min(22, cell * 0.3));
+    drawDroneDisc(ctx, cx, cy, r);
+    if (Number.isInteger(pose.z)) {
+      ctx.fillStyle = "#ffffff";
+      ctx.font = `bold ${Math.round(r * 1.05)}px system-ui, sans-serif`;
+      ctx.textAlign = "center";
+      ctx.textBaseline = "middle";
+      ctx.fillText(String(pose.z), cx, cy + 1);
+    }
+  }
+
+  // Looks, last so that the drone never hides what the latest look from its cell said:
+  // the latest per cell, in the cell's lower-left corner; filled = seen, ring with a cross = not seen.
   if (field && view.looks) {
     const latest = new Map();
     for (const look of view.looks) {
@@ -231,25 +251,6 @@ export function drawOverlay(ctx, layout, view) {
         ctx.strokeText(label, cx + r + 2, cy);
         ctx.fillText(label, cx + r + 2, cy);
       }
-    }
-  }
-
-  if (view.target) {
-    // Paper: once found the target is right under the drone, at the centre.
-    const [tx, ty] = field ? cellCentre(layout, view.target.x, view.target.y) : cellCentre(layout, centre, centre);
-    drawStar(ctx, tx, ty, Math.max(8, cell * 0.42));
-  }
-
-  if (hasDrone) {
-    const [cx, cy] = cellCentre(layout, droneX, droneY);
-    const r = Math.max(7, Math.min(22, cell * 0.3));
-    drawDroneDisc(ctx, cx, cy, r);
-    if (Number.isInteger(pose.z)) {
-      ctx.fillStyle = "#ffffff";
-      ctx.font = `bold ${Math.round(r * 1.05)}px system-ui, sans-serif`;
-      ctx.textAlign = "center";
-      ctx.textBaseline = "middle";
-      ctx.fillText(String(pose.z), cx, cy + 1);
     }
   }
 }

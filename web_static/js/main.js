@@ -647,10 +647,14 @@ function likeliestText(config, belief) {
   const n = config.n;
   const x = best % n;
   const y = Math.floor(best / n);
-  if (config.variant === "field") return `cell (${x}, ${y})`;
+  // A flat stretch of belief has many peaks: say so rather than single one out.
+  let ties = 0;
+  for (const p of belief) if (p >= belief[best] * (1 - 1e-9)) ties += 1;
+  const more = ties > 1 ? ` and ${ties - 1} more as likely,` : "";
+  if (config.variant === "field") return `cell (${x}, ${y})${more}`;
   // The belief is over the drone's offset from the target; the target is the other way.
   const h = (n - 1) / 2;
-  return `target at (${h - x}, ${h - y}) from the drone`;
+  return `target at (${h - x}, ${h - y}) from the drone${more}`;
 }
 
 function percentText(share) {

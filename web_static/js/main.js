@@ -1,5 +1,7 @@
 // The operator's page: wires the document to the API client, the events feed, the
-// mission timeline and the drawing modules. Everything that touches the DOM is here.
+// mission timeline and the drawing modules. The document is touched here and in the
+// two modules that fill their own parts of it (form_view.js, panels.js); the drawing
+// modules only get canvas contexts.
 
 import { Api, ApiError } from "./api.js";
 import { drawChart } from "./chart.js";

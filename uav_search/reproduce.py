@@ -322,7 +322,8 @@ def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], i
                 future = client.submit(run_chunk, setting.model, setting.planner, chunk, pure=False)
                 futures[future] = (setting, chunk)
             for future in as_completed(futures):
-                setting, chunk = futures[future]
+                # Dropping our reference lets the cluster free the result once it is stored.
+                setting, chunk = futures.pop(future)
                 try:
                     records = future.result()
                 except Exception as error:

@@ -15,6 +15,7 @@ SCREENS = {
     "laptop": {"width": 1366, "height": 768},
     "tablet-landscape": {"width": 1180, "height": 820},
     "tablet-portrait": {"width": 820, "height": 1180},
+    "phone": {"width": 390, "height": 844},
 }
 
 # WCAG contrast of every visible element's own text against the first opaque
@@ -61,7 +62,7 @@ def flying_mission(service: Service) -> Flight:
 def test_fits_the_screen_and_reads_in_daylight(browser: Browser, service: Service,
                                                flying_mission: Flight, artifacts: Path,
                                                screen: str) -> None:
-    context = browser.new_context(viewport=SCREENS[screen], has_touch=screen.startswith("tablet"))
+    context = browser.new_context(viewport=SCREENS[screen], has_touch=screen != "laptop")
     page = context.new_page()
     errors: list[str] = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
@@ -76,7 +77,7 @@ def test_fits_the_screen_and_reads_in_daylight(browser: Browser, service: Servic
         field = page.locator("#field-stack").bounding_box()
         assert field is not None
         # The field is the main thing: big and square, and on a tablet above the fold.
-        assert field["width"] >= min(420, width * 0.45)
+        assert field["width"] >= min(420, width * 0.8)
         assert abs(field["width"] - field["height"]) <= 2
         assert field["y"] < SCREENS[screen]["height"] * 0.5
         # Touch targets of the controls an operator uses in flight.

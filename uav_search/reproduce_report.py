@@ -356,6 +356,10 @@ def findings(results: Sequence[SettingResult], complete: int, article_episodes: 
             lines.append(f"- Not the full study: {label} has {fewest} episodes in its smallest "
                          f"setting (the issue asks for {target}) and {len(mine)} of {complete} "
                          "settings; its CIs are correspondingly wide.")
+    if any(line.startswith("- Not the full study") for line in lines):
+        lines.append("- The full study: `uav-search reproduce --out docs/results --report "
+                     "docs/results.md --episodes 1000 --pomcp-episodes 200 --time-ms 10,100,1000` "
+                     "(resumes from any episodes stored in that folder; `--dry-run` estimates the time).")
     return lines
 
 

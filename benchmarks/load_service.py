@@ -170,6 +170,8 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
         lost, doubled, mismatched = await verify(http, drones)
         metrics = (await http.get("/metrics")).text
     trips = [t for d in drones for t in d.round_trips_ms]
+    planned = [a["stats"]["elapsed_ms"] for d in drones for answers in d.answers.values()
+               for a in answers if a["action"] is not None and "elapsed_ms" in a["stats"]]
     decisions = sum(d.decisions for d in drones)
     cores = os.cpu_count() or 1
     bound = args.time_ms * (args.missions / cores) + 50.0
@@ -181,6 +183,7 @@ async def run(args: argparse.Namespace, url: str) -> dict[str, Any]:
                           "p99": round(percentile(trips, 99), 1),
                           "max": round(max(trips, default=float("nan")), 1),
                           "mean": round(statistics.fmean(trips), 1) if trips else None},
+        "planner_ms_mean": round(statistics.fmean(planned), 1) if planned else None,
         "bound_ms": round(bound, 1), "p99_within_bound": percentile(trips, 99) <= bound,
         "healthz_ms": {"p50": round(percentile(health, 50), 1),
                        "p99": round(percentile(health, 99), 1), "samples": len(health)},
@@ -272,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{result['load_average_before']}")
         print(f"  decisions          {result['decisions']} ({result['decisions_per_s']}/s), "
               f"fewest by one drone {result['fewest_decisions_of_a_drone']}, "
-              f"simulations/decision {result['simulations_per_decision_mean']}")
+              f"simulations/decision {result['simulations_per_decision_mean']}, "
+              f"planner time/decision {result['planner_ms_mean']} ms")
         print(f"  round trip         p50 {rt['p50']} ms, p99 {rt['p99']} ms, max {rt['max']} ms "
               f"(bound {result['bound_ms']} ms: {'ok' if result['p99_within_bound'] else 'OVER'})")
         print(f"  /healthz meanwhile p50 {hz['p50']} ms, p99 {hz['p99']} ms ({hz['samples']} probes)")

@@ -73,6 +73,7 @@ def serve(args: argparse.Namespace) -> int:
         timeout_graceful_shutdown=5, lifespan="on",
     )
     server = uvicorn.Server(config)
+    sys.setswitchinterval(settings.gil_switch_ms / 1000.0)  # process-wide: the CLI's to set
     os.environ.pop("UAV_SEARCH_TOKEN", None)  # no child process needs to inherit it
     server.run()
     return 0 if server.started else 1

@@ -37,6 +37,10 @@ class Settings(BaseSettings):
     # Worker threads that plan; one decision of one mission at a time each.
     # The numba kernels release the GIL, so this many decisions run in parallel.
     planning_threads: int = Field(default_factory=lambda: max(2, os.cpu_count() or 2), ge=1, le=256)
+    # How soon a planning thread waiting for the GIL (between two kernel calls) gets it from
+    # the event loop. Python's 5 ms made 50 ms decisions overrun by 30-40 ms on a busy
+    # 2-core machine (benchmarks/load_service.py); 1 ms roughly halves that.
+    gil_switch_ms: float = Field(1.0, gt=0.0, le=100.0)
     warmup: bool = Field(True, description="compile the planner before /readyz says ready")
     max_body_bytes: int = Field(1_048_576, ge=1024, description="request body and frame cap")
     max_active_missions: int = Field(64, ge=1, description="missions ready or flying at once")

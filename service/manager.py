@@ -17,11 +17,13 @@ planner is the one that never died).
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import math
 import secrets
 import time
 from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -152,7 +154,10 @@ class MissionManager:
         self.settings = settings
         self.metrics = metrics
         self.missions: dict[str, Mission] = {}
-        self.planning = anyio.CapacityLimiter(settings.planning_threads)
+        # A bounded pool fed in order: a thread that finishes one decision takes the next
+        # waiting one at once, with no trip through the (busy) event loop in between.
+        self.planning = ThreadPoolExecutor(max_workers=settings.planning_threads,
+                                           thread_name_prefix="planner")
         self.writing = anyio.CapacityLimiter(4)  # log writes queue on the store's lock anyway
         self.ready = False
         self.startup_error: str | None = None
@@ -168,6 +173,11 @@ class MissionManager:
             Gauge("uav_search_ready", "1 once the planner is warm.",
                   lambda: {(): 1.0 if self.ready else 0.0}),
         ])
+
+    async def _plan(self, function: Callable[..., Any], *args: Any) -> Any:
+        """Run planner work in the planning pool and wait for it."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.planning, functools.partial(function, *args))
 
     def _missions_by_state(self) -> dict[tuple[str, ...], float]:
         counts = {(state,): 0.0 for state in ALL_STATES}
@@ -221,7 +231,7 @@ class MissionManager:
         mission replaying does not hold up the others, nor new missions)."""
         try:
             if self.settings.warmup:
-                await anyio.to_thread.run_sync(self._warm_up, limiter=self.planning)
+                await self._plan(self._warm_up)
             else:
                 self.available_algorithms = {"pomcp", "heuristic", "random"}
         except Exception as error:
@@ -273,7 +283,7 @@ class MissionManager:
 
     async def _rebuild_guarded(self, mission: Mission) -> None:
         try:
-            await anyio.to_thread.run_sync(self._rebuild, mission, limiter=self.planning)
+            await self._plan(self._rebuild, mission)
         except Exception as error:
             logger.exception("mission %s: cannot rebuild from the log; marked failed", mission.id)
             await anyio.to_thread.run_sync(self._end_in_log, mission, "failed",
@@ -444,7 +454,7 @@ class MissionManager:
                 id=mission.id, created_at=now, updated_at=now, config=config,
                 token_sha256=mission.token_sha256, state="ready"))
 
-        await anyio.to_thread.run_sync(build, limiter=self.planning)
+        await self._plan(build)
         mission.rebuilt.set()
         self.missions[mission.id] = mission
         self.publish(mission, {"type": "state", "state": mission.state})
@@ -552,11 +562,10 @@ class MissionManager:
             with anyio.CancelScope(shield=True):
                 received_at, started = time.time(), time.perf_counter()
                 if mission.policy is None or mission.policy_stale:
-                    await anyio.to_thread.run_sync(self._rebuild, mission, limiter=self.planning)
+                    await self._plan(self._rebuild, mission)
                 try:
-                    step, belief = await anyio.to_thread.run_sync(
-                        self._decide, mission, seq, observation, received_at,
-                        limiter=self.planning)
+                    step, belief = await self._plan(self._decide, mission, seq, observation,
+                                                    received_at)
                 except ApiError:
                     self.metrics.rejected.inc("invalid")
                     raise
@@ -693,6 +702,9 @@ class MissionManager:
         return [m.id for m in self.missions.values() if where is None or where(m)]
 
     async def close(self) -> None:
+        # Decisions under way finish (they are shielded); nothing new starts.
+        await anyio.to_thread.run_sync(
+            functools.partial(self.planning.shutdown, wait=True, cancel_futures=True))
         for mission in self.missions.values():
             for subscriber in list(mission.subscribers):
                 self._drop(subscriber)

@@ -83,7 +83,9 @@ class SearchSettings:
     leaf_cells: how many of the most likely cells the `belief` leaf value tours.
     leaf_move_cost: steps per intended move in that tour; None: 1 + 2(1-p)/p. 1 by
         default: the exact belief after each simulated move already pays for its noise.
-    belief_memory_mb: memory for the beliefs stored at tree nodes (`belief` leaf).
+    belief_memory_mb: memory for the beliefs stored at tree nodes (`belief` leaves).
+    rollout_steps: steps the `belief` leaf's greedy search is flown before the tour value
+        ends it (10 beat 30 at p_move 0.76: more simulations fit in a decision).
     batch: simulations per kernel call at most (the clock is read in between).
     """
 
@@ -93,7 +95,7 @@ class SearchSettings:
     leaf_cells: int = 32
     leaf_move_cost: float | None = 1.0
     belief_memory_mb: float = 16.0
-    rollout_steps: int = 30
+    rollout_steps: int = 10
     batch: int = 4096
 
 

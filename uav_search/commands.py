@@ -27,8 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "episodes not found and decision latency p50/p99.")
     _add_model_arguments(simulate)
     _add_planner_arguments(simulate)
-    simulate.add_argument("--algorithm", "-a", action="append", choices=("pomcp", "heuristic", "random"),
+    simulate.add_argument("--algorithm", "-a", action="append",
+                          choices=("pomcp", "heuristic", "random", "alpha-vectors"),
                           help="policy to run (repeat for several; default pomcp)")
+    simulate.add_argument("--policy-file", default=None,
+                          help="alpha-vectors: a SARSOP .policy file solved for this model")
     simulate.add_argument("--episodes", "-e", type=int, default=100, help="episodes per setting")
     simulate.add_argument("--article-grid", action="store_true",
                           help="run the article's 25 settings (p_move x obs_accuracy in "
@@ -112,6 +115,7 @@ def _planner_dict(args: argparse.Namespace, algorithm: str) -> dict[str, Any]:
         "simulations": args.simulations, "seed": args.seed, "exploration": args.exploration,
         "max_nodes": args.max_nodes, "max_depth": args.max_depth, "leaf": args.leaf,
         "reuse_tree": not args.no_reuse, "belief": args.belief, "particles": args.particles,
+        **({"policy_file": args.policy_file} if algorithm == "alpha-vectors" else {}),
     }
 
 

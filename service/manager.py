@@ -160,6 +160,7 @@ class MissionManager:
                                            thread_name_prefix="planner")
         self.writing = anyio.CapacityLimiter(4)  # log writes queue on the store's lock anyway
         self.ready = False
+        self.decisions_in_progress = 0
         self.startup_error: str | None = None
         self.available_algorithms: set[str] = set()
         metrics.bind_gauges([
@@ -170,6 +171,8 @@ class MissionManager:
                   lambda: {(): float(sum(len(m.subscribers) for m in self.missions.values()))}),
             Gauge("uav_search_missions_rebuilding", "Active missions still replaying their log.",
                   lambda: {(): float(sum(not m.rebuilt.is_set() for m in self.missions.values()))}),
+            Gauge("uav_search_decisions_in_progress", "Observations being planned on or queued.",
+                  lambda: {(): float(self.decisions_in_progress)}),
             Gauge("uav_search_ready", "1 once the planner is warm.",
                   lambda: {(): 1.0 if self.ready else 0.0}),
         ])
@@ -563,12 +566,15 @@ class MissionManager:
                 received_at, started = time.time(), time.perf_counter()
                 if mission.policy is None or mission.policy_stale:
                     await self._plan(self._rebuild, mission)
+                self.decisions_in_progress += 1
                 try:
                     step, belief = await self._plan(self._decide, mission, seq, observation,
                                                     received_at)
                 except ApiError:
                     self.metrics.rejected.inc("invalid")
                     raise
+                finally:
+                    self.decisions_in_progress -= 1
                 # The write holds no planning thread: another mission plans meanwhile.
                 await anyio.to_thread.run_sync(self._log_step, mission, step, belief,
                                                limiter=self.writing)

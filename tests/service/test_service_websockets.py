@@ -229,3 +229,42 @@ def test_link_to_an_ended_mission_says_done(service, api):
         assert error["type"] == "error" and error["code"] == "mission_ended"
     response = api.post(f"/api/v1/missions/{mission['id']}/steps", json={"seq": 0, "observation": {}})
     assert response.status_code == 409 and error_of(response)["state"] == "aborted"
+
+
+
+def test_one_missions_long_decision_does_not_hold_up_another(service, api):
+    """Planning runs off the event loop: while one mission thinks for about a second, another
+    mission's link is answered and a watcher connects."""
+    import threading
+    import time
+
+    slow = create(api, mission_body(PAPER, start={"z": 4}, simulations=30_000))
+    quick = create(api, mission_body(PAPER, start={"z": 4}, algorithm="heuristic"))
+    order: list[str] = []
+
+    def plan_slowly() -> None:
+        with service.client() as own:
+            response = own.post(f"/api/v1/missions/{slow['id']}/steps",
+                                json={"seq": 0, "observation": {"z": 4}})
+        order.append(f"slow {response.status_code}")
+
+    planner = threading.Thread(target=plan_slowly)
+    planner.start()
+    try:
+        for _ in range(200):  # until the slow decision is under way
+            if "uav_search_decisions_in_progress 1" in api.get("/metrics").text:
+                break
+            time.sleep(0.01)
+        else:
+            raise AssertionError("the slow decision never started")
+        with link(service, quick) as ws:
+            frames(ws, "hello")
+            send_observation(ws, 0, {"z": 4})
+            assert json.loads(ws.recv(timeout=60))["type"] == "action"
+            order.append("quick")
+        with events(service, slow["id"]) as watch:
+            assert json.loads(watch.recv(timeout=30))["type"] == "snapshot"
+            order.append("watched")
+    finally:
+        planner.join(timeout=120)
+    assert order == ["quick", "watched", "slow 200"], order

@@ -5,7 +5,8 @@ port, with a throw-away SQLite log), creates a `field` mission through its HTTP
 API, and flies it with an agent over the real websocket: a `SimulatedVehicle`
 whose moves go astray with the model's `p_move` and a simulated detector with
 the model's accuracy (or, with `mavlink=True`, `MavsdkVehicle` through the real
-MAVSDK core against the PX4-like fake on a loopback UDP port). The operator
+MAVSDK core against the PX4-like fake on a loopback UDP port, whose setpoints go
+astray with the same noise). The operator
 page at the printed address shows the flight live.
 
 A flight is repeatable with `target` and `seed`: the planner runs on a
@@ -36,9 +37,10 @@ from typing import Any
 
 from drone_agent.agent import Agent, AgentConfig, AgentResult, StepRecord
 from drone_agent.detectors import SimulatedDetector
+from drone_agent.grid import GridMapping, NedPoint
 from drone_agent.link import LinkClient
 from drone_agent.runner import MissionSpec
-from drone_agent.vehicle import SimulatedVehicle
+from drone_agent.vehicle import MoveNoise, SimulatedVehicle
 
 logger = logging.getLogger(__name__)
 
@@ -144,7 +146,7 @@ def describe(record: StepRecord) -> str:
 
 
 @contextlib.contextmanager
-def _fake_px4(options: DemoOptions) -> Iterator[str | None]:
+def _fake_px4(options: DemoOptions, grid: GridMapping) -> Iterator[str | None]:
     if not options.mavlink:
         yield None
         return
@@ -152,8 +154,14 @@ def _fake_px4(options: DemoOptions) -> Iterator[str | None]:
         from drone_agent.fake_px4 import FakePx4
     except ModuleNotFoundError as error:
         raise RuntimeError(f"--mavlink needs pymavlink and mavsdk: pip install pymavlink 'mavsdk==4.1.0' ({error})") from None
+    noise = MoveNoise(grid, options.p_move, random.Random(options.seed))
+
+    def disturb(position: tuple[float, float, float], setpoint: tuple[float, float, float]) -> tuple[float, float, float]:
+        flown = noise.apply(NedPoint(*position), NedPoint(*setpoint))
+        return flown.north_m, flown.east_m, flown.down_m
+
     port = free_port(socket.SOCK_DGRAM)
-    with FakePx4(port, speed_m_s=options.speed_m_s, rtl_alt_m=30.0):
+    with FakePx4(port, speed_m_s=options.speed_m_s, rtl_alt_m=30.0, setpoint_filter=disturb):
         yield f"udpin://127.0.0.1:{port}"
 
 
@@ -177,7 +185,7 @@ def run_demo(options: DemoOptions, out: Callable[[str], None]) -> AgentResult:
         target = options.target or (rng.randrange(options.n), rng.randrange(options.n))
         out(f"mission {mission_id}: {options.n}x{options.n} field of 10 m cells, start {spec.start.to_dict()}, "
             f"hidden target at x={target[0]} y={target[1]} (seed {options.seed})")
-        vehicle_address = stack.enter_context(_fake_px4(options))
+        vehicle_address = stack.enter_context(_fake_px4(options, spec.grid))
         started = time.monotonic()
         result = asyncio.run(_fly(options, spec, service.url, mission_id, mission_token, target,
                                   vehicle_address, out))

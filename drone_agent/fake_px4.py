@@ -31,6 +31,7 @@ import math
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -110,6 +111,8 @@ class FakePx4:
         home_lon_deg: float = 8.545594,
         home_alt_m: float = 488.0,
         tick_s: float = 0.02,
+        setpoint_filter: Callable[[tuple[float, float, float], tuple[float, float, float]],
+                                  tuple[float, float, float]] | None = None,
     ) -> None:
         if offboard_loss_mode not in ("hold", "land", "return", "posctl"):
             raise ValueError(f"offboard_loss_mode: {offboard_loss_mode!r} is not hold, land, return or posctl")
@@ -121,6 +124,10 @@ class FakePx4:
         self.battery_drain_per_s = battery_drain_per_s
         self.home = (home_lat_deg, home_lon_deg, home_alt_m)
         self.tick_s = tick_s
+        # Maps (position, new setpoint) to the point actually flown: a disturbance model
+        # (the demo gives it the search model's move noise). Applied once per new setpoint.
+        self.setpoint_filter = setpoint_filter
+        self._raw_setpoint: tuple[float, float, float] | None = None
         self.params: dict[str, tuple[float, int]] = {
             "MIS_TAKEOFF_ALT": (takeoff_alt_m, mavlink.MAV_PARAM_TYPE_REAL32),
             "RTL_RETURN_ALT": (rtl_alt_m, mavlink.MAV_PARAM_TYPE_REAL32),
@@ -333,7 +340,13 @@ class FakePx4:
             self._setpoints_received += 1
             # Position bits (0..2) clear in type_mask: a position setpoint.
             if not message.type_mask & 0b111:
-                self._offboard_setpoint = [float(message.x), float(message.y), float(message.z)]
+                raw = (float(message.x), float(message.y), float(message.z))
+                if raw != self._raw_setpoint:  # MAVSDK repeats each setpoint at 20 Hz
+                    self._raw_setpoint = raw
+                    flown = raw
+                    if self.setpoint_filter is not None and self._mode[0] == MAIN_OFFBOARD:
+                        flown = self.setpoint_filter(tuple(self._position), raw)
+                    self._offboard_setpoint = list(flown)
 
     def _on_param_read(self, message: Any) -> None:
         name = message.param_id if isinstance(message.param_id, str) else message.param_id.decode()

@@ -112,6 +112,50 @@ class Vehicle(Protocol):
         """Stop telemetry and release the connection; the vehicle keeps its current mode."""
 
 
+class MoveNoise:
+    """The model's move noise, applied to position setpoints on the grid.
+
+    A setpoint that is the centre of a neighbouring cell of the cell the vehicle is
+    at (one of the six unit displacements) is a move of the model: kept with
+    probability `p_move`, else replaced by the centre of one of the other in-bounds
+    neighbours, each equally likely (`model.md`, Transitions). Any other setpoint is
+    returned as it is. `moves` records (from, commanded, flown) for each move.
+    """
+
+    def __init__(self, grid: GridMapping, p_move: float, rng: random.Random) -> None:
+        if not 0.0 < p_move <= 1.0:
+            raise ValueError(f"p_move: {p_move!r} is outside (0, 1]")
+        self.grid = grid
+        self.p_move = p_move
+        self.rng = rng
+        self.moves: list[tuple[Cell, Cell, Cell]] = []
+
+    def apply(self, position: NedPoint, setpoint: NedPoint) -> NedPoint:
+        grid = self.grid
+        here = grid.nearest_cell(position)
+        commanded = grid.nearest_cell(setpoint)
+        tolerance = 0.25 * grid.field.cell_m
+        is_cell_move = (
+            position.distance_to(grid.setpoint(here)) <= tolerance
+            and setpoint.distance_to(grid.setpoint(commanded)) <= 1e-6
+        )
+        delta = (commanded.x - here.x, commanded.y - here.y, commanded.z - here.z)
+        if not is_cell_move or delta not in DISPLACEMENTS:
+            return setpoint
+        others = []
+        for displacement in DISPLACEMENTS:
+            if displacement == delta:
+                continue
+            cell = Cell(here.x + displacement[0], here.y + displacement[1], here.z + displacement[2])
+            if grid.in_bounds(cell):
+                others.append(cell)
+        flown = commanded
+        if others and self.rng.random() >= self.p_move:
+            flown = others[self.rng.randrange(len(others))]
+        self.moves.append((here, commanded, flown))
+        return grid.setpoint(flown)
+
+
 class SimulatedVehicle:
     """A multicopter in process, flying the grid with the model's move noise.
 
@@ -154,13 +198,12 @@ class SimulatedVehicle:
             raise ValueError("speed_m_s and tick_s must be positive")
         self.grid = grid
         self.p_move = p_move
-        self.rng = random.Random(seed)
+        self.noise = MoveNoise(grid, p_move, random.Random(seed))
         self.speed_m_s = speed_m_s
         self.tick_s = tick_s
         self.battery_drain_per_s = battery_drain_per_s
         self.rtl_alt_m = grid.altitudes_m[-1] if rtl_alt_m is None else rtl_alt_m
         self.commands: list[str] = []
-        self.moves: list[tuple[Cell, Cell, Cell]] = []  # (from, commanded, flown)
         self._lock = threading.Lock()  # emergency_hold() comes from another thread
         self._refused: set[str] = set()
         self._healthy = healthy
@@ -213,6 +256,11 @@ class SimulatedVehicle:
     @property
     def position(self) -> NedPoint:
         return self._position
+
+    @property
+    def moves(self) -> list[tuple[Cell, Cell, Cell]]:
+        """Every move of the model flown: (from, commanded, flown)."""
+        return self.noise.moves
 
     @property
     def mode(self) -> str:
@@ -281,7 +329,7 @@ class SimulatedVehicle:
         self._command("set_setpoint")
         with self._lock:
             if self._mode == "offboard" and self._offboard_setpoint is not None:
-                setpoint = self._noisy(setpoint)
+                setpoint = self.noise.apply(self._position, setpoint)
             self._offboard_setpoint = setpoint
             self._sending_setpoints = True
 
@@ -333,33 +381,6 @@ class SimulatedVehicle:
     def sending_setpoints(self) -> bool:
         """True while setpoints are streamed (what MAVSDK does from its own thread)."""
         return self._sending_setpoints
-
-    # -- the model's move noise ---------------------------------------------------------------
-
-    def _noisy(self, setpoint: NedPoint) -> NedPoint:
-        grid = self.grid
-        here = grid.nearest_cell(self._position)
-        commanded = grid.nearest_cell(setpoint)
-        tolerance = 0.25 * grid.field.cell_m
-        is_cell_move = (
-            self._position.distance_to(grid.setpoint(here)) <= tolerance
-            and setpoint.distance_to(grid.setpoint(commanded)) <= 1e-6
-        )
-        delta = (commanded.x - here.x, commanded.y - here.y, commanded.z - here.z)
-        if not is_cell_move or delta not in DISPLACEMENTS:
-            return setpoint
-        others = []
-        for displacement in DISPLACEMENTS:
-            if displacement == delta:
-                continue
-            cell = Cell(here.x + displacement[0], here.y + displacement[1], here.z + displacement[2])
-            if grid.in_bounds(cell):
-                others.append(cell)
-        flown = commanded
-        if others and self.rng.random() >= self.p_move:
-            flown = others[self.rng.randrange(len(others))]
-        self.moves.append((here, commanded, flown))
-        return grid.setpoint(flown)
 
     # -- kinematics ----------------------------------------------------------------------------
 

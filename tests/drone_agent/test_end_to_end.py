@@ -286,3 +286,16 @@ def test_an_agent_restarted_mid_mission_takes_over_from_its_journal(service, tmp
     assert sorted(flown) == [step["seq"] for step in history]
     for step in history:
         assert normalised(step["observation"]) == normalised(flown[step["seq"]].observation)
+
+
+def test_demo_through_mavsdk_and_the_px4_fake_finds_the_target():
+    pytest.importorskip("mavsdk")
+    pytest.importorskip("pymavlink")
+    completed = subprocess.run(
+        [sys.executable, "-m", "uav_search", "demo", "--mavlink", "--target", "1,5", "--seed", "3",
+         "--speed", "40", "--simulations", "1000"],
+        capture_output=True, text=True, timeout=600, cwd=Path(__file__).parents[2],
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    assert "flying through MAVSDK against the PX4-like fake at udpin://127.0.0.1:" in completed.stdout
+    assert "found the target under cell x=1 y=5" in completed.stdout

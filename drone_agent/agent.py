@@ -340,8 +340,11 @@ class Agent:
         except* (Failsafe, MissionOver, NotStarted) as group:
             failsafes = [e for e in group.exceptions if isinstance(e, Failsafe)]
             ending = failsafes[0] if failsafes else group.exceptions[0]
-        except* (VehicleError, DetectorError, LinkRejected, ValueError, TimeoutError) as group:
+        except* Exception as group:
+            # A vehicle, detector or link fault, or a bug: the flight still ends safely.
             ending = group.exceptions[0]
+            if not isinstance(ending, VehicleError | DetectorError | LinkRejected | ValueError | TimeoutError):
+                logger.exception("agent: unexpected error in flight", exc_info=ending)
         await self._finish(ending)
 
     async def _finish(self, ending: BaseException | None) -> None:
@@ -410,6 +413,10 @@ class Agent:
                 break
             except VehicleError as error:
                 logger.error("agent: end action %s failed: %s", attempt, error)
+        else:
+            logger.critical("agent: the vehicle accepted none of %s: a pilot must take over", attempts)
+            self.result.end_action = None
+            self.result.reason += f"; the vehicle accepted none of {', '.join(attempts)}"
         if self.result.end_action in ("return", "land") and self.config.wait_landed_s > 0:
             await self._wait_landed()
 

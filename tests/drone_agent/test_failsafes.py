@@ -383,3 +383,35 @@ def test_a_refused_takeoff_on_the_ground_disarms_by_landing(grid):
     assert result.outcome == "not_started"
     assert result.end_action == "land"
     assert "return_to_launch" not in vehicle.commands
+
+
+def test_a_bug_in_a_detector_still_ends_the_flight_safely(grid):
+    class BuggyDetector:
+        async def detect(self, cell):
+            return {}["no such key"]
+
+    async def main():
+        async with FakeLink(scripted(["look"])) as link:
+            agent = make_agent(grid, link.url, detector=BuggyDetector())
+            async with agent.vehicle:
+                return await agent.run(), agent.vehicle
+
+    result, vehicle = asyncio.run(main())
+    assert result.outcome == "fault" and "KeyError" in result.reason
+    assert result.end_action == "return" and "return_to_launch" in vehicle.commands
+
+
+def test_a_vehicle_refusing_every_end_action_is_reported_not_hidden(grid):
+    async def main():
+        async with FakeLink(scripted(["look"])) as link:
+            vehicle = make_vehicle(grid)
+            for command in ("return_to_launch", "land", "hold", "stop_offboard"):
+                vehicle.refuse(command)
+            agent = make_agent(grid, link.url, vehicle=vehicle)
+            async with vehicle:
+                return await agent.run()
+
+    result = asyncio.run(main())
+    assert result.outcome == "exhausted"
+    assert result.end_action is None
+    assert "accepted none of return, land, hold" in result.reason

@@ -16,18 +16,24 @@ makes a detection up). Three kinds:
   detector process can write to the file while the drone flies.
 - `CameraDetector`: the hook for a real camera and model. Subclass it and
   implement `capture()` (grab a frame) and `score(frame)` (the model's
-  probability that a person is in it); `detect()` runs both in a worker thread,
-  so inference never blocks the agent's loop, under `timeout_s`, and compares
-  the score with `threshold`. Calibrate the model per level: the planner
+  probability that a person is in it); `detect()` runs both in a daemon thread of
+  its own (inference never blocks the agent's loop, and a hung camera
+  never starves MAVSDK's worker threads), under `timeout_s`, and compares the
+  score with `threshold`; while a timed-out look is still running, the next one
+  fails at once. Calibrate the model per level: the planner
   assumes the accuracy a(z) of the mission's `obs_accuracy`.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import functools
 import json
 import logging
 import random
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -153,6 +159,10 @@ class CameraDetector:
             raise ValueError(f"threshold: {threshold!r} is outside [0, 1]")
         self.threshold = threshold
         self.timeout_s = timeout_s
+        # A daemon thread per look: a camera call that hangs past its timeout keeps
+        # running, and must neither take a worker of the loop's default pool (MAVSDK's
+        # calls use it) nor keep the agent's process from exiting.
+        self._busy: asyncio.Future[float] | None = None
 
     def capture(self) -> Any:
         """Grab one frame from the camera (blocking is fine: it runs in a thread)."""
@@ -165,10 +175,36 @@ class CameraDetector:
     def _look(self) -> float:
         return float(self.score(self.capture()))
 
+    def _start_look(self) -> asyncio.Future[float]:
+        loop = asyncio.get_running_loop()
+        future: asyncio.Future[float] = loop.create_future()
+
+        def settle(outcome: Callable[[], None]) -> None:
+            if not future.done():
+                outcome()
+
+        def work() -> None:
+            try:
+                value = self._look()
+            except BaseException as error:  # handed to the loop, which raises it in detect()
+                report: Callable[[], None] = functools.partial(future.set_exception, error)
+            else:
+                report = functools.partial(future.set_result, value)
+            with contextlib.suppress(RuntimeError):  # the loop has closed: nobody waits
+                loop.call_soon_threadsafe(settle, report)
+
+        threading.Thread(target=work, name="camera-look", daemon=True).start()
+        return future
+
     async def detect(self, cell: Cell) -> bool:
+        if self._busy is not None and not self._busy.done():
+            raise DetectorError("camera: the previous look has not finished (hung camera or model)")
+        if self._busy is not None and not self._busy.cancelled():
+            self._busy.exception()  # a timed-out look that failed later: seen, and dropped
+        self._busy = self._start_look()
         try:
             async with asyncio.timeout(self.timeout_s):
-                probability = await asyncio.to_thread(self._look)
+                probability = await asyncio.shield(self._busy)
         except TimeoutError:
             raise DetectorError(f"camera: no answer within {self.timeout_s} s") from None
         except NotImplementedError:

@@ -99,8 +99,10 @@ def test_camera_hook_faults_become_detector_errors():
             raise OSError("no camera on /dev/video0")
 
     class Slow(CameraDetector):
+        delay_s = 0.5
+
         def capture(self):
-            threading.Event().wait(0.5)
+            threading.Event().wait(self.delay_s)
             return None
 
         def score(self, frame):
@@ -108,8 +110,16 @@ def test_camera_hook_faults_become_detector_errors():
 
     with pytest.raises(DetectorError, match="no camera"):
         asyncio.run(Broken().detect(HERE))
-    with pytest.raises(DetectorError, match="within 0.1 s"):
-        asyncio.run(Slow(timeout_s=0.1).detect(HERE))
+    async def twice(camera):
+        with pytest.raises(DetectorError, match="within 0.1 s"):
+            await camera.detect(HERE)
+        with pytest.raises(DetectorError, match="previous look has not finished"):
+            await camera.detect(HERE)
+        await asyncio.sleep(0.6)
+        camera.delay_s = 0.0
+        return await camera.detect(HERE)  # the hung call has ended: the camera works again
+
+    assert asyncio.run(twice(Slow(timeout_s=0.1))) is True
     with pytest.raises(NotImplementedError, match="subclass"):
         asyncio.run(CameraDetector().detect(HERE))
 

@@ -70,7 +70,7 @@ def serve(args: argparse.Namespace) -> int:
     config = uvicorn.Config(
         app, host=settings.host, port=settings.port, log_level=args.log_level,
         ws_max_size=settings.max_body_bytes, proxy_headers=False,
-        timeout_graceful_shutdown=5, lifespan="on",
+        timeout_graceful_shutdown=5, lifespan="on", limit_concurrency=settings.max_connections,
     )
     server = uvicorn.Server(config)
     sys.setswitchinterval(settings.gil_switch_ms / 1000.0)  # process-wide: the CLI's to set

@@ -43,6 +43,8 @@ class Settings(BaseSettings):
     gil_switch_ms: float = Field(1.0, gt=0.0, le=100.0)
     warmup: bool = Field(True, description="compile the planner before /readyz says ready")
     max_body_bytes: int = Field(1_048_576, ge=1024, description="request body and frame cap")
+    max_connections: int = Field(512, ge=8, description="open HTTP and websocket connections; "
+                                 "beyond, uvicorn answers 503")
     max_active_missions: int = Field(64, ge=1, description="missions ready or flying at once")
     # Caps on what one mission may ask of the machine (the planner's own limits are wider).
     max_time_ms: float = Field(10_000.0, gt=0)

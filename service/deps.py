@@ -40,14 +40,18 @@ def unauthorized(message: str = "missing token: send Authorization: Bearer <toke
 
 
 def check_operator(settings: Settings, manager: MissionManager, token: str | None) -> Principal:
-    if token is None:
-        raise unauthorized()
-    if tokens_equal(token, operator_token(settings)):
-        return Principal("operator")
-    if any(manager.token_matches(m, token) for m in manager.missions.values()):
-        raise ApiError(403, "forbidden", "a mission token cannot do this: operator routes take "
-                       "the operator token")
-    raise unauthorized("wrong token")
+    try:
+        if token is None:
+            raise unauthorized()
+        if tokens_equal(token, operator_token(settings)):
+            return Principal("operator")
+        if any(manager.token_matches(m, token) for m in manager.missions.values()):
+            raise ApiError(403, "forbidden", "a mission token cannot do this: operator routes "
+                           "take the operator token")
+        raise unauthorized("wrong token")
+    except ApiError as error:
+        manager.metrics.auth_failures.inc(str(error.status))
+        raise
 
 
 def require_operator(settings: SettingsDep, manager: ManagerDep,
@@ -62,16 +66,20 @@ OperatorDep = Annotated[Principal, Depends(require_operator)]
 def authorize_mission(settings: Settings, manager: MissionManager, mission_id: str,
                       token: str | None) -> Mission:
     """The operator, or the drone of this mission. Raises 401, 403 or 404."""
-    if token is None:
-        raise unauthorized()
-    if tokens_equal(token, operator_token(settings)):
+    if token is not None and tokens_equal(token, operator_token(settings)):
         return manager.get(mission_id)
-    mission = manager.missions.get(mission_id)
-    if mission is not None and manager.token_matches(mission, token):
-        return mission
-    if any(manager.token_matches(m, token) for m in manager.missions.values()):
-        raise ApiError(403, "forbidden", "this mission token is for another mission")
-    raise unauthorized("wrong token")
+    try:
+        if token is None:
+            raise unauthorized()
+        mission = manager.missions.get(mission_id)
+        if mission is not None and manager.token_matches(mission, token):
+            return mission
+        if any(manager.token_matches(m, token) for m in manager.missions.values()):
+            raise ApiError(403, "forbidden", "this mission token is for another mission")
+        raise unauthorized("wrong token")
+    except ApiError as error:
+        manager.metrics.auth_failures.inc(str(error.status))
+        raise
 
 
 def mission_for_drone(mission_id: str, settings: SettingsDep, manager: ManagerDep,

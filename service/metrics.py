@@ -120,6 +120,9 @@ class ServiceMetrics:
                                      ("algorithm",))
         self.rejected = Counter("uav_search_steps_rejected_total",
                                 "Observations refused, by reason.", ("reason",))
+        self.auth_failures = Counter("uav_search_auth_failures_total",
+                                     "Requests refused for a missing or wrong token, by status.",
+                                     ("status",))
         self.retries = Counter("uav_search_step_retries_total",
                                "Repeated seq answered from the log.")
         self.replay_mismatches = Counter(
@@ -133,6 +136,6 @@ class ServiceMetrics:
     def render(self) -> str:
         lines: list[str] = []
         for metric in (self.decisions, self.decision_seconds, self.simulations, self.rejected,
-                       self.retries, self.replay_mismatches, *self.gauges):
+                       self.retries, self.replay_mismatches, self.auth_failures, *self.gauges):
             lines.extend(metric.render())
         return "\n".join(lines) + "\n"

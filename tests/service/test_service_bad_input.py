@@ -261,6 +261,10 @@ def test_tokens(service, api):
     with service.client(token=other["token"]) as other_drone:
         assert other_drone.post(f"{url}/steps", json={**step, "seq": 1}).status_code == 403
     assert api.get(url).json()["next_seq"] == 1
+    failures = [line for line in api.get("/metrics").text.splitlines()
+                if line.startswith("uav_search_auth_failures_total")]
+    counts = {line.split('"')[1]: float(line.rsplit(" ", 1)[1]) for line in failures}
+    assert counts["401"] >= 11 and counts["403"] >= 5, counts
 
 
 def test_unknown_routes_methods_and_queries_use_the_error_shape(api):

@@ -55,18 +55,22 @@ def serve(args: argparse.Namespace) -> int:
     if ":" in shown_host:
         shown_host = f"[{shown_host}]"
     address = f"http://{shown_host}:{settings.port}/"
-    # Printed, not logged, as Jupyter does: log files and collectors never see the token.
-    if made_token:
-        print(f"uav-search: the operator page is at {address}?token="
-              f"{settings.token.get_secret_value()}", file=sys.stderr, flush=True)
-    else:
-        print(f"uav-search: the operator page is at {address} (token from UAV_SEARCH_TOKEN: "
-              f"open {address}?token=<token>)", file=sys.stderr, flush=True)
+    token = settings.token.get_secret_value()
+
+    def say_where() -> None:
+        # Printed, not logged, as Jupyter does: log files and collectors never see the token.
+        if made_token:
+            print(f"uav-search: ready; the operator page is at {address}?token={token}",
+                  file=sys.stderr, flush=True)
+        else:
+            print(f"uav-search: ready; the operator page is at {address} (token from "
+                  f"UAV_SEARCH_TOKEN: open {address}?token=<token>)", file=sys.stderr, flush=True)
+
     # Our own records (warm-up, rebuilds, missions) beside uvicorn's; tokens are
     # filtered out of both by the app (service.auth.install_log_redaction).
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    app = create_app(settings)
+    app = create_app(settings, on_ready=say_where)
     config = uvicorn.Config(
         app, host=settings.host, port=settings.port, log_level=args.log_level,
         ws_max_size=settings.max_body_bytes, proxy_headers=False,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import importlib.resources
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
 import anyio.to_thread
@@ -52,7 +52,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     except StoreError as error:
         logger.error("cannot open the mission log: %s", error)
         raise
-    manager = MissionManager(store, settings, app.state.metrics)
+    manager = MissionManager(store, settings, app.state.metrics, on_ready=app.state.on_ready)
     await anyio.to_thread.run_sync(manager.load)
     app.state.manager = manager
     logger.info("mission log %s: %d missions", settings.db, len(manager.missions))
@@ -101,8 +101,12 @@ def _install_offline_docs(app: FastAPI, assets: str) -> None:
                               redoc_favicon_url="/docs-assets/favicon.png", with_google_fonts=False)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The FastAPI app; `settings` defaults to the environment's (`UAV_SEARCH_*`)."""
+def create_app(settings: Settings | None = None,
+               on_ready: Callable[[], None] | None = None) -> FastAPI:
+    """The FastAPI app; `settings` defaults to the environment's (`UAV_SEARCH_*`).
+
+    `on_ready` is called once the planner is warm (`uav-search serve` prints the page's
+    address then, as Jupyter does once it is up)."""
     settings = settings or get_settings()
     if settings.token is None:
         # `uav-search serve` makes and prints the token itself; this is for other embedders.
@@ -122,6 +126,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         redoc_url=None if assets else "/redoc",
     )
     app.state.settings = settings
+    app.state.on_ready = on_ready
     app.state.metrics = ServiceMetrics()
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)

@@ -149,8 +149,10 @@ def step_json(step: StoredStep) -> dict[str, Any]:
 class MissionManager:
     """Owns the missions; every route and websocket goes through it."""
 
-    def __init__(self, store: MissionStore, settings: Settings, metrics: ServiceMetrics) -> None:
+    def __init__(self, store: MissionStore, settings: Settings, metrics: ServiceMetrics,
+                 on_ready: Callable[[], None] | None = None) -> None:
         self.store = store
+        self.on_ready = on_ready
         self.settings = settings
         self.metrics = metrics
         self.missions: dict[str, Mission] = {}
@@ -245,6 +247,8 @@ class MissionManager:
         active = [m for m in self.missions.values() if not m.rebuilt.is_set()]
         logger.info("ready: %d missions loaded (%d to rebuild), algorithms %s",
                     len(self.missions), len(active), sorted(self.available_algorithms))
+        if self.on_ready is not None:
+            self.on_ready()
         # Flying missions first: their drones are waiting.
         active.sort(key=lambda m: (m.state != "flying", m.updated_at))
         async with anyio.create_task_group() as group:

@@ -113,7 +113,8 @@ class ServiceMetrics:
                                  ("algorithm",))
         self.decision_seconds = Histogram(
             "uav_search_decision_seconds",
-            "Time to handle one observation: belief update and planning, log write included.",
+            "Observation in to decision logged: queueing for a planning thread, belief update, "
+            "planning and the log write.",
             LATENCY_BUCKETS_S, ("algorithm",))
         self.simulations = Histogram("uav_search_simulations_per_decision",
                                      "Planner simulations per decision.", SIMULATION_BUCKETS,

@@ -108,14 +108,16 @@ class MissionStore:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        if str(path) != ":memory:":
-            self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._owner_fd: int | None = None
-        if str(path) != ":memory:":
-            self._take_ownership()
         try:
+            if str(path) != ":memory:":
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._take_ownership()
             self._db = self._open(path)
+        except (OSError, sqlite3.Error) as error:
+            self._release()
+            raise StoreError(f"{path}: cannot open the mission log: {error}") from error
         except BaseException:
             self._release()
             raise

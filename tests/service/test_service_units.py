@@ -87,6 +87,17 @@ def test_one_service_per_log_and_the_claim_goes_with_the_store(tmp_path: Path):
     MissionStore(path).close()
 
 
+def test_store_says_which_log_it_cannot_open(tmp_path: Path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(StoreError, match="cannot open the mission log"):
+        MissionStore(blocker / "missions.sqlite3")
+    garbage = tmp_path / "garbage.sqlite3"
+    garbage.write_bytes(b"this is not a database" * 100)
+    with pytest.raises(StoreError, match="cannot open the mission log"):
+        MissionStore(garbage)
+
+
 def test_store_refuses_a_newer_schema(tmp_path: Path):
     path = tmp_path / "m.sqlite3"
     with sqlite3.connect(path) as db:

@@ -102,22 +102,34 @@ class SearchSettings:
 # --- leaf values -----------------------------------------------------------------------------
 
 @jit
+def _drone_frame(ip: np.ndarray, where: int) -> tuple[int, int, int]:
+    """(x0, y0, z) of the drone: its cell (field), or the origin of the offsets (paper)."""
+    n = ip[IP_N]
+    m = n * n
+    if ip[0] == KIND_PAPER:
+        return 0, 0, where
+    return where % n, (where // n) % n, where // m + 1
+
+
+@jit
+def _target_from_drone(ip: np.ndarray, cell: int, x0: int, y0: int) -> tuple[int, int]:
+    """Where belief cell `cell` puts the target, relative to the drone."""
+    n = ip[IP_N]
+    if ip[0] == KIND_PAPER:
+        # The cell is the drone's offset d from the target: the target is at -d.
+        h = ip[IP_HALF]
+        return -(cell % n - h), -(cell // n - h)
+    return cell % n - x0, cell // n - y0
+
+
+@jit
 def search_belief_value(ip: np.ndarray, fp: np.ndarray, belief: np.ndarray, where: int,
                         gamma_power: np.ndarray, max_cells: int, sel_w: np.ndarray,
                         sel_x: np.ndarray, sel_y: np.ndarray) -> float:
     """Value of a greedy ground search from this exact belief (see the module docstring)."""
     n = ip[IP_N]
     m = n * n
-    if ip[0] == KIND_PAPER:
-        h = ip[IP_HALF]
-        z = where
-        x0 = 0
-        y0 = 0
-    else:
-        x0 = where % n
-        y0 = (where // n) % n
-        z = where // m + 1
-        h = 0
+    x0, y0, z = _drone_frame(ip, where)
     # The max_cells most likely cells (insertion into a small array, replacing the minimum).
     count = 0
     min_index = 0
@@ -126,13 +138,7 @@ def search_belief_value(ip: np.ndarray, fp: np.ndarray, belief: np.ndarray, wher
         w = belief[i]
         if w <= 0.0:
             continue
-        if ip[0] == KIND_PAPER:
-            # Offset d of the drone from the target: the target is at -d from the drone.
-            tx = -(i % n - h)
-            ty = -(i // n - h)
-        else:
-            tx = i % n - x0
-            ty = i // n - y0
+        tx, ty = _target_from_drone(ip, i, x0, y0)
         if count < max_cells:
             sel_w[count] = w
             sel_x[count] = tx
@@ -217,19 +223,10 @@ def _rollout(ip: np.ndarray, fp: np.ndarray, s: int, depth: int, max_depth: int,
 def _greedy_target_move(ip: np.ndarray, belief: np.ndarray, where: int,
                         gamma_power: np.ndarray) -> int:
     """Down until level 1, then a step toward the cell with most belief discounted by distance."""
-    n = ip[IP_N]
-    m = n * n
-    if ip[0] == KIND_PAPER:
-        z = where
-        x0 = 0
-        y0 = 0
-    else:
-        x0 = where % n
-        y0 = (where // n) % n
-        z = where // m + 1
+    m = ip[IP_N] * ip[IP_N]
+    x0, y0, z = _drone_frame(ip, where)
     if z > 1:
         return 5
-    h = ip[IP_HALF]
     last = gamma_power.shape[0] - 1
     best_score = -1.0
     best_x = 0
@@ -238,12 +235,7 @@ def _greedy_target_move(ip: np.ndarray, belief: np.ndarray, where: int,
         w = belief[i]
         if w <= 0.0:
             continue
-        if ip[0] == KIND_PAPER:
-            tx = -(i % n - h)
-            ty = -(i // n - h)
-        else:
-            tx = i % n - x0
-            ty = i // n - y0
+        tx, ty = _target_from_drone(ip, i, x0, y0)
         score = w * gamma_power[min(abs(tx) + abs(ty), last)]
         if score > best_score:
             best_score = score

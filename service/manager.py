@@ -293,8 +293,13 @@ class MissionManager:
             await self._plan(self._rebuild, mission)
         except Exception as error:
             logger.exception("mission %s: cannot rebuild from the log; marked failed", mission.id)
-            await anyio.to_thread.run_sync(self._end_in_log, mission, "failed",
-                                           f"rebuild failed: {type(error).__name__}: {error}")
+            reason = f"rebuild failed: {type(error).__name__}: {error}"
+            try:
+                await anyio.to_thread.run_sync(self._end_in_log, mission, "failed", reason)
+            except Exception:
+                # The log refuses the write too: fail it in memory; the next start retries.
+                logger.exception("mission %s: cannot log the failure either", mission.id)
+                mission.state, mission.end_reason, mission.ended_at = "failed", reason, time.time()
             mission.policy = None
             self.publish(mission, {"type": "state", "state": "failed",
                                    "reason": mission.end_reason})
@@ -609,6 +614,11 @@ class MissionManager:
                 policy.update(previous.action, observation)
         except ValueError as error:
             raise from_value_error(error, "observation") from None
+        except Exception:
+            # Not the client's input but our planner: its state is unknown now, so the
+            # next try rebuilds it from the log first.
+            mission.policy_stale = True
+            raise
         state, action, stats, reason = "flying", None, {}, None
         if observation.found or policy.done:
             state, reason = "found", "the drone reported the target found"

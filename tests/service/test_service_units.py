@@ -327,3 +327,31 @@ def test_a_watcher_that_cannot_keep_up_is_cut_off_not_buffered(tmp_path):
             assert [item["i"] for item in items[:-1]] == list(range(1, 8))
 
     asyncio.run(scenario())
+
+
+def test_a_planner_bug_in_an_update_is_not_half_applied(tmp_path):
+    async def scenario():
+        manager = _manager(tmp_path)
+        await manager.start()
+        mission, _ = await manager.create(_body())
+        reference, _ = await manager.create(_body())
+        first = await manager.step(mission, 0, {"z": 4})
+        await manager.step(reference, 0, {"z": 4})
+        observation = {"z": 4 + (first.action == 4) - (first.action == 5),
+                       "detection": False if first.action == 6 else None}
+        real_update = mission.policy.update
+
+        def broken(*args, **kwargs):
+            real_update(*args, **kwargs)  # the belief moved on...
+            raise RuntimeError("...and then the planner tripped")
+
+        mission.policy.update = broken
+        with pytest.raises(RuntimeError):
+            await manager.step(mission, 1, observation)
+        assert mission.next_seq == 1 and mission.policy_stale
+        retried = await manager.step(mission, 1, observation)  # rebuilt from the log first
+        expected = await manager.step(reference, 1, observation)
+        assert retried.action == expected.action
+        assert retried.stats["visit_counts"] == expected.stats["visit_counts"]
+
+    asyncio.run(scenario())

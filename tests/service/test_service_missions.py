@@ -47,8 +47,10 @@ def test_field_mission_flies_until_found_and_belief_has_the_field_shape(api):
 
 
 @pytest.mark.parametrize("algorithm", ["heuristic", "random"])
-def test_baseline_missions_run_until_found_or_exhausted(api, algorithm):
-    body = mission_body({**PAPER, "max_steps": 40}, start={"z": 3}, algorithm=algorithm)
+@pytest.mark.parametrize("variant", ["paper", "field"])
+def test_baseline_missions_run_until_found_or_exhausted(api, algorithm, variant):
+    model, start = (PAPER, {"z": 3}) if variant == "paper" else (FIELD, {"x": 1, "y": 1, "z": 3})
+    body = mission_body({**model, "max_steps": 40}, start=start, algorithm=algorithm)
     mission = create(api, body)
     world = world_for(mission, seed=3)
     decisions = fly_rest(api, mission["id"], world, max_steps=60)

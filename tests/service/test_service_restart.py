@@ -10,7 +10,7 @@ import time
 
 import httpx
 import pytest
-from service_helpers import FIELD, PAPER, create, mission_body, world_for
+from service_helpers import FIELD, PAPER, create, fly_rest, mission_body, world_for
 from websockets.sync.client import connect
 
 
@@ -68,6 +68,9 @@ def test_sigkill_mid_mission_then_the_next_decision_is_the_owed_one(make_service
         aborted = create(api, body)
         api.post(f"/api/v1/missions/{aborted['id']}/abort")
         waiting = create(api, body)
+        found = create(api, body)
+        found_decisions = fly_rest(api, found["id"], world_for(found, seed=3, target=target))
+        found_belief = api.get(f"/api/v1/missions/{found['id']}/belief").json()
     first.kill()
 
     second = make_service().start()
@@ -75,6 +78,10 @@ def test_sigkill_mid_mission_then_the_next_decision_is_the_owed_one(make_service
         states = {m["id"]: m["state"] for m in api.get("/api/v1/missions").json()["missions"]}
         assert states[flying["id"]] == "flying"
         assert states[aborted["id"]] == "aborted" and states[waiting["id"]] == "ready"
+        assert states[found["id"]] == "found"
+        assert api.get(f"/api/v1/missions/{found['id']}/belief").json() == found_belief
+        log = api.get(f"/api/v1/missions/{found['id']}/log").text.splitlines()
+        assert len(log) == len(found_decisions) + 2 and json.loads(log[-1])["state"] == "found"
         detail = api.get(f"/api/v1/missions/{flying['id']}").json()
         assert len(detail["history"]) == len(decisions)
         for logged, answered in zip(detail["history"], decisions, strict=True):

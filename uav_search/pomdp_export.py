@@ -41,8 +41,6 @@ discounted POMDP, as SARSOP solves it.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.config import ACTION_NAMES, LOOK, ModelConfig
+from uav_search.atomic import write_text_atomically
 
 START_MODES = ("reveal", "uniform")
 DETECTION_NAMES = ("none", "unseen", "seen")
@@ -264,23 +263,7 @@ def pomdp_lines(tables: PomdpTables) -> Iterator[str]:
 
 def write_pomdp(tables: PomdpTables, path: str | Path) -> Path:
     """Write atomically: a fault leaves either the old file or the whole new one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w", encoding="ascii") as out:
-            for line in pomdp_lines(tables):
-                out.write(line)
-                out.write("\n")
-            out.flush()
-            os.fsync(out.fileno())
-        # mkstemp makes the file private; give it the usual mode of a written file.
-        os.chmod(temporary, path.stat().st_mode & 0o777 if path.exists() else 0o644)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomically(path, pomdp_lines(tables))
 
 
 # --- reading ---------------------------------------------------------------------------------

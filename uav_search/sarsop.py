@@ -23,7 +23,6 @@ evaluation, which builds a policy per episode, parses a file once per process.
 from __future__ import annotations
 
 import os
-import tempfile
 import threading
 import xml.etree.ElementTree as ET
 from collections import OrderedDict
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.alpha_vectors import AlphaVectors
+from uav_search.atomic import write_text_atomically
 
 _CACHE: OrderedDict[tuple[str, int, int], AlphaVectors] = OrderedDict()
 _CACHE_SIZE = 8
@@ -148,18 +148,4 @@ def policy_xml(vectors: AlphaVectors, model_name: str = "model.pomdp") -> str:
 def write_policy(vectors: AlphaVectors, path: str | os.PathLike[str],
                  model_name: str = "model.pomdp") -> Path:
     """Write atomically (a temporary file renamed into place)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w", encoding="ascii") as out:
-            out.write(policy_xml(vectors, model_name))
-            out.flush()
-            os.fsync(out.fileno())
-        # mkstemp makes the file private; give it the usual mode of a written file.
-        os.chmod(temporary, path.stat().st_mode & 0o777 if path.exists() else 0o644)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomically(path, [policy_xml(vectors, model_name).rstrip("\n")])

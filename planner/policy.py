@@ -18,7 +18,15 @@ import numpy as np
 from planner._numba import make_rng
 from planner.baselines import HeuristicController, RandomController
 from planner.belief import ExactBelief, ParticleBelief
-from planner.config import ACTION_NAMES, LOOK, Decision, ModelConfig, Observation, PlannerConfig
+from planner.config import (
+    ACTION_NAMES,
+    LOOK,
+    Decision,
+    ModelConfig,
+    Observation,
+    PlannerConfig,
+    action_index,
+)
 from planner.models import DET_FOUND, DET_POSITIVE
 from planner.pomcp import POMCP, SearchSettings
 from planner.problem import SearchProblem
@@ -105,8 +113,6 @@ class SearchPolicy:
         Raises `ValueError`, changing nothing, for an observation that cannot
         happen under the model after that action.
         """
-        from planner.config import action_index
-
         a = action_index(action)
         obs = Observation.from_dict(observation)
         if self.done:

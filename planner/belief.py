@@ -37,14 +37,11 @@ from planner.models import (
     KIND_FIELD,
     KIND_PAPER,
     LOOK_ACTION,
-    MOVE_DX,
-    MOVE_DY,
-    MOVE_DZ,
     TABLE_STRIDE,
     detector_accuracy,
     model_obs_prob,
     model_step,
-    search_in_bounds,
+    search_landing,
     search_move_outcomes,
 )
 
@@ -137,12 +134,7 @@ def search_belief_update(ip: np.ndarray, fp: np.ndarray, belief: np.ndarray, whe
                 dy = i // n - h
                 count = search_move_outcomes(ip, fp, dx, dy, z, a, disp, probs)
                 for j in range(count):
-                    d = disp[j]
-                    nx = dx + MOVE_DX[d]
-                    ny = dy + MOVE_DY[d]
-                    nz = z + MOVE_DZ[d]
-                    if not search_in_bounds(ip, nx, ny, nz):
-                        nx, ny, nz = dx, dy, z
+                    nx, ny, nz = search_landing(ip, dx, dy, z, disp[j])
                     if nz == z2:
                         out[(ny + h) * n + (nx + h)] += w * probs[j]
             centre = h * n + h
@@ -183,12 +175,7 @@ def search_belief_update(ip: np.ndarray, fp: np.ndarray, belief: np.ndarray, whe
             count = search_move_outcomes(ip, fp, x, y, z, a, disp, probs)
             reachable = False
             for j in range(count):
-                d = disp[j]
-                nx = x + MOVE_DX[d]
-                ny = y + MOVE_DY[d]
-                nz = z + MOVE_DZ[d]
-                if not search_in_bounds(ip, nx, ny, nz):
-                    nx, ny, nz = x, y, z
+                nx, ny, nz = search_landing(ip, x, y, z, disp[j])
                 if nx == x2 and ny == y2 and nz == z2:
                     reachable = True
             if not reachable:

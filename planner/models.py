@@ -112,6 +112,17 @@ def search_obs_where(ip: np.ndarray, x: int, y: int, z: int) -> int:
 
 
 @jit
+def search_landing(ip: np.ndarray, x: int, y: int, z: int, d: int) -> tuple[int, int, int]:
+    """Where an attempted displacement `d` from (x, y, z) lands: out of bounds, nowhere."""
+    nx = x + MOVE_DX[d]
+    ny = y + MOVE_DY[d]
+    nz = z + MOVE_DZ[d]
+    if search_in_bounds(ip, nx, ny, nz):
+        return nx, ny, nz
+    return x, y, z
+
+
+@jit
 def search_move_outcomes(ip: np.ndarray, fp: np.ndarray, x: int, y: int, z: int, a: int,
                          out_disp: np.ndarray, out_p: np.ndarray) -> int:
     """Attempted displacements of move `a` from (x, y, z) and their probabilities.
@@ -178,10 +189,7 @@ def build_move_table(ip: np.ndarray, fp: np.ndarray, n_states: int) -> np.ndarra
             cumulative = 0.0
             for j in range(6):
                 if j < count:
-                    d = disp[j]
-                    nx, ny, nz = x + MOVE_DX[d], y + MOVE_DY[d], z + MOVE_DZ[d]
-                    if not search_in_bounds(ip, nx, ny, nz):
-                        nx, ny, nz = x, y, z
+                    nx, ny, nz = search_landing(ip, x, y, z, disp[j])
                     cumulative += probs[j]
                     table[base + 2 * j] = 1.0 if j == count - 1 else cumulative
                     table[base + 2 * j + 1] = search_encode(ip, nx, ny, nz, 0, 0)

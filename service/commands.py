@@ -18,6 +18,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--port", type=int, default=None, help="port (default 8765)")
     parser.add_argument("--db", type=Path, default=None,
                         help="SQLite mission log (default: the user's data folder)")
+    parser.add_argument("--policy-dir", type=Path, default=None,
+                        help="folder of SARSOP .policy files that alpha-vectors missions may "
+                        "name (bare file names); default: none, no alpha-vectors missions")
     parser.add_argument("--log-level", default="info",
                         choices=("critical", "error", "warning", "info", "debug"))
     parser.set_defaults(func=serve)
@@ -37,7 +40,8 @@ def serve(args: argparse.Namespace) -> int:
         return 2
     from pydantic import ValidationError
 
-    overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("db", args.db))
+    overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("db", args.db),
+                                   ("policy_dir", args.policy_dir))
                  if v is not None}
     try:
         settings = Settings(**overrides)

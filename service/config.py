@@ -10,7 +10,7 @@ import os
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import DirectoryPath, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -56,6 +56,9 @@ class Settings(BaseSettings):
     max_telemetry_bytes: int = Field(16_384, ge=256, description="a telemetry frame's cap: it "
                                      "goes to every watcher, several times a second")
     event_queue_size: int = Field(256, ge=8, description="frames buffered per watcher")
+    # alpha-vectors missions name a file in this folder (bare names only); unset: no such missions.
+    policy_dir: DirectoryPath | None = Field(None, description="folder of SARSOP .policy files "
+                                             "that alpha-vectors missions may fly")
 
 
 @lru_cache

@@ -35,6 +35,7 @@ from planner.config import ACTION_NAMES, ModelConfig, Observation, PlannerConfig
 from service.auth import digest_matches, new_token, token_digest
 from service.errors import ApiError, from_value_error, invalid
 from service.metrics import Gauge, ServiceMetrics
+from service.policies import PolicyLibrary, PolicyUnavailable
 from service.schemas import MissionCreate
 from service.store import MissionStore, StoredMission, StoredStep
 
@@ -165,6 +166,7 @@ class MissionManager:
         self.decisions_in_progress = 0
         self.startup_error: str | None = None
         self.available_algorithms: set[str] = set()
+        self.policies = PolicyLibrary(settings.policy_dir)
         metrics.bind_gauges([
             Gauge("uav_search_missions", "Missions by state.", self._missions_by_state, ("state",)),
             Gauge("uav_search_links_open", "Drone links connected.",
@@ -239,6 +241,8 @@ class MissionManager:
                 await self._plan(self._warm_up)
             else:
                 self.available_algorithms = {"pomcp", "heuristic", "random"}
+                if self.policies.configured:
+                    self.available_algorithms.add("alpha-vectors")
         except Exception as error:
             self.startup_error = f"{type(error).__name__}: {error}"
             logger.exception("service start-up failed")
@@ -285,34 +289,89 @@ class MissionManager:
                 logger.warning("planner algorithm %s is unavailable: %s", algorithm, error)
                 continue
             self.available_algorithms.add(algorithm)
+        if self.policies.configured:
+            self._warm_up_alpha_vectors()
         if not self.available_algorithms:
             raise RuntimeError("no planner algorithm is available")
+
+    def _warm_up_alpha_vectors(self) -> None:
+        """A few decisions of the alpha-vectors policy on made-up vectors (no file needed)."""
+        import numpy as np
+
+        from planner.alpha_vectors import AlphaVectorPolicy, AlphaVectors
+        from planner.world import SearchWorld
+
+        model, start = ModelConfig(variant="paper", n=3), {"z": 2}
+        vectors = AlphaVectors(np.eye(7, model.n ** 3 + 1), np.arange(7))
+        try:
+            planner = PlannerConfig(algorithm="alpha-vectors", policy_file="warm-up")
+            policy = AlphaVectorPolicy(model, planner, start=start, vectors=vectors)
+            world = SearchWorld(model, seed=0, start=start)
+            for _ in range(3):
+                decision = policy.act()
+                observation, _reward, done = world.step(decision.action)
+                policy.update(decision.action, observation)
+                policy.belief()
+                if done:
+                    break
+        except (NotImplementedError, ValueError, ImportError) as error:
+            logger.warning("planner algorithm alpha-vectors is unavailable: %s", error)
+            return
+        self.available_algorithms.add("alpha-vectors")
+
+    def _make_policy(self, model: ModelConfig, planner: PlannerConfig,
+                     start: dict[str, Any] | None, recorded: dict[str, Any] | None = None
+                     ) -> tuple[Any, dict[str, Any] | None]:
+        """A new planner, and for alpha-vectors the record of its file (`config.policy`).
+
+        `recorded` given (a rebuild): the policy must be the very file the mission was
+        created with, else `PolicyUnavailable`. Otherwise a file that does not fit is 422."""
+        if planner.algorithm != "alpha-vectors":
+            from planner import make_policy
+
+            return make_policy(model, planner, start=start), None
+        from planner.alpha_vectors import AlphaVectorPolicy
+
+        assert planner.policy_file is not None
+        if recorded is not None:
+            loaded = self.policies.for_rebuild(model, recorded)
+        else:
+            loaded = self.policies.for_mission(model, planner.policy_file)
+        policy = AlphaVectorPolicy(model, planner, start=start, vectors=loaded.vectors)
+        return policy, {"file": loaded.name, "sha256": loaded.sha256}
 
     async def _rebuild_guarded(self, mission: Mission) -> None:
         try:
             await self._plan(self._rebuild, mission)
         except Exception as error:
-            logger.exception("mission %s: cannot rebuild from the log; marked failed", mission.id)
-            reason = f"rebuild failed: {type(error).__name__}: {error}"
-            try:
-                await anyio.to_thread.run_sync(self._end_in_log, mission, "failed", reason)
-            except Exception:
-                # The log refuses the write too: fail it in memory; the next start retries.
-                logger.exception("mission %s: cannot log the failure either", mission.id)
-                mission.state, mission.end_reason, mission.ended_at = "failed", reason, time.time()
-            mission.policy = None
-            self.publish(mission, {"type": "state", "state": "failed",
-                                   "reason": mission.end_reason})
-            self.send_to_link_of(mission, {"type": "done", "state": "failed"})
+            await self._fail_rebuild(mission, error)
         finally:
             mission.rebuilt.set()
 
+    async def _fail_rebuild(self, mission: Mission, error: Exception) -> None:
+        if isinstance(error, PolicyUnavailable):
+            logger.error("mission %s: cannot rebuild from the log (%s); marked failed",
+                         mission.id, error)
+        else:
+            logger.exception("mission %s: cannot rebuild from the log; marked failed", mission.id)
+        reason = f"rebuild failed: {type(error).__name__}: {error}"
+        try:
+            await anyio.to_thread.run_sync(self._end_in_log, mission, "failed", reason)
+        except Exception:
+            # The log refuses the write too: fail it in memory; the next start retries.
+            logger.exception("mission %s: cannot log the failure either", mission.id)
+            mission.state, mission.end_reason, mission.ended_at = "failed", reason, time.time()
+        mission.policy = None
+        self.publish(mission, {"type": "state", "state": "failed",
+                               "reason": mission.end_reason})
+        self.send_to_link_of(mission, {"type": "done", "state": "failed"})
+
     def _rebuild(self, mission: Mission) -> None:
         """Replay the log through a new planner: the calls of the live service, in order."""
-        from planner import make_policy
-
         started = time.perf_counter()
-        policy = make_policy(mission.model, mission.planner, start=mission.start)
+        recorded = mission.config.get("policy") or {}
+        policy, _record = self._make_policy(mission.model, mission.planner, mission.start,
+                                            recorded=recorded)
         mismatches = 0
         previous: StoredStep | None = None
         for step in mission.steps:
@@ -378,6 +437,13 @@ class MissionManager:
             if value is not None and value > cap:
                 raise invalid(f"planner.{name}: {value} is over this service's limit of {cap}",
                               f"planner.{name}")
+        if planner.algorithm == "alpha-vectors":
+            assert planner.policy_file is not None
+            if model.variant != "paper":
+                raise invalid("planner.algorithm: alpha-vectors flies the paper variant only "
+                              "(SARSOP policies are solved for `uav-search export-pomdp`'s paper "
+                              "model)", "planner.algorithm")
+            self.policies.path_of(planner.policy_file)  # a folder, and a bare name: else 422
         if planner.algorithm not in self.available_algorithms:
             raise invalid(f"planner.algorithm: {planner.algorithm!r} is not available in this "
                           f"build (available: {sorted(self.available_algorithms)})",
@@ -455,12 +521,12 @@ class MissionManager:
                           state="ready")
 
         def build() -> None:
-            from planner import make_policy
-
             try:
-                mission.policy = make_policy(model, planner, start=config["start"])
+                mission.policy, record = self._make_policy(model, planner, config["start"])
             except ValueError as error:
                 raise from_value_error(error) from None
+            if record is not None:
+                config["policy"] = record  # logged with the mission: a restart checks it
             mission.belief = belief_grid(mission.policy.belief())
             self.store.create_mission(StoredMission(
                 id=mission.id, created_at=now, updated_at=now, config=config,
@@ -574,7 +640,14 @@ class MissionManager:
             with anyio.CancelScope(shield=True):
                 received_at, started = time.time(), time.perf_counter()
                 if mission.policy is None or mission.policy_stale:
-                    await self._plan(self._rebuild, mission)
+                    try:
+                        await self._plan(self._rebuild, mission)
+                    except PolicyUnavailable as error:
+                        # Its policy file changed or went: end it rather than fly another.
+                        await self._fail_rebuild(mission, error)
+                        raise ApiError(409, "mission_ended", f"mission {mission.id} has ended: "
+                                       f"{mission.state}: {mission.end_reason}", "seq",
+                                       state=mission.state) from None
                 self.decisions_in_progress += 1
                 try:
                     step, belief = await self._plan(self._decide, mission, seq, observation,

@@ -19,7 +19,7 @@ from planner.config import MAX_N
 MissionState = Literal["ready", "flying", "found", "aborted", "failed", "exhausted"]
 ActionName = Literal["north", "south", "east", "west", "up", "down", "look"]
 Variant = Literal["paper", "field"]
-Algorithm = Literal["pomcp", "heuristic", "random"]
+Algorithm = Literal["pomcp", "heuristic", "random", "alpha-vectors"]
 
 SEQ_MAX = 2**53  # JSON-safe integer range; no real mission gets near it
 
@@ -78,6 +78,10 @@ class PlannerIn(StrictInput):
     reuse_tree: bool | None = None
     belief: Literal["exact", "particle"] | None = None
     particles: json_int(10, 10_000_000) | None = Field(None)
+    policy_file: str | None = Field(
+        None, min_length=1, max_length=255,
+        description="`alpha-vectors`: the bare name of a SARSOP .policy file in the service's "
+        "policy folder (no path)")
 
 
 class StartIn(StrictInput):
@@ -147,11 +151,19 @@ class Belief(BaseModel):
     grid: list[list[float]]
 
 
+class PolicyRecord(BaseModel):
+    """The offline policy an `alpha-vectors` mission flies, as recorded at its creation."""
+
+    file: str = Field(description="the file's name in the service's policy folder")
+    sha256: str = Field(description="the file's SHA-256 then; a restart refuses another file")
+
+
 class MissionConfig(BaseModel):
     model: dict[str, Any]
     planner: dict[str, Any]
     start: dict[str, Any] | None
     field: dict[str, Any] | None
+    policy: PolicyRecord | None = None
 
 
 class MissionSummary(BaseModel):

@@ -302,3 +302,60 @@ def test_serve_refuses_a_policy_folder_that_does_not_exist(tmp_path):
         env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
     assert result.returncode == 2, result.stderr
     assert "policy_dir" in result.stderr
+
+
+def _create_body() -> Any:
+    from service.schemas import MissionCreate
+
+    return MissionCreate.model_validate(body("search.policy"))
+
+
+def test_a_restart_without_the_policy_folder_fails_the_mission(tmp_path):
+    folder = tmp_path / "policies"
+    folder.mkdir()
+    write_policy(random_vectors(1), folder / "search.policy")
+
+    async def scenario():
+        first = _manager(tmp_path, folder)
+        await first.start()
+        mission, _ = await first.create(_create_body())
+        await first.step(mission, 0, {"z": 2})
+        first.store.close()
+
+        second = _manager(tmp_path, None)
+        second.load()
+        await second.start()
+        rebuilt = second.missions[mission.id]
+        assert rebuilt.state == "failed" and rebuilt.policy is None
+        assert "no policy folder configured" in (rebuilt.end_reason or "")
+        (stored,) = second.store.load_missions()
+        assert stored.state == "failed" and stored.end_reason == rebuilt.end_reason
+
+    asyncio.run(scenario())
+
+
+def test_a_file_changed_under_a_flying_mission_ends_it_at_its_next_rebuild(tmp_path):
+    folder = tmp_path / "policies"
+    folder.mkdir()
+    path = write_policy(random_vectors(1), folder / "search.policy")
+
+    async def scenario():
+        manager = _manager(tmp_path, folder)
+        await manager.start()
+        mission, _ = await manager.create(_create_body())
+        first = await manager.step(mission, 0, {"z": 2})
+        assert first.action is not None
+        write_policy(random_vectors(2), path)
+        # A planner that must be rebuilt from the log (as after a failed log write) reads the
+        # file again and finds another one.
+        mission.policy_stale = True
+        observation = {"z": 2 + (first.action == 4) - (first.action == 5),
+                       "detection": False if first.action == 6 else None}
+        with pytest.raises(ApiError) as ended:
+            await manager.step(mission, 1, observation)
+        assert ended.value.status == 409 and ended.value.code == "mission_ended"
+        assert mission.state == "failed" and "changed" in (mission.end_reason or "")
+        (stored,) = manager.store.load_missions()
+        assert stored.state == "failed" and len(stored.steps) == 1
+
+    asyncio.run(scenario())

@@ -149,7 +149,8 @@ class PolicyLibrary:
             loaded = self.load(name)
             check_model(model, loaded.vectors.vector_length, name)
         except ApiError as error:
-            raise PolicyUnavailable(f"policy file {name!r}: {error.message}") from None
+            message = error.message.removeprefix(f"{FIELD}: ")
+            raise PolicyUnavailable(f"policy file {name!r}: {message}") from None
         if loaded.sha256 != recorded["sha256"]:
             raise PolicyUnavailable(
                 f"policy file {name!r} changed since the mission was created (sha256 "

@@ -19,7 +19,7 @@ N_ACTIONS = 7
 
 VARIANTS = ("paper", "field")
 ALGORITHMS = ("pomcp", "heuristic", "random", "alpha-vectors")
-LEAF_VALUES = ("belief", "belief-tour", "mdp", "rollout", "rollout-policy")
+LEAF_VALUES = ("belief", "belief-tour", "mdp", "point-based", "rollout", "rollout-policy")
 BELIEFS = ("exact", "particle")
 
 MAX_N = 101

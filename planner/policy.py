@@ -33,8 +33,8 @@ from planner.problem import SearchProblem
 
 # UCB1 constants per leaf value, for r_found = 10 (scaled with it); the belief leaf's was
 # the best of 0.3, 1 and 3 at 100 ms on the paper variant (docs/planner.md).
-DEFAULT_EXPLORATION = {"belief": 3.0, "belief-tour": 0.3, "mdp": 3.0, "rollout": 3.0,
-                       "rollout-policy": 3.0}
+DEFAULT_EXPLORATION = {"belief": 3.0, "belief-tour": 0.3, "mdp": 3.0, "point-based": 3.0,
+                       "rollout": 3.0, "rollout-policy": 3.0}
 
 
 class SearchPolicy:

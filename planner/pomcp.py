@@ -29,6 +29,12 @@ there. Leaf values:
   sharpens it is worth something; but it ignores the noise of the moves it
   plans, so on noisy settings the search prefers looking to moving, forever.
 
+- `point-based` (paper variant): the leaf belief's value under alpha vectors solved
+  offline when the planner is made (`planner.point_based`, seconds at n = 7, shared by
+  the planners of one model). It is a real policy's value and prices looks, but it
+  decided worse than `belief` at the same simulations (docs/planner.md): its vectors
+  cover the beliefs its own solver flew, and value the others too low.
+
 Budgets: a number of simulations, milliseconds, or both (whichever ends first).
 The kernel runs batches of simulations; Python checks the clock between them,
 so the RNG sequence, and the decision, depends only on the seed and the number
@@ -56,17 +62,22 @@ from planner.models import (
     KIND_ROCKSAMPLE,
     LOOK_ACTION,
     model_step,
+    rocksample_exit_state,
     rocksample_rock_at,
     search_decode,
 )
+from planner.point_based import level_value, solved_bound
 
 LEAF_ROLLOUT = 0
 LEAF_ROLLOUT_POLICY = 1
 LEAF_MDP = 2
 LEAF_BELIEF = 3
 LEAF_BELIEF_ROLLOUT = 4
+LEAF_POINT_BASED = 5
 LEAF_KINDS = {"rollout": LEAF_ROLLOUT, "rollout-policy": LEAF_ROLLOUT_POLICY, "mdp": LEAF_MDP,
-              "belief-tour": LEAF_BELIEF, "belief": LEAF_BELIEF_ROLLOUT}
+              "belief-tour": LEAF_BELIEF, "belief": LEAF_BELIEF_ROLLOUT,
+              "point-based": LEAF_POINT_BASED}
+BELIEF_LEAVES = (LEAF_BELIEF, LEAF_BELIEF_ROLLOUT, LEAF_POINT_BASED)
 
 # counters[]: number of nodes, whether the tree filled up, deepest simulated depth, belief rows used.
 C_NODES, C_FULL, C_DEPTH, C_ROWS = 0, 1, 2, 3
@@ -186,10 +197,50 @@ def search_belief_value(ip: np.ndarray, fp: np.ndarray, belief: np.ndarray, wher
 
 
 @jit
+def rocksample_legal_actions(ip: np.ndarray, s: int, n_actions: int) -> int:
+    """Bit mask of RockSample's legal actions at the rover's (observed) cell, as in
+    Silver and Veness's simulator: no move into the grid's north, south or west edge,
+    and no sampling where there is no rock (the model charges -100 for it)."""
+    full = (1 << n_actions) - 1
+    if s == rocksample_exit_state(ip):
+        return full
+    n = ip[1]
+    x = s % n
+    y = (s // n) % n
+    mask = full
+    if y == n - 1:
+        mask &= ~(1 << 0)
+    if y == 0:
+        mask &= ~(1 << 1)
+    if x == 0:
+        mask &= ~(1 << 3)
+    if rocksample_rock_at(ip, x, y) < 0:
+        mask &= ~(1 << 4)
+    return mask
+
+
+@jit
+def _random_legal(mask: int, n_actions: int, rng: np.ndarray) -> int:
+    count = 0
+    for a in range(n_actions):
+        if (mask >> a) & 1:
+            count += 1
+    pick = rng_int(rng, count)
+    for a in range(n_actions):
+        if (mask >> a) & 1:
+            if pick == 0:
+                return a
+            pick -= 1
+    return 0
+
+
+@jit
 def _rollout_action(ip: np.ndarray, s: int, n_actions: int, policy: bool, rng: np.ndarray) -> int:
-    if not policy:
-        return rng_int(rng, n_actions)
     kind = ip[0]
+    if not policy:
+        if kind == KIND_ROCKSAMPLE:
+            return _random_legal(rocksample_legal_actions(ip, s, n_actions), n_actions, rng)
+        return rng_int(rng, n_actions)
     if kind == KIND_PAPER or kind == KIND_FIELD:
         x, y, z, tx, ty = search_decode(ip, s)
         if z > 1:
@@ -222,7 +273,11 @@ def _rollout(ip: np.ndarray, fp: np.ndarray, s: int, depth: int, max_depth: int,
 @jit
 def _greedy_target_move(ip: np.ndarray, belief: np.ndarray, where: int,
                         gamma_power: np.ndarray) -> int:
-    """Down until level 1, then a step toward the cell with most belief discounted by distance."""
+    """Down until level 1, then a step toward the cell with most belief discounted by distance.
+
+    (A variant that also looked from levels 2 and 3 while the footprint held 20-80% of
+    the belief doubled the share of looks and did not earn more: docs/planner.md.)
+    """
     m = ip[IP_N] * ip[IP_N]
     x0, y0, z = _drone_frame(ip, where)
     if z > 1:
@@ -394,7 +449,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
               path_reward: np.ndarray, belief_a: np.ndarray, belief_b: np.ndarray,
               scratch: np.ndarray, sel_w: np.ndarray, sel_x: np.ndarray,
               sel_y: np.ndarray, rollout_steps: int, rollout_a: np.ndarray,
-              rollout_b: np.ndarray) -> int:
+              rollout_b: np.ndarray, bound_vectors: np.ndarray,
+              bound_counts: np.ndarray) -> int:
     """Run `simulations` simulations from the root (node 0); return how many ran.
 
     With the `belief` leaf, the exact belief of every node on the path is known:
@@ -403,7 +459,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
     """
     max_nodes = node_visits.shape[0]
     max_rows = belief_rows.shape[0]
-    use_belief = leaf_kind == LEAF_BELIEF or leaf_kind == LEAF_BELIEF_ROLLOUT
+    use_belief = (leaf_kind == LEAF_BELIEF or leaf_kind == LEAF_BELIEF_ROLLOUT
+                  or leaf_kind == LEAF_POINT_BASED)
     for _ in range(simulations):
         s = root_states[sample_cdf(rng, root_cdf)]
         node = 0
@@ -471,7 +528,11 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
                         carry_belief = False  # numerically lost: the MDP value below
                 where = o // 4
             if created:
-                node_mask[child] = allowed_actions(ip, n_actions, current, o // 4, carry_belief)
+                if ip[0] == KIND_ROCKSAMPLE:
+                    node_mask[child] = rocksample_legal_actions(ip, s2, n_actions)
+                else:
+                    node_mask[child] = allowed_actions(ip, n_actions, current, o // 4,
+                                                       carry_belief)
             if depth >= max_depth:
                 break
             if child == NO_NODE or created:
@@ -480,6 +541,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
                 elif leaf_kind == LEAF_BELIEF:
                     tail = search_belief_value(ip, fp, current, where, gamma_power,
                                                leaf_cells, sel_w, sel_x, sel_y)
+                elif leaf_kind == LEAF_POINT_BASED:
+                    tail = level_value(bound_vectors, bound_counts, where, current)
                 elif leaf_kind == LEAF_BELIEF_ROLLOUT:
                     tail = _belief_rollout(ip, fp, s2, current, where,
                                            min(rollout_steps, max_depth - depth), discount,
@@ -675,6 +738,8 @@ class POMCP:
             raise ValueError(f"leaf: {settings.leaf!r} is not one of {tuple(LEAF_KINDS)}")
         if settings.leaf.startswith("belief") and problem.kind not in (KIND_PAPER, KIND_FIELD):
             raise ValueError("leaf: the 'belief' leaf value needs the search model")
+        if settings.leaf == "point-based" and problem.kind != KIND_PAPER:
+            raise ValueError("leaf: the 'point-based' leaf value needs the paper variant")
         if settings.exploration < 0:
             raise ValueError("exploration: must be non-negative")
         if settings.max_depth < 1:
@@ -685,7 +750,7 @@ class POMCP:
         self.leaf_kind = LEAF_KINDS[settings.leaf]
         cells = problem.n * problem.n if problem.kind in (KIND_PAPER, KIND_FIELD) else 1
         rows = 0
-        if self.leaf_kind in (LEAF_BELIEF, LEAF_BELIEF_ROLLOUT):
+        if self.leaf_kind in BELIEF_LEAVES:
             rows = min(max_nodes, int(settings.belief_memory_mb * 2**20) // (8 * cells))
         self.tree = SearchTree(max_nodes, problem.n_actions, cells if rows else 0, rows)
         depth = settings.max_depth + 1
@@ -708,6 +773,11 @@ class POMCP:
         self.mdp_value = np.zeros(0)
         if self.leaf_kind == LEAF_MDP and (problem.kind != KIND_FIELD or problem.n_states <= 200_000):
             self.mdp_value = problem.mdp_value()
+        self.bound_vectors = np.zeros((1, 1, 1))
+        self.bound_counts = np.zeros(1, dtype=np.int64)
+        if self.leaf_kind == LEAF_POINT_BASED:
+            bound = solved_bound(problem)
+            self.bound_vectors, self.bound_counts = bound.vectors, bound.counts
 
     def _gamma_powers(self) -> np.ndarray:
         problem = self.problem
@@ -736,7 +806,7 @@ class POMCP:
         if root_states.shape[0] == 0 or not root_cdf[-1] > 0:
             raise ValueError("belief: empty, nothing to plan from")
         root_belief_given = root_belief is not None and self.problem.kind in (KIND_PAPER, KIND_FIELD)
-        if self.leaf_kind in (LEAF_BELIEF, LEAF_BELIEF_ROLLOUT):
+        if self.leaf_kind in BELIEF_LEAVES:
             if root_belief is None:
                 raise ValueError("belief: the 'belief' leaf needs the exact root belief")
         elif root_belief is None:
@@ -747,9 +817,14 @@ class POMCP:
         tree = self.tree
         tree.counters[C_FULL] = 0
         tree.counters[C_DEPTH] = 0
-        have_belief = self.leaf_kind in (LEAF_BELIEF, LEAF_BELIEF_ROLLOUT) or root_belief_given
-        tree.arrays[7][0] = allowed_actions(self.problem.ip, self.problem.n_actions,
-                                            root_belief, int(root_where), have_belief)
+        have_belief = self.leaf_kind in BELIEF_LEAVES or root_belief_given
+        if self.problem.kind == KIND_ROCKSAMPLE:
+            # The rover's cell is observed: every root state has it.
+            tree.arrays[7][0] = rocksample_legal_actions(self.problem.ip, int(root_states[0]),
+                                                         self.problem.n_actions)
+        else:
+            tree.arrays[7][0] = allowed_actions(self.problem.ip, self.problem.n_actions,
+                                                root_belief, int(root_where), have_belief)
         done = 0
         batch = 16
         while True:
@@ -765,7 +840,7 @@ class POMCP:
                 int(settings.max_depth), int(batch), rng, self._path_node, self._path_action,
                 self._path_reward, self._belief_a, self._belief_b, self._scratch, self._sel_w,
                 self._sel_x, self._sel_y, int(settings.rollout_steps), self._rollout_a,
-                self._rollout_b)
+                self._rollout_b, self.bound_vectors, self.bound_counts)
             now = time.perf_counter_ns()
             if deadline is not None:
                 left = deadline - now

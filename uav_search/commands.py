@@ -83,7 +83,8 @@ def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
                        help="no time budget: simulations only (deterministic)")
     group.add_argument("--seed", type=int, default=1)
     group.add_argument("--exploration", type=float, default=None, help="UCB1 constant")
-    group.add_argument("--leaf", choices=("belief", "belief-tour", "mdp", "rollout", "rollout-policy"),
+    group.add_argument("--leaf", choices=("belief", "belief-tour", "mdp", "point-based", "rollout",
+                                          "rollout-policy"),
                        default="belief")
     group.add_argument("--max-nodes", type=int, default=100_000)
     group.add_argument("--max-depth", type=int, default=60)

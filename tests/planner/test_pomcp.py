@@ -8,13 +8,14 @@ import pytest
 from planner._numba import make_rng
 from planner.config import ModelConfig, PlannerConfig
 from planner.policy import POMCPPolicy, make_policy
-from planner.pomcp import POMCP, SearchSettings
+from planner.pomcp import POMCP, SearchSettings, rocksample_legal_actions
 from planner.problem import RockSampleProblem, TigerProblem
 
 PAPER = ModelConfig(variant="paper", n=7)
 
 
-@pytest.mark.parametrize("leaf", ["belief", "belief-tour", "mdp", "rollout", "rollout-policy"])
+@pytest.mark.parametrize("leaf", ["belief", "belief-tour", "mdp", "point-based", "rollout",
+                                  "rollout-policy"])
 def test_same_seed_and_simulations_give_the_same_decisions(leaf: str) -> None:
     runs = []
     for _ in range(2):
@@ -113,6 +114,26 @@ def test_rocksample_plans_on_the_generic_interface() -> None:
     stats = search.search(states, cdf, make_rng(1), 3000, None)
     assert stats["simulations"] == 3000
     assert 0 <= search.best_action() < problem.n_actions
+    # The start (0, 3) has no rock and is on the west edge: sampling and moving west
+    # are illegal there (as in Silver and Veness's simulator), so never tried.
+    assert stats["visit_counts"][3] == 0 and stats["visit_counts"][4] == 0
+    # With legal rollouts no simulation pays the -100 of sampling an empty cell, so no
+    # root value is anywhere near it (illegal random rollouts averaged about -140).
+    assert min(v for v in stats["action_values"] if v is not None) > -20
+
+
+def test_rocksample_legal_actions() -> None:
+    problem = RockSampleProblem(n=7)
+    n = problem.n
+    every = (1 << problem.n_actions) - 1
+    on_rock = (0 * n + 2) * 1 + 0  # (x=2, y=0), rock 0, all rocks bad
+    mask = rocksample_legal_actions(problem.ip, on_rock, problem.n_actions)
+    assert mask == every & ~(1 << 1)  # only south (off the grid) is illegal
+    corner = (n - 1) * n  # (x=0, y=n-1): no rock
+    mask = rocksample_legal_actions(problem.ip, corner, problem.n_actions)
+    assert mask == every & ~(1 << 0) & ~(1 << 3) & ~(1 << 4)
+    east_edge = 3 * n + n - 1  # (6, 3) has rock 3; east exits, so it stays legal
+    assert rocksample_legal_actions(problem.ip, east_edge, problem.n_actions) == every
 
 
 def test_belief_leaf_needs_the_search_model() -> None:

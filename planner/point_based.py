@@ -1,0 +1,495 @@
+"""An offline lower bound for the paper variant: point-based value iteration on its levels.
+
+The paper variant is a mixed-observability POMDP: the level z is observed after
+every step, only the offset (dx, dy) is hidden. So a value function is a set of
+alpha vectors *per level*, each over the n*n offsets of that level, and a
+belief is an n*n distribution at a known level. That makes a point-based solver
+small enough to run when a planner is made (n = 7: a couple of seconds).
+
+The solver is Perseus (Spaan and Vlassis 2005): each iteration backs up
+randomly chosen belief points until every point's value has improved, which
+keeps the vector sets small. Belief points are collected by flying the model
+from its start beliefs (uniform over a level's non-terminal offsets) with a mix
+of the current vectors' policy, a greedy ground search and random actions, in a
+few rounds, so that later points lie where a good policy goes.
+
+It starts from the vector 0 at every level (looking forever earns exactly 0),
+and every backup of a valid lower bound is one, so the result is the value of
+a policy the vectors define, never an optimistic guess. It is used two ways:
+
+- as POMCP's `point-based` leaf value: max over the leaf level's vectors of
+  alpha . b at the leaf's exact belief (a real policy's value, with looks
+  priced by what they change in it);
+- as an offline policy by itself (`as_alpha_vectors()`), the article's own kind
+  of policy, solved here in seconds instead of SARSOP's two hours.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from planner._numba import jit, make_rng, rng_int, rng_uniform, sample_cdf
+from planner.belief import search_belief_update
+from planner.models import (
+    FP_OBS_ACCURACY,
+    FP_R_OUT,
+    FP_TABLE,
+    IP_HALF,
+    IP_N,
+    KIND_PAPER,
+    LOOK_ACTION,
+    MAX_OUTCOMES,
+    detector_accuracy,
+    model_step,
+    model_transitions,
+)
+
+MAX_SUCCESSORS = 8
+N_MOVES = 6
+# n = 7: about 9 s on one core, a start value within 0.1 of a solve with 8,000 points.
+DEFAULT_SOLVE = {"max_points": 3000, "max_vectors": 3000, "rounds": 3, "iterations": 30}
+
+
+# --- tables ----------------------------------------------------------------------------------
+
+@jit
+def _build_tables(ip: np.ndarray, fp: np.ndarray, succ: np.ndarray, prob: np.ndarray,
+                  count: np.ndarray, reward: np.ndarray, seen: np.ndarray) -> None:
+    """Successors of every (state, move), the expected reward of each (state, action), and
+    P(seen | state) of a look. The terminal state's successors are none (its value is 0)."""
+    n = ip[IP_N]
+    m = n * n
+    h = ip[IP_HALF]
+    terminal = h * n + h
+    out_s = np.empty(MAX_OUTCOMES, dtype=np.int64)
+    out_p = np.empty(MAX_OUTCOMES)
+    out_r = np.empty(MAX_OUTCOMES)
+    for s in range(n * m):
+        z = s // m + 1
+        i = s % m
+        dx = i % n - h
+        dy = i // n - h
+        accuracy = detector_accuracy(fp[FP_OBS_ACCURACY], z)
+        inside = abs(dx) <= z - 1 and abs(dy) <= z - 1
+        seen[s] = accuracy if inside else 1.0 - accuracy
+        reward[s, LOOK_ACTION] = 0.0
+        for a in range(N_MOVES):
+            count[s, a] = 0
+            reward[s, a] = 0.0
+            if s == terminal:
+                continue
+            k = model_transitions(ip, fp, s, a, out_s, out_p, out_r)
+            kept = 0
+            for j in range(k):
+                reward[s, a] += out_p[j] * out_r[j]
+                if out_s[j] == terminal:
+                    continue
+                succ[s, a, kept] = out_s[j]
+                prob[s, a, kept] = out_p[j]
+                kept += 1
+            count[s, a] = kept
+
+
+# --- values and backups ----------------------------------------------------------------------
+
+@jit
+def level_value(vectors: np.ndarray, counts: np.ndarray, z: int, belief: np.ndarray) -> float:
+    """max over level z's vectors of alpha . belief (belief: n*n, at level z)."""
+    m = belief.shape[0]
+    best = -np.inf
+    for k in range(counts[z - 1]):
+        total = 0.0
+        for i in range(m):
+            total += vectors[z - 1, k, i] * belief[i]
+        if total > best:
+            best = total
+    return best
+
+
+@jit
+def _best_vector(vectors: np.ndarray, counts: np.ndarray, z: int, weights: np.ndarray) -> tuple[int, float]:
+    m = weights.shape[0]
+    best = 0
+    best_value = -np.inf
+    for k in range(counts[z - 1]):
+        total = 0.0
+        for i in range(m):
+            total += vectors[z - 1, k, i] * weights[i]
+        if total > best_value:
+            best_value = total
+            best = k
+    return best, best_value
+
+
+@jit
+def level_action(vectors: np.ndarray, counts: np.ndarray, actions: np.ndarray, z: int,
+                 belief: np.ndarray) -> int:
+    """The action of level z's best vector at this belief."""
+    k, _ = _best_vector(vectors, counts, z, belief)
+    return actions[z - 1, k]
+
+
+@jit
+def _backup(n: int, z: int, belief: np.ndarray, succ: np.ndarray, prob: np.ndarray,
+            count: np.ndarray, reward: np.ndarray, seen: np.ndarray, discount: float,
+            vectors: np.ndarray, counts: np.ndarray, out: np.ndarray,
+            projected: np.ndarray) -> tuple[int, float]:
+    """Point-based backup at (z, belief): write the new vector to `out`, return (action, value).
+
+    `projected` is scratch of shape (3, n*n): the unnormalised successor belief per
+    next level z-1, z, z+1 (a move), or per detection (a look)."""
+    m = n * n
+    base = (z - 1) * m
+    best_q = -np.inf
+    best_action = LOOK_ACTION
+    chosen = np.zeros(3, dtype=np.int64)
+    best_chosen = np.zeros(3, dtype=np.int64)
+    for a in range(N_MOVES + 1):
+        for lz in range(3):
+            for i in range(m):
+                projected[lz, i] = 0.0
+        immediate = 0.0
+        if a == LOOK_ACTION:
+            for i in range(m):
+                w = belief[i]
+                if w > 0.0:
+                    projected[0, i] = w * seen[base + i]
+                    projected[1, i] = w * (1.0 - seen[base + i])
+            q = 0.0
+            for d in range(2):
+                k, value = _best_vector(vectors, counts, z, projected[d])
+                chosen[d] = k
+                q += value
+            q *= discount
+        else:
+            for i in range(m):
+                w = belief[i]
+                if w <= 0.0:
+                    continue
+                s = base + i
+                immediate += w * reward[s, a]
+                for j in range(count[s, a]):
+                    s2 = succ[s, a, j]
+                    projected[s2 // m + 1 - z + 1, s2 % m] += w * prob[s, a, j]
+            q = 0.0
+            for lz in range(3):
+                z2 = z - 1 + lz
+                chosen[lz] = 0
+                if z2 < 1 or z2 > n:
+                    continue
+                mass = 0.0
+                for i in range(m):
+                    mass += projected[lz, i]
+                if mass <= 0.0:
+                    continue
+                k, value = _best_vector(vectors, counts, z2, projected[lz])
+                chosen[lz] = k
+                q += value
+            q = immediate + discount * q
+        if q > best_q:
+            best_q = q
+            best_action = a
+            for lz in range(3):
+                best_chosen[lz] = chosen[lz]
+    # The new vector at every offset of level z, with the choices made for this belief.
+    a = best_action
+    for i in range(m):
+        s = base + i
+        if a == LOOK_ACTION:
+            p_seen = seen[s]
+            out[i] = discount * (p_seen * vectors[z - 1, best_chosen[0], i]
+                                 + (1.0 - p_seen) * vectors[z - 1, best_chosen[1], i])
+            continue
+        total = 0.0
+        for j in range(count[s, a]):
+            s2 = succ[s, a, j]
+            z2 = s2 // m + 1
+            total += prob[s, a, j] * vectors[z2 - 1, best_chosen[z2 - z + 1], s2 % m]
+        out[i] = reward[s, a] + discount * total
+    return best_action, best_q
+
+
+@jit
+def _perseus_iteration(n: int, points: np.ndarray, point_level: np.ndarray, n_points: int,
+                       succ: np.ndarray, prob: np.ndarray, count: np.ndarray, reward: np.ndarray,
+                       seen: np.ndarray, discount: float, vectors: np.ndarray, counts: np.ndarray,
+                       actions: np.ndarray, new_vectors: np.ndarray, new_counts: np.ndarray,
+                       new_actions: np.ndarray, rng: np.ndarray) -> tuple[float, int]:
+    """One Perseus stage: back up random points until none is worse than before.
+
+    Returns (largest improvement of a point's value, vectors made)."""
+    m = n * n
+    old_value = np.empty(n_points)
+    new_value = np.full(n_points, -np.inf)
+    for p in range(n_points):
+        old_value[p] = level_value(vectors, counts, point_level[p], points[p])
+    todo = np.arange(n_points)
+    left = n_points
+    for lz in range(n):
+        new_counts[lz] = 0
+    candidate = np.empty(m)
+    projected = np.empty((3, m))
+    made = 0
+    cap = new_vectors.shape[1]
+    while left > 0:
+        pick = rng_int(rng, left)
+        p = todo[pick]
+        z = point_level[p]
+        action, value = _backup(n, z, points[p], succ, prob, count, reward, seen, discount,
+                                vectors, counts, candidate, projected)
+        if value < old_value[p]:
+            # Keep the old best vector instead: a stage never makes a point worse.
+            k, _ = _best_vector(vectors, counts, z, points[p])
+            for i in range(m):
+                candidate[i] = vectors[z - 1, k, i]
+            action = actions[z - 1, k]
+        slot = new_counts[z - 1]
+        if slot >= cap:
+            # Out of room at this level: stop the stage (the old set still bounds the rest).
+            break
+        for i in range(m):
+            new_vectors[z - 1, slot, i] = candidate[i]
+        new_actions[z - 1, slot] = action
+        new_counts[z - 1] = slot + 1
+        made += 1
+        # Drop every point this vector lifts to at least its old value.
+        kept = 0
+        for t in range(left):
+            q = todo[t]
+            if point_level[q] == z:
+                total = 0.0
+                for i in range(m):
+                    total += candidate[i] * points[q, i]
+                if total > new_value[q]:
+                    new_value[q] = total
+            if new_value[q] < old_value[q]:
+                todo[kept] = q
+                kept += 1
+        left = kept
+    # Levels that got no vector keep their old ones.
+    for lz in range(n):
+        if new_counts[lz] == 0:
+            for k in range(counts[lz]):
+                for i in range(m):
+                    new_vectors[lz, k, i] = vectors[lz, k, i]
+                new_actions[lz, k] = actions[lz, k]
+            new_counts[lz] = counts[lz]
+    improvement = 0.0
+    for p in range(n_points):
+        value = level_value(new_vectors, new_counts, point_level[p], points[p])
+        if value - old_value[p] > improvement:
+            improvement = value - old_value[p]
+    return improvement, made
+
+
+# --- belief points -----------------------------------------------------------------------------
+
+@jit
+def _greedy_ground_action(n: int, h: int, z: int, belief: np.ndarray) -> int:
+    """Descend, then step toward the most likely offset (the drone's offset is -target)."""
+    if z > 1:
+        return 5
+    m = n * n
+    best = 0
+    for i in range(m):
+        if belief[i] > belief[best]:
+            best = i
+    dx = best % n - h
+    dy = best // n - h
+    # The target is at -d from the drone: to reach offset 0, move against d.
+    if abs(dx) >= abs(dy):
+        return 3 if dx > 0 else 2
+    return 1 if dy > 0 else 0
+
+
+@jit
+def _collect_points(ip: np.ndarray, fp: np.ndarray, start_cdf: np.ndarray,
+                    start_beliefs: np.ndarray, trajectories: int, length: int,
+                    vectors: np.ndarray, counts: np.ndarray, actions: np.ndarray,
+                    p_random: float, p_ground: float, points: np.ndarray,
+                    point_level: np.ndarray, n_points: int, rng: np.ndarray) -> int:
+    """Fly `trajectories` episodes from the start beliefs; append the beliefs met."""
+    n = ip[IP_N]
+    m = n * n
+    h = ip[IP_HALF]
+    capacity = points.shape[0]
+    belief = np.empty(m)
+    following = np.empty(m)
+    scratch = np.empty(m)
+    cdf = np.empty(m)
+    for _ in range(trajectories):
+        if n_points >= capacity:
+            break
+        z = sample_cdf(rng, start_cdf) + 1
+        for i in range(m):
+            belief[i] = start_beliefs[z - 1, i]
+        total = 0.0
+        for i in range(m):
+            total += belief[i]
+            cdf[i] = total
+        s = (z - 1) * m + sample_cdf(rng, cdf)
+        for _ in range(length):
+            if n_points >= capacity:
+                break
+            for i in range(m):
+                points[n_points, i] = belief[i]
+            point_level[n_points] = z
+            n_points += 1
+            u = rng_uniform(rng)
+            if u < p_random:
+                a = rng_int(rng, N_MOVES + 1)
+            elif u < p_random + p_ground:
+                a = _greedy_ground_action(n, h, z, belief)
+            else:
+                a = level_action(vectors, counts, actions, z, belief)
+            s, o, r, done = model_step(ip, fp, s, a, rng)
+            if done:
+                break
+            if search_belief_update(ip, fp, belief, z, a, o, following, scratch) <= 0.0:
+                break
+            for i in range(m):
+                belief[i] = following[i]
+            z = o // 4
+    return n_points
+
+
+class PointBasedBound:
+    """Alpha vectors per level of the paper variant, solved when made (see the module docstring).
+
+    problem: a `SearchProblem` of the paper variant.
+    max_points: belief points collected in all (memory: max_points * n^2 floats).
+    rounds: collection rounds; each flies `trajectories` episodes of at most
+        `length` steps and then runs `iterations` Perseus stages.
+    max_vectors: vectors per level at most (memory: n * max_vectors * n^2 floats, twice).
+    seed: fixes the points and the order of backups, so the vectors are the same every time.
+    """
+
+    def __init__(self, problem, max_points: int = 6000, rounds: int = 4,  # noqa: ANN001
+                 trajectories: int = 300, length: int = 40, iterations: int = 40,
+                 max_vectors: int = 1500, seed: int = 0) -> None:
+        if problem.kind != KIND_PAPER:
+            raise ValueError("variant: the point-based bound is built for the paper variant only")
+        for name, value in (("max_points", max_points), ("rounds", rounds),
+                            ("trajectories", trajectories), ("length", length),
+                            ("iterations", iterations), ("max_vectors", max_vectors)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}: {value!r} is not a positive integer")
+        self.problem = problem
+        n = problem.n
+        m = n * n
+        self.n = n
+        n_states = n * m
+        self._succ = np.zeros((n_states, N_MOVES, MAX_SUCCESSORS), dtype=np.int64)
+        self._prob = np.zeros((n_states, N_MOVES, MAX_SUCCESSORS))
+        self._count = np.zeros((n_states, N_MOVES), dtype=np.int64)
+        self._reward = np.zeros((n_states, N_MOVES + 1))
+        self._seen = np.zeros(n_states)
+        _build_tables(problem.ip, problem.fp, self._succ, self._prob, self._count,
+                      self._reward, self._seen)
+        self.vectors = np.zeros((n, max_vectors, m))
+        self.actions = np.full((n, max_vectors), LOOK_ACTION, dtype=np.int64)
+        self.counts = np.ones(n, dtype=np.int64)  # the 0 vector: look forever
+        spare_vectors = np.zeros_like(self.vectors)
+        spare_actions = np.zeros_like(self.actions)
+        spare_counts = np.zeros_like(self.counts)
+        self.start_beliefs = np.stack([problem.start_belief(z) for z in range(1, n + 1)])
+        # Start levels weighted as the uniform start over non-terminal states draws them.
+        weights = np.array([np.count_nonzero(row) for row in self.start_beliefs], dtype=np.float64)
+        self.start_weights = weights / weights.sum()
+        start_cdf = np.cumsum(self.start_weights)
+        self.points = np.zeros((max_points, m))
+        self.point_level = np.zeros(max_points, dtype=np.int64)
+        rng = make_rng(seed, 0)
+        n_points = 0
+        # The start beliefs are points themselves: they are where every episode begins.
+        for z in range(1, n + 1):
+            self.points[n_points] = self.start_beliefs[z - 1]
+            self.point_level[n_points] = z
+            n_points += 1
+        self.improvements: list[float] = []
+        per_round = max(1, (max_points - n_points) // rounds)
+        for r in range(rounds):
+            # The first round knows no policy yet: a greedy ground search and random moves.
+            p_random = 0.35 if r == 0 else 0.2
+            p_ground = 0.65 if r == 0 else 0.2
+            limit = min(max_points, n_points + per_round)
+            n_points = _collect_points(problem.ip, problem.fp, start_cdf, self.start_beliefs,
+                                       trajectories * (r + 1), length, self.vectors, self.counts,
+                                       self.actions, p_random, p_ground, self.points[:limit],
+                                       self.point_level[:limit], n_points, rng)
+            for _ in range(iterations):
+                improvement, _ = _perseus_iteration(
+                    n, self.points, self.point_level, n_points, self._succ, self._prob,
+                    self._count, self._reward, self._seen, problem.discount, self.vectors,
+                    self.counts, self.actions, spare_vectors, spare_counts, spare_actions, rng)
+                self.vectors, spare_vectors = spare_vectors, self.vectors
+                self.actions, spare_actions = spare_actions, self.actions
+                self.counts, spare_counts = spare_counts, self.counts
+                self.improvements.append(float(improvement))
+        self.n_points = n_points
+        del spare_vectors, spare_actions, spare_counts
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.vectors, self.actions, self.counts, self.points,
+                                      self.point_level, self._succ, self._prob, self._count,
+                                      self._reward, self._seen))
+
+    def value(self, z: int, belief: np.ndarray) -> float:
+        """The bound at a belief over level z's offsets."""
+        if not 1 <= z <= self.n:
+            raise ValueError(f"z: {z!r} is outside 1..{self.n}")
+        belief = np.ascontiguousarray(belief, dtype=np.float64)
+        if belief.shape != (self.n * self.n,):
+            raise ValueError(f"belief: expected {self.n * self.n} cells, got shape {belief.shape}")
+        return float(level_value(self.vectors, self.counts, z, belief))
+
+    def as_alpha_vectors(self):  # noqa: ANN201 - planner.alpha_vectors imports the policy module
+        """The vectors over the model's full state space, for `AlphaVectorPolicy` and `.policy` files.
+
+        A level's vector is its own values at that level's states and, everywhere else,
+        the lowest return any policy can earn (r_out at every step, forever): a valid
+        lower bound there too, so a vector is never preferred at a level it was not made for.
+        """
+        from planner.alpha_vectors import AlphaVectors
+
+        n, m = self.n, self.n * self.n
+        r_out = float(self.problem.fp[FP_R_OUT])
+        floor = min(r_out, 0.0) / (1.0 - self.problem.discount) - 1.0
+        rows = []
+        actions = []
+        for z in range(1, n + 1):
+            for k in range(int(self.counts[z - 1])):
+                row = np.full(n * m, floor)
+                row[(z - 1) * m: z * m] = self.vectors[z - 1, k]
+                rows.append(row)
+                actions.append(int(self.actions[z - 1, k]))
+        return AlphaVectors(np.array(rows), np.array(actions, dtype=np.int64))
+
+    def start_value(self) -> float:
+        """Expected bound over the uniform start (the level drawn as the start draws it)."""
+        return float(sum(w * self.value(z, self.start_beliefs[z - 1])
+                         for z, w in zip(range(1, self.n + 1), self.start_weights, strict=True)))
+
+
+# Solving takes seconds, and every planner of one model needs the same vectors: keep a few.
+_SOLVED: dict[bytes, PointBasedBound] = {}
+_SOLVED_KEEP = 8
+_SOLVE_LOCK = threading.Lock()
+
+
+def solved_bound(problem) -> PointBasedBound:  # noqa: ANN001
+    """The default bound for this model, solved once per process and shared (read-only)."""
+    key = problem.ip.tobytes() + problem.fp[:FP_TABLE].tobytes() + repr(problem.discount).encode()
+    with _SOLVE_LOCK:
+        bound = _SOLVED.get(key)
+        if bound is None:
+            bound = PointBasedBound(problem, **DEFAULT_SOLVE)
+            bound.vectors.setflags(write=False)
+            bound.counts.setflags(write=False)
+            if len(_SOLVED) >= _SOLVED_KEEP:
+                _SOLVED.pop(next(iter(_SOLVED)))
+            _SOLVED[key] = bound
+        return bound

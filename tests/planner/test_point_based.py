@@ -1,0 +1,95 @@
+"""The point-based lower bound of the paper variant: validity, determinism, its policy, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.alpha_vectors import AlphaVectorPolicy
+from planner.config import ModelConfig, PlannerConfig
+from planner.evaluation import run_episode, summarise
+from planner.point_based import PointBasedBound, level_action
+from planner.problem import SearchProblem
+
+SMALL = {"max_points": 600, "max_vectors": 600, "rounds": 2, "trajectories": 60,
+         "iterations": 25}
+
+
+@pytest.fixture(scope="module")
+def bound3() -> PointBasedBound:
+    return PointBasedBound(SearchProblem(ModelConfig(variant="paper", n=3)), **SMALL, seed=1)
+
+
+def test_the_bound_lies_between_looking_forever_and_the_fully_observable_value(bound3) -> None:
+    problem = bound3.problem
+    upper = problem.mdp_value()
+    m = bound3.n * bound3.n
+    for p in range(bound3.n_points):
+        z = int(bound3.point_level[p])
+        belief = bound3.points[p]
+        value = bound3.value(z, belief)
+        # 0 is what looking forever earns; the MDP value knows where the target is.
+        assert value >= -1e-12
+        assert value <= float(belief @ upper[(z - 1) * m: z * m]) + 1e-9
+
+
+def test_the_policy_of_the_vectors_earns_at_least_their_value(bound3) -> None:
+    model = ModelConfig(variant="paper", n=3)
+    policy = AlphaVectorPolicy(model, PlannerConfig(algorithm="alpha-vectors", time_ms=None,
+                                                    policy_file="unused", seed=0),
+                               vectors=bound3.as_alpha_vectors())
+
+    returns = np.array([run_episode(model, policy.config, i, policy=policy).discounted_return
+                        for i in range(400)])
+    half_width = 1.96 * returns.std() / np.sqrt(returns.size)
+    # Converged on the points its episodes meet: the bound is the policy's value, up to noise.
+    assert returns.mean() >= bound3.start_value() - half_width - 0.1
+    assert returns.mean() <= bound3.start_value() + half_width + 0.5
+
+
+def test_full_vectors_act_as_the_level_vectors(bound3) -> None:
+    vectors = bound3.as_alpha_vectors()
+    m = bound3.n * bound3.n
+    assert vectors.vector_length == bound3.n ** 3
+    assert vectors.n_vectors == int(bound3.counts.sum())
+    for p in range(0, bound3.n_points, 7):
+        z = int(bound3.point_level[p])
+        belief = bound3.points[p]
+        action, value, _ = vectors.best_in_block((z - 1) * m, belief)
+        assert value == pytest.approx(bound3.value(z, belief))
+        assert action == level_action(bound3.vectors, bound3.counts, bound3.actions, z, belief)
+
+
+def test_the_same_seed_gives_the_same_vectors() -> None:
+    problem = SearchProblem(ModelConfig(variant="paper", n=3, p_move=0.8, obs_accuracy=0.8))
+    first = PointBasedBound(problem, **SMALL, seed=4)
+    second = PointBasedBound(problem, **SMALL, seed=4)
+    assert np.array_equal(first.counts, second.counts)
+    assert np.array_equal(first.vectors, second.vectors)
+    assert np.array_equal(first.actions, second.actions)
+
+
+def test_it_beats_the_heuristic() -> None:
+    model = ModelConfig(variant="paper", n=5)
+    bound = PointBasedBound(SearchProblem(model), **SMALL, seed=3)
+    planner = PlannerConfig(algorithm="alpha-vectors", time_ms=None, policy_file="unused", seed=5)
+    policy = AlphaVectorPolicy(model, planner, vectors=bound.as_alpha_vectors())
+    mine = summarise([run_episode(model, planner, i, policy=policy) for i in range(200)])
+    baseline = PlannerConfig(algorithm="heuristic", time_ms=None, seed=5)
+    heuristic = summarise([run_episode(model, baseline, i) for i in range(200)])
+    assert mine.mean_return - mine.return_ci95 > heuristic.mean_return + heuristic.return_ci95
+
+
+def test_bad_input_is_refused() -> None:
+    with pytest.raises(ValueError, match="variant"):
+        PointBasedBound(SearchProblem(ModelConfig(variant="field", n=5)))
+    problem = SearchProblem(ModelConfig(variant="paper", n=3))
+    with pytest.raises(ValueError, match="max_points"):
+        PointBasedBound(problem, max_points=0)
+    with pytest.raises(ValueError, match="iterations"):
+        PointBasedBound(problem, iterations=-1)
+    bound = PointBasedBound(problem, **SMALL)
+    with pytest.raises(ValueError, match="z"):
+        bound.value(4, np.full(9, 1 / 9))
+    with pytest.raises(ValueError, match="belief"):
+        bound.value(1, np.full(8, 1 / 8))

@@ -1,4 +1,4 @@
-"""`uav-search export-pomdp` and `uav-search reproduce`: the article's offline model and experiment.
+"""`uav-search export-pomdp`, `solve-policy` and `reproduce`: the article's offline model and experiment.
 
 Nothing heavy is imported here: each handler imports its module when it runs.
 """
@@ -9,6 +9,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 from typing import Any
 
 logger = logging.getLogger(__name__)
@@ -77,6 +78,59 @@ def _export_pomdp(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- solve-policy ----------------------------------------------------------------------------
+
+GRID_VALUES = (0.76, 0.82, 0.88, 0.94, 1.0)
+GRID_POLICY_NAME = "pm{p_move}-oa{obs_accuracy}.policy"
+
+
+def _solve_policy(args: argparse.Namespace) -> int:
+    import time
+
+    from planner.config import ModelConfig
+    from planner.point_based import PointBasedBound
+    from planner.problem import SearchProblem
+    from uav_search.sarsop import write_policy
+
+    try:
+        base = _model_dict(args)
+        if args.article_grid:
+            models = [ModelConfig.from_dict({**base, "n": 7, "p_move": p, "obs_accuracy": o})
+                      for p in GRID_VALUES for o in GRID_VALUES]
+        else:
+            models = [ModelConfig.from_dict(base)]
+        options = {"max_points": args.points, "max_vectors": args.points, "rounds": args.rounds,
+                   "iterations": args.iterations, "seed": args.seed}
+        for model in models:
+            if model.variant != "paper":
+                raise ValueError("variant: solve-policy solves the paper variant only")
+    except ValueError as error:
+        return _fail(str(error))
+    out = Path(args.output)
+    if args.article_grid:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            return _fail(f"output: cannot make the folder {out}: {error.strerror or error}")
+    for model in models:
+        began = time.perf_counter()
+        try:
+            bound = PointBasedBound(SearchProblem(model), **options)
+        except ValueError as error:
+            return _fail(str(error))
+        path = out / GRID_POLICY_NAME.format(p_move=f"{model.p_move:.2f}",
+                                             obs_accuracy=f"{model.obs_accuracy:.2f}") \
+            if args.article_grid else out
+        try:
+            write_policy(bound.as_alpha_vectors(), path, "search.pomdp")
+        except OSError as error:
+            return _fail(f"output: cannot write {path}: {error.strerror or error}")
+        print(f"wrote {path}: p_move {model.p_move:g}, obs_accuracy {model.obs_accuracy:g}, "
+              f"{int(bound.counts.sum())} vectors from {bound.n_points} belief points in "
+              f"{time.perf_counter() - began:.1f} s; start value {bound.start_value():.3f}")
+    return 0
+
+
 # --- reproduce -------------------------------------------------------------------------------
 
 def _floats(text: str, name: str) -> list[float]:
@@ -103,7 +157,6 @@ def command_line(args: argparse.Namespace) -> str:
 
 def _reproduce(args: argparse.Namespace) -> int:
     import time
-    from pathlib import Path
 
     from uav_search import reproduce as sweep
 
@@ -120,8 +173,17 @@ def _reproduce(args: argparse.Namespace) -> int:
             algorithms.append("alpha-vectors")
         time_ms: list[float | None] = [] if args.time_ms == "none" else \
             list(_floats(args.time_ms, "--time-ms"))
-        if args.episodes < 1 or (args.pomcp_episodes is not None and args.pomcp_episodes < 1):
+        if args.episodes < 1:
             raise ValueError("--episodes: must be at least 1")
+        pomcp_episodes: dict[float | None, int] = {}
+        if args.pomcp_episodes is not None:
+            counts = [int(v) for v in _floats(args.pomcp_episodes, "--pomcp-episodes")]
+            budgets: list[float | None] = list(time_ms) or [None]
+            if len(counts) == 1:
+                counts = counts * len(budgets)
+            if len(counts) != len(budgets) or min(counts) < 1:
+                raise ValueError("--pomcp-episodes: one positive count, or one per --time-ms budget")
+            pomcp_episodes = dict(zip(budgets, counts, strict=True))
         if args.workers is not None and args.workers < 1:
             raise ValueError("--workers: must be at least 1")
         if args.chunk is not None and args.chunk < 1:
@@ -136,8 +198,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         return _fail(str(error))
 
     def episodes(setting: sweep.Setting) -> int:
-        if setting.planner["algorithm"] == "pomcp" and args.pomcp_episodes is not None:
-            return args.pomcp_episodes
+        if setting.planner["algorithm"] == "pomcp" and pomcp_episodes:
+            return pomcp_episodes[setting.planner["time_ms"]]
         return args.episodes
 
     out = Path(args.out)
@@ -158,7 +220,6 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
                     began: float, p_moves: list[float], obs_accuracies: list[float]) -> int:
     import os
     import time
-    from pathlib import Path
 
     from uav_search import reproduce as sweep
     from uav_search.reproduce_report import averages_table, write_report
@@ -256,6 +317,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the .pomdp file to write ('-' for standard output)")
     export.set_defaults(func=_export_pomdp)
 
+    solve = subparsers.add_parser(
+        "solve-policy",
+        help="solve the paper model offline (point-based) and write a SARSOP-format .policy",
+        description="Solve the paper variant offline by point-based value iteration on its "
+                    "levels (planner.point_based: Perseus over belief points flown from the "
+                    "start) and write the alpha vectors as a SARSOP .policy file, which the "
+                    "alpha-vectors algorithm flies (simulate, reproduce --policy-files, the "
+                    "service). It stands in for the article's SARSOP policy, which is not "
+                    "installable here; the vectors' value is a lower bound on the optimum.",
+    )
+    _add_model_flags(solve)
+    solve.add_argument("--article-grid", action="store_true",
+                       help=f"solve the 25 settings of the article (n = 7) into the folder -o, "
+                            f"named {GRID_POLICY_NAME} (reproduce's --policy-files pattern)")
+    solve.add_argument("--points", type=int, default=3000, help="belief points (default 3000)")
+    solve.add_argument("--rounds", type=int, default=3, help="collection rounds (default 3)")
+    solve.add_argument("--iterations", type=int, default=30,
+                       help="Perseus stages per round (default 30)")
+    solve.add_argument("--seed", type=int, default=0, help="fixes points and backups (default 0)")
+    solve.add_argument("-o", "--output", required=True, metavar="PATH",
+                       help="the .policy file to write (a folder with --article-grid)")
+    solve.set_defaults(func=_solve_policy)
+
     rep = subparsers.add_parser(
         "reproduce",
         help="the article's experiment: 25 settings x policies, tables and figures",
@@ -269,8 +353,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rep.add_argument("--report", default=None,
                      help="the Markdown report to write (default OUT/results.md)")
     rep.add_argument("--episodes", "-e", type=int, default=1000, help="episodes per setting")
-    rep.add_argument("--pomcp-episodes", type=int, default=None,
-                     help="episodes per POMCP setting (default: --episodes)")
+    rep.add_argument("--pomcp-episodes", default=None,
+                     help="episodes per POMCP setting (default: --episodes); a comma list gives "
+                          "one count per --time-ms budget, e.g. 200,30,3")
     rep.add_argument("--policies", default="pomcp,heuristic,random",
                      help="comma-separated: pomcp, heuristic, random, alpha-vectors")
     rep.add_argument("--time-ms", default="100",

@@ -49,6 +49,8 @@ logger = logging.getLogger(__name__)
 
 # PX4 COM_OBL_RC_ACT values that hand the vehicle to a pilot who may not be there.
 _PILOT_MODES = {0: "position", 1: "altitude", 2: "manual"}
+# How long past its own timeout the native autopilot wait may take before asyncio cancels it.
+CONNECT_GRACE_S = 2.0
 
 
 def _mode_name(mode: Any) -> str:
@@ -98,10 +100,15 @@ class MavsdkVehicle:
 
     async def connect(self, timeout_s: float) -> None:
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        deadline = time.monotonic() + timeout_s
         try:
-            async with asyncio.timeout(timeout_s):
+            # The native wait must end by its own timeout, not by cancellation: a wait
+            # cancelled just before destroy() can call back into freed memory (a segfault
+            # seen in CI). The asyncio timeout is only a safety net behind it.
+            async with asyncio.timeout(timeout_s + CONNECT_GRACE_S):
                 await self._mavsdk.add_any_connection(self.address)
-                system = await self._mavsdk.first_autopilot(timeout_s)
+                left = max(0.0, deadline - time.monotonic())
+                system = await self._mavsdk.first_autopilot(left)
         except MavsdkConnectionError as error:
             raise VehicleError(f"connect: cannot open {self.address}: {error}") from error
         except TimeoutError:

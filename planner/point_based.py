@@ -4,7 +4,7 @@ The paper variant is a mixed-observability POMDP: the level z is observed after
 every step, only the offset (dx, dy) is hidden. So a value function is a set of
 alpha vectors *per level*, each over the n*n offsets of that level, and a
 belief is an n*n distribution at a known level. That makes a point-based solver
-small enough to run when a planner is made (n = 7: a couple of seconds).
+small enough to run when a planner is made (n = 7: 4 to 15 s on one core).
 
 The solver is Perseus (Spaan and Vlassis 2005): each iteration backs up
 randomly chosen belief points until every point's value has improved, which
@@ -48,7 +48,7 @@ from planner.models import (
 
 MAX_SUCCESSORS = 8
 N_MOVES = 6
-# n = 7: about 9 s on one core, a start value within 0.1 of a solve with 8,000 points.
+# n = 7: 4-15 s on one core, a start value within 0.1 of a converged 8,000-point solve.
 DEFAULT_SOLVE = {"max_points": 3000, "max_vectors": 3000, "rounds": 3, "iterations": 30}
 
 

@@ -95,21 +95,8 @@ def _build_tables(ip: np.ndarray, fp: np.ndarray, succ: np.ndarray, prob: np.nda
 # --- values and backups ----------------------------------------------------------------------
 
 @jit
-def level_value(vectors: np.ndarray, counts: np.ndarray, z: int, belief: np.ndarray) -> float:
-    """max over level z's vectors of alpha . belief (belief: n*n, at level z)."""
-    m = belief.shape[0]
-    best = -np.inf
-    for k in range(counts[z - 1]):
-        total = 0.0
-        for i in range(m):
-            total += vectors[z - 1, k, i] * belief[i]
-        if total > best:
-            best = total
-    return best
-
-
-@jit
 def _best_vector(vectors: np.ndarray, counts: np.ndarray, z: int, weights: np.ndarray) -> tuple[int, float]:
+    """(index, value) of level z's vector with the largest alpha . weights."""
     m = weights.shape[0]
     best = 0
     best_value = -np.inf
@@ -121,6 +108,12 @@ def _best_vector(vectors: np.ndarray, counts: np.ndarray, z: int, weights: np.nd
             best_value = total
             best = k
     return best, best_value
+
+
+@jit
+def level_value(vectors: np.ndarray, counts: np.ndarray, z: int, belief: np.ndarray) -> float:
+    """max over level z's vectors of alpha . belief (belief: n*n, at level z)."""
+    return _best_vector(vectors, counts, z, belief)[1]
 
 
 @jit

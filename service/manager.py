@@ -70,6 +70,17 @@ def belief_grid(belief: np.ndarray) -> list[list[float]]:
     return [[float(p) for p in row] for row in belief]
 
 
+def _fly_warm_up(policy: Any, world: Any, steps: int = 3) -> None:
+    """A few decisions against a simulated world, so that kernels compile before a mission."""
+    for _ in range(steps):
+        decision = policy.act()
+        observation, _reward, done = world.step(decision.action)
+        policy.update(decision.action, observation)
+        policy.belief()
+        if done:
+            break
+
+
 @dataclass(eq=False)
 class Subscriber:
     """One watcher of a mission's events (the page's websocket)."""
@@ -276,13 +287,7 @@ class MissionManager:
                     policy = make_policy(model, planner, start=start)
                     world = SearchWorld(model, seed=0, start=start)
                     policy.reset(start=start)
-                    for _ in range(3):
-                        decision = policy.act()
-                        observation, _reward, done = world.step(decision.action)
-                        policy.update(decision.action, observation)
-                        policy.belief()
-                        if done:
-                            break
+                    _fly_warm_up(policy, world)
                     logger.info("warm-up %s/%s: %.1f s", algorithm, model.variant,
                                 time.perf_counter() - started)
             except (NotImplementedError, ValueError, ImportError) as error:
@@ -306,14 +311,7 @@ class MissionManager:
         try:
             planner = PlannerConfig(algorithm="alpha-vectors", policy_file="warm-up")
             policy = AlphaVectorPolicy(model, planner, start=start, vectors=vectors)
-            world = SearchWorld(model, seed=0, start=start)
-            for _ in range(3):
-                decision = policy.act()
-                observation, _reward, done = world.step(decision.action)
-                policy.update(decision.action, observation)
-                policy.belief()
-                if done:
-                    break
+            _fly_warm_up(policy, SearchWorld(model, seed=0, start=start))
         except (NotImplementedError, ValueError, ImportError) as error:
             logger.warning("planner algorithm alpha-vectors is unavailable: %s", error)
             return

@@ -422,7 +422,6 @@ class PointBasedBound:
                 self.counts, spare_counts = spare_counts, self.counts
                 self.improvements.append(float(improvement))
         self.n_points = n_points
-        del spare_vectors, spare_actions, spare_counts
 
     @property
     def nbytes(self) -> int:

@@ -191,16 +191,23 @@ def _body(**planner) -> MissionCreate:
     })
 
 
+async def _two_missions_one_step(tmp_path):
+    """A started manager, a mission and an identical reference, each one decision in, and the
+    observation that answers the mission's first action."""
+    manager = _manager(tmp_path)
+    await manager.start()
+    mission, _ = await manager.create(_body())
+    reference, _ = await manager.create(_body())
+    first = await manager.step(mission, 0, {"z": 4})
+    await manager.step(reference, 0, {"z": 4})
+    observation = {"z": 4 + (first.action == 4) - (first.action == 5),
+                   "detection": False if first.action == 6 else None}
+    return manager, mission, reference, first, observation
+
+
 def test_a_failed_log_write_answers_503_changes_nothing_and_the_retry_replays(tmp_path, monkeypatch):
     async def scenario():
-        manager = _manager(tmp_path)
-        await manager.start()
-        mission, _ = await manager.create(_body())
-        reference, _ = await manager.create(_body())
-        first = await manager.step(mission, 0, {"z": 4})
-        await manager.step(reference, 0, {"z": 4})
-        observation = {"z": 4 + (first.action == 4) - (first.action == 5),
-                       "detection": False if first.action == 6 else None}
+        manager, mission, reference, first, observation = await _two_missions_one_step(tmp_path)
         real_write = manager.store.record_step
 
         def broken(*args, **kwargs):
@@ -331,14 +338,7 @@ def test_a_watcher_that_cannot_keep_up_is_cut_off_not_buffered(tmp_path):
 
 def test_a_planner_bug_in_an_update_is_not_half_applied(tmp_path):
     async def scenario():
-        manager = _manager(tmp_path)
-        await manager.start()
-        mission, _ = await manager.create(_body())
-        reference, _ = await manager.create(_body())
-        first = await manager.step(mission, 0, {"z": 4})
-        await manager.step(reference, 0, {"z": 4})
-        observation = {"z": 4 + (first.action == 4) - (first.action == 5),
-                       "detection": False if first.action == 6 else None}
+        manager, mission, reference, first, observation = await _two_missions_one_step(tmp_path)
         real_update = mission.policy.update
 
         def broken(*args, **kwargs):

@@ -10,15 +10,21 @@ policy silently.
 Files are read whole (the digest and the vectors come from the same bytes) and
 parsed once per (name, digest): a small LRU of `AlphaVectors`, shared by the
 missions that fly the same file. Decisions never touch the file.
+
+`PolicyLibrary.listing()` tells the operator's page which names it may give: the
+`.policy` files of the folder itself that `check_name` accepts, never a subfolder,
+and never a symlink that leads out of the folder (nor anything about its target).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,6 +37,7 @@ if TYPE_CHECKING:
 FIELD = "planner.policy_file"
 CACHE_SIZE = 8
 MAX_NAME_LENGTH = 255
+SUFFIX = ".policy"
 
 
 class PolicyUnavailable(ValueError):
@@ -42,6 +49,15 @@ class LoadedPolicy:
     name: str
     sha256: str
     vectors: AlphaVectors
+
+
+@dataclass(frozen=True)
+class PolicyFileInfo:
+    """One file of the folder, as the listing shows it (its content is not read)."""
+
+    name: str
+    size_bytes: int
+    modified: datetime  # UTC
 
 
 def check_name(name: str) -> str:
@@ -99,6 +115,51 @@ class PolicyLibrary:
                           "cannot fly alpha-vectors missions", FIELD)
         return self.folder / check_name(name)
 
+    def listing(self) -> list[PolicyFileInfo]:
+        """The `.policy` files a mission may name, sorted by name (code points).
+
+        Listed: regular files of the folder itself whose names pass `check_name`, and
+        symlinks there whose target resolves to a regular file inside the folder. Left
+        out: subfolders and what they hold, other files (FIFOs, devices), dangling links,
+        and links that lead out of the folder (nothing of their target is reported). `OSError`
+        when the folder itself cannot be read; an entry that vanishes meanwhile is left out.
+        Nothing is read: whether a file parses, or fits a model, is for `for_mission`.
+        """
+        if self.folder is None:
+            return []
+        root = self.folder.resolve(strict=True)
+        found = []
+        with os.scandir(root) as entries:
+            for entry in entries:
+                info = self._entry_info(root, entry)
+                if info is not None:
+                    found.append(info)
+        return sorted(found, key=lambda info: info.name)
+
+    @staticmethod
+    def _entry_info(root: Path, entry: os.DirEntry[str]) -> PolicyFileInfo | None:
+        name = entry.name
+        if not name.endswith(SUFFIX) or name == SUFFIX:
+            return None
+        try:
+            check_name(name)  # what a mission could not name is not offered
+        except ApiError:
+            return None
+        try:
+            if entry.is_symlink():
+                target = Path(entry.path).resolve(strict=True)
+                if not target.is_relative_to(root):
+                    return None
+                status = target.stat()
+            else:
+                status = entry.stat(follow_symlinks=False)
+        except (OSError, RuntimeError):  # gone meanwhile, unreadable, a symlink loop
+            return None
+        if not stat.S_ISREG(status.st_mode):
+            return None
+        return PolicyFileInfo(name, status.st_size,
+                              datetime.fromtimestamp(status.st_mtime, tz=UTC))
+
     def load(self, name: str) -> LoadedPolicy:
         """Read `name` from the folder: its digest and vectors, or a 422 naming the field."""
         path = self.path_of(name)
@@ -106,6 +167,10 @@ class PolicyLibrary:
             if not path.is_file():
                 raise invalid(f"{FIELD}: no policy file {name!r} in the service's policy folder",
                               FIELD)
+            # The same rule as `listing`: a link may point inside the folder, never out of it.
+            if not path.resolve(strict=True).is_relative_to(self.folder.resolve(strict=True)):
+                raise invalid(f"{FIELD}: {name!r} is a link that leads out of the service's "
+                              "policy folder", FIELD)
             data = path.read_bytes()
         except OSError as error:
             raise invalid(f"{FIELD}: cannot read {name!r}: {error.strerror or error}",

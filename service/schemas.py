@@ -10,6 +10,7 @@ n*n prior weights, a level the drone can reach) stay the planner's own
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
@@ -197,6 +198,20 @@ class MissionPublic(MissionSummary):
 
 class MissionList(BaseModel):
     missions: list[MissionSummary]
+
+
+class PolicyFile(BaseModel):
+    """A `.policy` file of the service's policy folder, as `planner.policy_file` may name it."""
+
+    name: str = Field(description="the bare file name to give as `planner.policy_file`")
+    size_bytes: int
+    modified: datetime = Field(description="last modification, ISO 8601 UTC")
+
+
+class PolicyList(BaseModel):
+    policies: list[PolicyFile] = Field(description="sorted by name")
+    policy_dir_configured: bool = Field(
+        description="false: the service has no policy folder, so no alpha-vectors missions")
 
 
 class ErrorDetail(BaseModel):

@@ -1,1 +1,1 @@
-"""One router per resource: missions, steps, the two websockets, health and metrics."""
+"""One router per resource: missions, steps, policies, the two websockets, health and metrics."""

@@ -131,10 +131,12 @@ def _wait_ready(client: httpx.Client, process: subprocess.Popen[bytes], log_path
 
 
 @contextlib.contextmanager
-def running_service(workdir: Path, port: int, token: str) -> Iterator[Service]:
-    """`uav-search serve` on 127.0.0.1:port with the mission log in `workdir`, until the block ends."""
+def running_service(workdir: Path, port: int, token: str,
+                    env: dict[str, str] | None = None) -> Iterator[Service]:
+    """`uav-search serve` on 127.0.0.1:port with the mission log in `workdir`, until the block
+    ends; `env` adds settings (`UAV_SEARCH_POLICY_DIR`, ...)."""
     log_path = workdir / f"service-{port}-{time.monotonic_ns()}.log"
-    env = {**os.environ, "UAV_SEARCH_TOKEN": token}
+    env = {**os.environ, **(env or {}), "UAV_SEARCH_TOKEN": token}
     with log_path.open("wb") as log:
         process = subprocess.Popen(
             [sys.executable, "-m", "uav_search", "serve", "--host", "127.0.0.1",

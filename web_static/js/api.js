@@ -120,6 +120,11 @@ export class Api {
     return this.request("POST", `missions/${encodeURIComponent(id)}/abort`);
   }
 
+  /** The service's offline policy files (for alpha-vectors): `{policies: [{name, ...}], policy_dir_configured}`. */
+  listPolicies() {
+    return this.request("GET", "policies");
+  }
+
   getBelief(id) {
     return this.request("GET", `missions/${encodeURIComponent(id)}/belief`);
   }

@@ -2,7 +2,7 @@
 // (mission_form.js), read back as strings, and marked where a value is wrong. The
 // rules of the form live in mission_form.js; this module only renders them.
 
-import { FIELD_GROUPS, defaultValues, fieldId, fieldVisible } from "./mission_form.js";
+import { FIELD_GROUPS, controlId, defaultValues, fieldId, fieldVisible } from "./mission_form.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -13,6 +13,7 @@ export function renderCreateForm() {
     const fieldset = document.createElement(group.collapsed ? "details" : "fieldset");
     fieldset.dataset.group = group.key;
     if (group.variants) fieldset.dataset.variants = group.variants.join(" ");
+    if (group.algorithms) fieldset.dataset.algorithms = group.algorithms.join(" ");
     const legend = document.createElement(group.collapsed ? "summary" : "legend");
     legend.textContent = group.legend;
     fieldset.append(legend);
@@ -39,13 +40,21 @@ export function renderCreateForm() {
       } else {
         control = document.createElement("input");
         control.type = "text";
-        control.inputMode = field.kind === "list" ? "text" : "decimal";
+        control.inputMode = field.kind === "int" || field.kind === "float" ? "decimal" : "text";
         control.autocomplete = "off";
+        if (field.kind === "text") control.spellcheck = false;
         if (field.optional) control.placeholder = "default";
       }
       control.id = id;
       control.name = id;
       row.append(label, control);
+      if (field.suggest) {
+        // Values to pick from, filled later (setSuggestions); typing another stays possible.
+        const list = document.createElement("datalist");
+        list.id = `${id}-options`;
+        control.setAttribute("list", list.id);
+        row.append(list);
+      }
       const help = document.createElement("div");
       help.className = "field-help";
       help.id = `${id}-help`;
@@ -66,7 +75,7 @@ export function fillForm(values) {
     if (control) control.value = value;
   }
   clearFormErrors();
-  applyVariant();
+  applyVisibility();
 }
 
 export function formValues() {
@@ -80,18 +89,42 @@ export function formValues() {
   return values;
 }
 
-export function applyVariant() {
-  const variant = $("f-model-variant").value;
+/** Show the fields of the chosen model variant and planner algorithm, hide the others. */
+export function applyVisibility() {
+  const variant = $(controlId("model", "variant")).value;
+  const algorithm = $(controlId("planner", "algorithm")).value;
   for (const group of FIELD_GROUPS) {
-    const groupVisible = !group.variants || group.variants.includes(variant);
+    const groupVisible = (!group.variants || group.variants.includes(variant)) &&
+      (!group.algorithms || group.algorithms.includes(algorithm));
     for (const field of group.fields) {
       const row = document.querySelector(`[data-field-id="${fieldId(group, field)}"]`);
-      if (row) row.hidden = !groupVisible || !fieldVisible(group, field, variant);
+      if (row) row.hidden = !groupVisible || !fieldVisible(group, field, variant, algorithm);
     }
   }
-  for (const fieldset of document.querySelectorAll("#create-fields [data-variants]")) {
-    fieldset.hidden = !fieldset.dataset.variants.split(" ").includes(variant);
+  for (const fieldset of document.querySelectorAll("#create-fields [data-variants], #create-fields [data-algorithms]")) {
+    const { variants, algorithms } = fieldset.dataset;
+    fieldset.hidden = (variants !== undefined && !variants.split(" ").includes(variant)) ||
+      (algorithms !== undefined && !algorithms.split(" ").includes(algorithm));
   }
+}
+
+/** Offer `values` in the list of the field `id` (one with `suggest`). */
+export function setSuggestions(id, values) {
+  const list = $(`${id}-options`);
+  if (!list) return;
+  list.replaceChildren(...values.map((value) => Object.assign(document.createElement("option"), { value })));
+}
+
+/** Replace the help under a field; shown after its error, if one is marked now. */
+export function setFieldHelp(id, text) {
+  const help = $(`${id}-help`);
+  if (!help) return;
+  if (help.dataset.original !== undefined) {
+    help.dataset.original = text;
+    return;
+  }
+  help.textContent = text;
+  help.hidden = text === "";
 }
 
 export function clearFormErrors() {

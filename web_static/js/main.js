@@ -8,8 +8,18 @@ import { drawChart } from "./chart.js";
 import { drawLegend } from "./colormap.js";
 import { EventFeed } from "./events.js";
 import { drawBeliefLayer, drawOverlay, gridLayout } from "./field_view.js";
-import { applyVariant, clearFormErrors, controlForField, fillForm, formValues, markFieldError, renderCreateForm } from "./form_view.js";
-import { buildMissionRequest, defaultValues } from "./mission_form.js";
+import {
+  applyVisibility,
+  clearFormErrors,
+  controlForField,
+  fillForm,
+  formValues,
+  markFieldError,
+  renderCreateForm,
+  setFieldHelp,
+  setSuggestions,
+} from "./form_view.js";
+import { buildMissionRequest, controlId, defaultValues } from "./mission_form.js";
 import { renderMind, renderTelemetry } from "./panels.js";
 import { drawSideView } from "./side_view.js";
 import { FINAL_STATES, Timeline, cellCentreNed, levelAltitude } from "./timeline.js";
@@ -214,6 +224,48 @@ async function onCreateSubmit(event) {
   } finally {
     button.disabled = false;
   }
+}
+
+// The policy field offers the service's files (its `suggest` in mission_form.js).
+const POLICY_FIELD = controlId("planner", "policy_file");
+
+let policiesInFlight = false;
+/** Offer the service's policy files in the policy field; without the list, typing still works. */
+async function refreshPolicies() {
+  if (!page.api || policiesInFlight) return;
+  policiesInFlight = true;
+  try {
+    const answer = await page.api.listPolicies();
+    const names = (answer?.policies ?? []).map((policy) => policy?.name).filter((name) => typeof name === "string");
+    setSuggestions(POLICY_FIELD, names);
+    setFieldHelp(
+      POLICY_FIELD,
+      answer?.policy_dir_configured === false
+        ? "This service has no policy folder (serve --policy-dir): it refuses alpha-vectors missions."
+        : names.length === 0
+          ? "No .policy files in the service's policy folder yet; type a file's name once it is there."
+          : `${names.length} .policy file${names.length === 1 ? "" : "s"} in the service's policy folder: pick one or type its name (paper variant only).`,
+    );
+  } catch (error) {
+    if (error instanceof ApiError && error.isAuth) {
+      reportApiError(error, "listing policies");
+      return;
+    }
+    // What was offered before stays offered; the operator can type a name anyway.
+    setFieldHelp(POLICY_FIELD, `The service's list of policy files could not be read (${error.message}); type the file's name.`);
+  } finally {
+    policiesInFlight = false;
+  }
+}
+
+function onCreateFormToggle() {
+  if ($("create-details").open) refreshPolicies();
+}
+
+function onAlgorithmChange() {
+  applyVisibility();
+  // A file may have been added since the form opened.
+  if ($(controlId("planner", "algorithm")).value === "alpha-vectors") refreshPolicies();
 }
 
 function showCreateError(message) {
@@ -707,7 +759,9 @@ function start() {
   $("refresh-missions").addEventListener("click", refreshMissions);
   $("create-form").addEventListener("submit", onCreateSubmit);
   $("create-reset").addEventListener("click", () => fillForm(defaultValues()));
-  $("f-model-variant").addEventListener("change", applyVariant);
+  $(controlId("model", "variant")).addEventListener("change", applyVisibility);
+  $(controlId("planner", "algorithm")).addEventListener("change", onAlgorithmChange);
+  $("create-details").addEventListener("toggle", onCreateFormToggle);
   $("abort-button").addEventListener("click", onAbortClick);
   $("log-button").addEventListener("click", onLogClick);
   $("step-slider").addEventListener("input", onSliderInput);
@@ -730,6 +784,7 @@ function connect(token) {
   hideAuthProblem();
   setServiceStatus("idle", "connecting…");
   startPolling();
+  if ($("create-details").open) refreshPolicies();
   const id = missionIdFromHash();
   if (id) selectMission(id);
 }

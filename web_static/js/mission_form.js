@@ -3,8 +3,16 @@
 // the form's strings into the request body. main.js renders these and reads them back;
 // the service checks everything again and its 422 message is shown as it is.
 
+// The planners that decide in flight, within a budget per decision; `alpha-vectors` flies
+// an offline (SARSOP) policy file from the service's policy folder instead: no budget, no
+// search knobs, a file name.
+export const ONLINE_ALGORITHMS = ["pomcp", "heuristic", "random"];
+
 // kind: int | float | select | bool | list | text. `optional`: blank means "not sent"
-// (the service's default applies). `variants`: shown only for those model variants.
+// (the service's default applies). `variants`: shown only for those model variants;
+// `algorithms`: shown only for those planner algorithms (on a field or a whole group). A
+// field hidden either way is not sent. `suggest`: where the page finds values to offer
+// in the field's list (the operator may still type another).
 export const FIELD_GROUPS = [
   {
     key: "model",
@@ -34,11 +42,13 @@ export const FIELD_GROUPS = [
     key: "planner",
     legend: "Planner",
     fields: [
-      { name: "algorithm", label: "Algorithm", kind: "select", options: ["pomcp", "heuristic", "random"], default: "pomcp" },
+      { name: "algorithm", label: "Algorithm", kind: "select", options: [...ONLINE_ALGORITHMS, "alpha-vectors"], default: "pomcp" },
+      { name: "policy_file", label: "Policy file", kind: "text", algorithms: ["alpha-vectors"], suggest: "policies",
+        help: "the name of a .policy file in the service's policy folder (paper variant only)" },
       { name: "time_ms", label: "Time per decision (ms)", kind: "float", default: 100, optional: true, min: 0, step: 10,
-        help: "blank: no time limit" },
+        algorithms: ONLINE_ALGORITHMS, help: "blank: no time limit" },
       { name: "simulations", label: "Simulations per decision", kind: "int", optional: true, min: 1,
-        help: "blank: no count limit; either budget ends a decision" },
+        algorithms: ONLINE_ALGORITHMS, help: "blank: no count limit; either budget ends a decision" },
       { name: "seed", label: "Seed", kind: "int", default: 1, min: 0 },
     ],
   },
@@ -46,6 +56,7 @@ export const FIELD_GROUPS = [
     key: "planner",
     legend: "Planner, advanced (blank: the planner's default)",
     collapsed: true,
+    algorithms: ONLINE_ALGORITHMS,
     fields: [
       { name: "exploration", label: "UCB exploration", kind: "float", optional: true, min: 0 },
       { name: "max_nodes", label: "Tree nodes, max", kind: "int", optional: true, min: 16 },
@@ -87,9 +98,19 @@ export function fieldId(group, field) {
   return `f-${group.key}-${field.name}`;
 }
 
-export function fieldVisible(group, field, variant) {
+/** The control id of the field `name` of the group keyed `key` (the first such group). */
+export function controlId(key, name) {
+  for (const group of FIELD_GROUPS) {
+    const field = group.key === key ? group.fields.find((f) => f.name === name) : undefined;
+    if (field) return fieldId(group, field);
+  }
+  throw new Error(`no form field ${key}.${name}`);
+}
+
+export function fieldVisible(group, field, variant, algorithm) {
   const variants = field.variants ?? group.variants;
-  return !variants || variants.includes(variant);
+  const algorithms = field.algorithms ?? group.algorithms;
+  return (!variants || variants.includes(variant)) && (!algorithms || algorithms.includes(algorithm));
 }
 
 export function defaultValues() {
@@ -140,12 +161,13 @@ function parseField(field, text) {
  * Returns `{body, errors}`: `errors` maps field ids to messages (empty when the body is good).
  */
 export function buildMissionRequest(values) {
-  const variantText = values[fieldId(FIELD_GROUPS[0], FIELD_GROUPS[0].fields[0])] || "field";
+  const variantText = values[controlId("model", "variant")] || "field";
+  const algorithmText = values[controlId("planner", "algorithm")] || "pomcp";
   const body = {};
   const errors = {};
   for (const group of FIELD_GROUPS) {
     for (const field of group.fields) {
-      if (!fieldVisible(group, field, variantText)) continue;
+      if (!fieldVisible(group, field, variantText, algorithmText)) continue;
       const id = fieldId(group, field);
       const text = String(values[id] ?? "").trim();
       if (text === "") {
@@ -164,17 +186,18 @@ export function buildMissionRequest(values) {
   }
   const model = body.model ?? {};
   if (model.prior && Number.isInteger(model.n) && model.prior.length !== model.n * model.n) {
-    errors[fieldId(FIELD_GROUPS[0], FIELD_GROUPS[0].fields.find((f) => f.name === "prior"))] =
+    errors[controlId("model", "prior")] =
       `expected ${model.n * model.n} weights (n×n), got ${model.prior.length}`;
   }
   const planner = body.planner ?? {};
   // The contract's "no limit" is null, sent explicitly so that the service's default
-  // budget does not silently apply when the operator cleared it.
+  // budget does not silently apply when the operator cleared it (or, for alpha-vectors,
+  // is not recorded as if an offline policy had one).
   if (body.planner) {
     if (planner.time_ms === undefined) planner.time_ms = null;
     if (planner.simulations === undefined) planner.simulations = null;
     if (planner.algorithm === "pomcp" && planner.time_ms === null && planner.simulations === null) {
-      errors[fieldId(FIELD_GROUPS[1], FIELD_GROUPS[1].fields[1])] = "POMCP needs a budget: a time, a number of simulations, or both";
+      errors[controlId("planner", "time_ms")] = "POMCP needs a budget: a time, a number of simulations, or both";
     }
   }
   if (body.start && Object.keys(body.start).length === 0) delete body.start;

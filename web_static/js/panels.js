@@ -70,7 +70,9 @@ export function renderMind(record, previous, algorithm) {
     : record.action === null
       ? "The mission ended before any decision."
       : rows.length === 0
-        ? `No search tree: the ${algorithm ?? "planner"} policy decides by rule.`
+        ? algorithm === "alpha-vectors"
+          ? "No search tree: the offline policy takes the action of its best alpha vector at the exact belief."
+          : `No search tree: the ${algorithm ?? "planner"} policy decides by rule.`
         : "Root of the search tree: mean return and visits of each action.";
   $("mind-note").textContent = ended ? `${note} The mission ended after this decision.` : note;
 }

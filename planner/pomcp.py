@@ -12,7 +12,9 @@ there. Leaf values:
 
 - `rollout`: a uniformly random rollout to `max_depth`.
 - `rollout-policy`: the model's default policy (search: descend to level 1,
-  then random horizontal moves; RockSample and Tiger: random legal actions).
+  then random horizontal moves; RockSample: Silver and Veness's preferred actions,
+  from the chance of each rock being good given the history
+  (`planner.rocksample_knowledge`); Tiger: random actions).
 - `mdp`: the fully observable MDP's value of the sampled state.
 - `belief` (search models, the default): every node's exact belief is known
   (the simulation carries it down its path, or reads it where the tree stored
@@ -49,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner._numba import jit, rng_int, rng_uniform, sample_cdf
+from planner._numba import jit, rng_int, sample_cdf
 from planner.belief import search_belief_update
 from planner.models import (
     FP_P_MOVE,
@@ -67,6 +69,11 @@ from planner.models import (
     search_decode,
 )
 from planner.point_based import level_value, solved_bound
+from planner.rocksample_knowledge import (
+    rocksample_marginals,
+    rocksample_observe,
+    rocksample_preferred_action,
+)
 
 LEAF_ROLLOUT = 0
 LEAF_ROLLOUT_POLICY = 1
@@ -235,7 +242,8 @@ def _random_legal(mask: int, n_actions: int, rng: np.ndarray) -> int:
 
 
 @jit
-def _rollout_action(ip: np.ndarray, s: int, n_actions: int, policy: bool, rng: np.ndarray) -> int:
+def _rollout_action(ip: np.ndarray, s: int, n_actions: int, policy: bool, knowledge: np.ndarray,
+                    rng: np.ndarray) -> int:
     kind = ip[0]
     if not policy:
         if kind == KIND_ROCKSAMPLE:
@@ -247,22 +255,22 @@ def _rollout_action(ip: np.ndarray, s: int, n_actions: int, policy: bool, rng: n
             return 5
         return rng_int(rng, 4)
     if kind == KIND_ROCKSAMPLE:
-        # Legal, belief-free preferences: sample where a rock is, else move (east exits).
-        n = ip[1]
-        if rocksample_rock_at(ip, s % n, (s // n) % n) >= 0 and rng_uniform(rng) < 0.5:
-            return 4
-        return rng_int(rng, 4)
+        return rocksample_preferred_action(ip, s, knowledge, n_actions, rng)
     return rng_int(rng, n_actions)
 
 
 @jit
 def _rollout(ip: np.ndarray, fp: np.ndarray, s: int, depth: int, max_depth: int, n_actions: int,
-             discount: float, policy: bool, rng: np.ndarray) -> float:
+             discount: float, policy: bool, knowledge: np.ndarray, rng: np.ndarray) -> float:
     total = 0.0
     weight = 1.0
+    track = policy and ip[0] == KIND_ROCKSAMPLE
     for _ in range(depth, max_depth):
-        a = _rollout_action(ip, s, n_actions, policy, rng)
-        s, _, r, done = model_step(ip, fp, s, a, rng)
+        a = _rollout_action(ip, s, n_actions, policy, knowledge, rng)
+        s2, o, r, done = model_step(ip, fp, s, a, rng)
+        if track:
+            rocksample_observe(ip, fp, s, a, o, knowledge)
+        s = s2
         total += weight * r
         weight *= discount
         if done:
@@ -450,7 +458,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
               scratch: np.ndarray, sel_w: np.ndarray, sel_x: np.ndarray,
               sel_y: np.ndarray, rollout_steps: int, rollout_a: np.ndarray,
               rollout_b: np.ndarray, bound_vectors: np.ndarray,
-              bound_counts: np.ndarray) -> int:
+              bound_counts: np.ndarray, knowledge_root: np.ndarray,
+              knowledge: np.ndarray) -> int:
     """Run `simulations` simulations from the root (node 0); return how many ran.
 
     With the `belief` leaf, the exact belief of every node on the path is known:
@@ -461,8 +470,11 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
     max_rows = belief_rows.shape[0]
     use_belief = (leaf_kind == LEAF_BELIEF or leaf_kind == LEAF_BELIEF_ROLLOUT
                   or leaf_kind == LEAF_POINT_BASED)
+    track_knowledge = ip[0] == KIND_ROCKSAMPLE and leaf_kind == LEAF_ROLLOUT_POLICY
     for _ in range(simulations):
         s = root_states[sample_cdf(rng, root_cdf)]
+        if track_knowledge:
+            knowledge[:, :] = knowledge_root
         node = 0
         depth = 0
         where = root_where
@@ -474,6 +486,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
             a = _select_action(node, n_actions, node_visits, edge_visits, edge_value,
                                node_mask[node], exploration, rng)
             s2, o, r, done = model_step(ip, fp, s, a, rng)
+            if track_knowledge:
+                rocksample_observe(ip, fp, s, a, o, knowledge)
             path_node[depth] = node
             path_action[depth] = a
             path_reward[depth] = r
@@ -552,7 +566,7 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
                     tail = _mdp_leaf(ip, fp, s2, mdp_value, gamma_power)
                 else:
                     tail = _rollout(ip, fp, s2, depth, max_depth, n_actions, discount,
-                                    leaf_kind == LEAF_ROLLOUT_POLICY, rng)
+                                    leaf_kind == LEAF_ROLLOUT_POLICY, knowledge, rng)
                 break
             node = child
             s = s2
@@ -773,6 +787,9 @@ class POMCP:
         self.mdp_value = np.zeros(0)
         if self.leaf_kind == LEAF_MDP and (problem.kind != KIND_FIELD or problem.n_states <= 200_000):
             self.mdp_value = problem.mdp_value()
+        rocks = int(problem.ip[2]) if problem.kind == KIND_ROCKSAMPLE else 1
+        self._knowledge_root = np.zeros((2, rocks))
+        self._knowledge = np.zeros((2, rocks))
         self.bound_vectors = np.zeros((1, 1, 1))
         self.bound_counts = np.zeros(1, dtype=np.int64)
         if self.leaf_kind == LEAF_POINT_BASED:
@@ -822,6 +839,8 @@ class POMCP:
             # The rover's cell is observed: every root state has it.
             tree.arrays[7][0] = rocksample_legal_actions(self.problem.ip, int(root_states[0]),
                                                          self.problem.n_actions)
+            if self.leaf_kind == LEAF_ROLLOUT_POLICY:
+                rocksample_marginals(self.problem.ip, root_states, root_cdf, self._knowledge_root)
         else:
             tree.arrays[7][0] = allowed_actions(self.problem.ip, self.problem.n_actions,
                                                 root_belief, int(root_where), have_belief)
@@ -840,7 +859,8 @@ class POMCP:
                 int(settings.max_depth), int(batch), rng, self._path_node, self._path_action,
                 self._path_reward, self._belief_a, self._belief_b, self._scratch, self._sel_w,
                 self._sel_x, self._sel_y, int(settings.rollout_steps), self._rollout_a,
-                self._rollout_b, self.bound_vectors, self.bound_counts)
+                self._rollout_b, self.bound_vectors, self.bound_counts, self._knowledge_root,
+                self._knowledge)
             now = time.perf_counter_ns()
             if deadline is not None:
                 left = deadline - now

@@ -69,28 +69,34 @@ def decision_latency(variant: str, n: int, time_ms: float, decisions: int) -> di
 
 
 def rocksample(simulations: int, episodes: int, repeats: int) -> dict[str, Any]:
+    """RockSample(7, 8): simulations per second with random and with preferred rollouts,
+    and the mean discounted return with preferred rollouts (Silver and Veness's setting)."""
+    from planner._numba import make_rng
     from planner.evaluation import run_generic_episodes
-    from planner.pomcp import SearchSettings
+    from planner.pomcp import POMCP, SearchSettings
     from planner.problem import RockSampleProblem
 
     problem = RockSampleProblem(n=7)
-    settings = SearchSettings(exploration=20.0, max_depth=90, leaf="rollout")
-    rates = []
-    from planner._numba import make_rng
-    from planner.pomcp import POMCP
-
-    search = POMCP(problem, settings, max_nodes=200_000, reuse_tree=False)
     states, cdf = problem.initial_states()
-    search.search(states, cdf, make_rng(0), 100, None)
-    for r in range(repeats):
-        search.reset()
-        began = time.perf_counter()
-        search.search(states, cdf, make_rng(r), simulations, None)
-        rates.append(simulations / (time.perf_counter() - began))
+    rates = {}
+    for leaf in ("rollout", "rollout-policy"):
+        settings = SearchSettings(exploration=20.0, max_depth=90, leaf=leaf)
+        search = POMCP(problem, settings, max_nodes=200_000, reuse_tree=False)
+        search.search(states, cdf, make_rng(0), 100, None)
+        leaf_rates = []
+        for r in range(repeats):
+            search.reset()
+            began = time.perf_counter()
+            search.search(states, cdf, make_rng(r), simulations, None)
+            leaf_rates.append(simulations / (time.perf_counter() - began))
+        rates[leaf] = statistics.median(leaf_rates)
+    settings = SearchSettings(exploration=20.0, max_depth=90, leaf="rollout-policy")
     returns = run_generic_episodes(problem, settings, simulations, episodes, seed=1)
     mean = float(np.mean(returns))
     ci = float(1.96 * np.std(returns, ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
-    return {"problem": "RockSample(7,8)", "leaf": "rollout", "simulations_per_s": statistics.median(rates),
+    return {"problem": "RockSample(7,8)", "leaf": "rollout-policy",
+            "simulations_per_s": rates["rollout-policy"],
+            "simulations_per_s_random_rollout": rates["rollout"],
             "simulations_per_decision": simulations, "episodes": episodes,
             "mean_discounted_return": mean, "return_ci95": ci,
             "published": {"POMCP (Silver & Veness 2010)": "20.71 +/- 0.21", "SARSOP": 21.39}}
@@ -123,8 +129,9 @@ def run_benchmarks(repeats: int, simulations: int, decisions: int, time_ms: floa
     episodes = max(2, decisions)
     row = rocksample(max(simulations // 4, 500), episodes, repeats)
     results["rocksample"] = row
-    say(f"RockSample(7,8), POMCP with random rollouts, {row['simulations_per_decision']} "
-        f"simulations per decision: {row['simulations_per_s']:,.0f} simulations/s; mean "
+    say(f"RockSample(7,8), POMCP with preferred rollouts, {row['simulations_per_decision']} "
+        f"simulations per decision: {row['simulations_per_s']:,.0f} simulations/s "
+        f"({row['simulations_per_s_random_rollout']:,.0f} with random rollouts); mean "
         f"discounted return {row['mean_discounted_return']:.2f} ± {row['return_ci95']:.2f} over "
         f"{episodes} episodes (published: POMCP 20.71 ± 0.21, SARSOP 21.39)")
     return results

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from uav_search.bench import decision_latency, simulations_per_second
+from uav_search.bench import decision_latency, rocksample, simulations_per_second
 from uav_search.cli import main
 
 
@@ -67,3 +67,7 @@ def test_bench_pieces_report_figures() -> None:
     latency = decision_latency("field", 9, 10.0, 3)
     assert latency["latency_p50_ms"] >= 10.0
     assert latency["memory_mb"] > 0
+    rock = rocksample(100, 2, 1)
+    assert rock["simulations_per_s"] > 0 and rock["simulations_per_s_random_rollout"] > 0
+    assert rock["leaf"] == "rollout-policy" and rock["episodes"] == 2
+    assert -100.0 < rock["mean_discounted_return"] < 100.0

@@ -13,6 +13,14 @@ that `uav-search export-pomdp --start reveal` adds at the end. The policy never
 puts belief there (its start level is already known), so that entry only
 matters to the solver.
 
+A policy that is a function of the belief repeats forever a look that leaves the
+belief as it was (its result was certain): the same belief, the same look. Vectors
+from a solver that never reached such a belief do that (the point-based policies of
+`uav-search solve-policy` looked until the step cap in 400 of 25,000 study episodes).
+So `AlphaVectorPolicy` guards it: after a look that changed nothing, it takes the best
+vector whose action is not a look, and says so in the decision's stats (`stall_guard`).
+Repeating the look could only earn nothing more, so the guard never costs value.
+
 Reading a SARSOP `.policy` file is I/O and lives outside the planner
 (`uav_search.sarsop`); `AlphaVectorPolicy` calls it only when it is given no
 vectors, with the `policy_file` of its `PlannerConfig`.
@@ -26,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.config import ACTION_NAMES, Decision, ModelConfig, Observation, PlannerConfig
+from planner.config import ACTION_NAMES, LOOK, Decision, ModelConfig, Observation, PlannerConfig
 from planner.policy import SearchPolicy
 
 
@@ -84,7 +92,11 @@ class AlphaVectors:
                              f"{self.vector_length} states")
         return self._pick(self.vectors[:, offset:end] @ block)
 
-    def _pick(self, values: np.ndarray) -> tuple[int, float, int]:
+    def _pick(self, values: np.ndarray, exclude: int | None = None) -> tuple[int, float, int]:
+        if exclude is not None:
+            allowed = self.actions != exclude
+            if allowed.any():
+                values = np.where(allowed, values, -np.inf)
         index = int(np.argmax(values))
         return int(self.actions[index]), float(values[index]), index
 
@@ -131,17 +143,39 @@ class AlphaVectorPolicy(SearchPolicy):
             return offset, self.belief().ravel()
         return offset, self._exact.probabilities
 
+    def _reset_algorithm(self) -> None:
+        self._block_decided: np.ndarray | None = None
+        self._idle_look = False  # the last action was a look that left the belief as it was
+        self.stall_guards = 0
+
+    def _after_update(self, action: int, observation: int) -> None:
+        before = self._block_decided
+        self._block_decided = None
+        if action != LOOK or before is None:
+            self._idle_look = False
+            return
+        _, after = self._block()
+        self._idle_look = bool(np.allclose(before, after, rtol=0.0, atol=1e-12))
+
     def _decide(self) -> Decision:
         began = time.perf_counter()
         offset, block = self._block()
+        self._block_decided = block.copy()
         m = block.shape[0]
         values = self.vectors.vectors[:, offset:offset + m] @ block
         action, value, index = self.vectors._pick(values)
+        guarded = False
+        if action == LOOK and self._idle_look:
+            # The same belief would give the same look, forever: take the best non-look.
+            action, value, index = self.vectors._pick(values, exclude=LOOK)
+            guarded = action != LOOK
+            self.stall_guards += int(guarded)
         return Decision(action, {
             "simulations": 0,
             "elapsed_ms": (time.perf_counter() - began) * 1000.0,
             "value": value,
             "vector": index,
+            "stall_guard": guarded,
             "action_values": self.vectors.action_values(values),
             "action": ACTION_NAMES[action],
         })

@@ -203,3 +203,41 @@ def test_vectors_given_directly_need_no_file() -> None:
     policy = AlphaVectorPolicy(ModelConfig(n=3), PlannerConfig(algorithm="alpha-vectors",
                                                                policy_file="unused"), vectors=vectors)
     assert policy.act().action == SOUTH
+
+
+def _look_or_down_policy(model: ModelConfig, z: int) -> AlphaVectorPolicy:
+    # Looking is worth 1 at every belief, going down 0.5: the vectors always say look.
+    states = model.n ** 3
+    vectors = np.zeros((2, states + 1))
+    vectors[0], vectors[1] = 1.0, 0.5
+    return AlphaVectorPolicy(model, PlannerConfig(algorithm="alpha-vectors", policy_file="unused"),
+                             start={"z": z}, vectors=AlphaVectors(vectors, np.array([LOOK, 5])))
+
+
+def test_a_look_that_changed_nothing_is_not_repeated() -> None:
+    # At level 1 of an exact model the target is certainly not under the drone, so the look
+    # is certainly negative and leaves the belief as it was: looking again would loop forever.
+    model = ModelConfig(n=3, p_move=1.0, obs_accuracy=1.0)
+    policy = _look_or_down_policy(model, z=1)
+    first = policy.act()
+    assert first.action == LOOK and first.stats["stall_guard"] is False
+    before = policy.belief().copy()
+    policy.update(LOOK, {"z": 1, "detection": False})
+    np.testing.assert_array_equal(policy.belief(), before)
+    second = policy.act()
+    assert second.action == 5 and second.stats["stall_guard"] is True
+    assert policy.stall_guards == 1
+    # A reset forgets it.
+    policy.reset({"z": 1})
+    assert policy.act().action == LOOK
+
+
+def test_a_look_that_taught_something_may_be_repeated() -> None:
+    model = ModelConfig(n=5, p_move=1.0, obs_accuracy=1.0)
+    policy = _look_or_down_policy(model, z=2)  # a 3x3 footprint on a 5x5 grid: informative
+    policy.act()
+    policy.update(LOOK, {"z": 2, "detection": False})
+    again = policy.act()
+    assert again.action == LOOK and again.stats["stall_guard"] is False
+    policy.update(LOOK, {"z": 2, "detection": False})  # the same result: nothing new now
+    assert policy.act().action == 5

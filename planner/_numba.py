@@ -130,3 +130,21 @@ def sample_cdf(rng: np.ndarray, cdf: np.ndarray) -> int:
         else:
             lo = mid + 1
     return lo
+
+
+@jit
+def rng_in_mask(rng: np.ndarray, mask: int, count: int) -> int:
+    """Uniformly one of the set bits 0..count-1 of `mask` (bit 0 if none is set)."""
+    total = 0
+    for a in range(count):
+        if (mask >> a) & 1:
+            total += 1
+    if total == 0:
+        return 0
+    pick = rng_int(rng, total)
+    for a in range(count):
+        if (mask >> a) & 1:
+            if pick == 0:
+                return a
+            pick -= 1
+    return 0

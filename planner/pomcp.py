@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner._numba import jit, rng_int, sample_cdf
+from planner._numba import jit, rng_in_mask, rng_int, sample_cdf
 from planner.belief import search_belief_update
 from planner.models import (
     FP_P_MOVE,
@@ -227,27 +227,12 @@ def rocksample_legal_actions(ip: np.ndarray, s: int, n_actions: int) -> int:
 
 
 @jit
-def _random_legal(mask: int, n_actions: int, rng: np.ndarray) -> int:
-    count = 0
-    for a in range(n_actions):
-        if (mask >> a) & 1:
-            count += 1
-    pick = rng_int(rng, count)
-    for a in range(n_actions):
-        if (mask >> a) & 1:
-            if pick == 0:
-                return a
-            pick -= 1
-    return 0
-
-
-@jit
 def _rollout_action(ip: np.ndarray, s: int, n_actions: int, policy: bool, knowledge: np.ndarray,
                     rng: np.ndarray) -> int:
     kind = ip[0]
     if not policy:
         if kind == KIND_ROCKSAMPLE:
-            return _random_legal(rocksample_legal_actions(ip, s, n_actions), n_actions, rng)
+            return rng_in_mask(rng, rocksample_legal_actions(ip, s, n_actions), n_actions)
         return rng_int(rng, n_actions)
     if kind == KIND_PAPER or kind == KIND_FIELD:
         x, y, z, tx, ty = search_decode(ip, s)

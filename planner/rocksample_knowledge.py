@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner._numba import jit, rng_int
+from planner._numba import jit, rng_in_mask
 from planner.models import (
     rocksample_check_accuracy,
     rocksample_exit_state,
@@ -144,14 +144,4 @@ def rocksample_preferred_action(ip: np.ndarray, s: int, knowledge: np.ndarray,
             mask |= 1 << (FIRST_CHECK + i)
     if mask == 0:
         return 2
-    count = 0
-    for a in range(n_actions):
-        if (mask >> a) & 1:
-            count += 1
-    pick = rng_int(rng, count)
-    for a in range(n_actions):
-        if (mask >> a) & 1:
-            if pick == 0:
-                return a
-            pick -= 1
-    return 2
+    return rng_in_mask(rng, mask, n_actions)

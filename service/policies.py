@@ -94,6 +94,12 @@ def check_model(model: ModelConfig, vector_length: int, name: str) -> None:
                       "state): the policy was solved for another model", FIELD)
 
 
+def resolves_inside(path: Path, root: Path) -> bool:
+    """Whether `path`, links followed, is inside the (resolved) folder `root`: the one rule
+    for links in the policy folder, in its listing and in what a mission may load."""
+    return path.resolve(strict=True).is_relative_to(root)
+
+
 class PolicyLibrary:
     """The configured policy folder (or none) and the parsed policies of its files."""
 
@@ -147,10 +153,9 @@ class PolicyLibrary:
             return None
         try:
             if entry.is_symlink():
-                target = Path(entry.path).resolve(strict=True)
-                if not target.is_relative_to(root):
+                if not resolves_inside(Path(entry.path), root):
                     return None
-                status = target.stat()
+                status = Path(entry.path).stat()
             else:
                 status = entry.stat(follow_symlinks=False)
         except (OSError, RuntimeError):  # gone meanwhile, unreadable, a symlink loop
@@ -167,8 +172,7 @@ class PolicyLibrary:
             if not path.is_file():
                 raise invalid(f"{FIELD}: no policy file {name!r} in the service's policy folder",
                               FIELD)
-            # The same rule as `listing`: a link may point inside the folder, never out of it.
-            if not path.resolve(strict=True).is_relative_to(self.folder.resolve(strict=True)):
+            if not resolves_inside(path, self.folder.resolve(strict=True)):
                 raise invalid(f"{FIELD}: {name!r} is a link that leads out of the service's "
                               "policy folder", FIELD)
             data = path.read_bytes()

@@ -94,13 +94,20 @@ def seed_from(seed: int | np.random.Generator | None) -> int:
 
 
 @jit
-def rng_next(rng: np.ndarray) -> np.uint64:
-    s0 = rng[0]
-    s1 = rng[1]
+def rng_advance(s0: np.uint64, s1: np.uint64) -> tuple[np.uint64, np.uint64, np.uint64]:
+    """One xoroshiro128+ step on a state held in locals: (draw, new s0, new s1). A hot loop
+    keeps its state in registers this way and stores it back once (`rng_next` per draw
+    goes through memory)."""
     result = s0 + s1
     s1 ^= s0
-    rng[0] = ((s0 << np.uint64(24)) | (s0 >> np.uint64(40))) ^ s1 ^ (s1 << np.uint64(16))
-    rng[1] = (s1 << np.uint64(37)) | (s1 >> np.uint64(27))
+    s0 = ((s0 << np.uint64(24)) | (s0 >> np.uint64(40))) ^ s1 ^ (s1 << np.uint64(16))
+    s1 = (s1 << np.uint64(37)) | (s1 >> np.uint64(27))
+    return result, s0, s1
+
+
+@jit
+def rng_next(rng: np.ndarray) -> np.uint64:
+    result, rng[0], rng[1] = rng_advance(rng[0], rng[1])
     return result
 
 
@@ -148,3 +155,49 @@ def rng_in_mask(rng: np.ndarray, mask: int, count: int) -> int:
                 return a
             pick -= 1
     return 0
+
+
+@jit
+def build_alias(cdf: np.ndarray, threshold: np.ndarray, alias: np.ndarray) -> None:
+    """Walker's alias table of the distribution `cdf` describes (Vose's construction), for
+    `sample_alias`: a draw in O(1) where `sample_cdf` takes a binary search."""
+    count = cdf.shape[0]
+    total = cdf[count - 1]
+    small = np.empty(count, dtype=np.int64)
+    large = np.empty(count, dtype=np.int64)
+    n_small = 0
+    n_large = 0
+    previous = 0.0
+    for i in range(count):
+        threshold[i] = (cdf[i] - previous) * count / total
+        previous = cdf[i]
+        alias[i] = i
+        if threshold[i] < 1.0:
+            small[n_small] = i
+            n_small += 1
+        else:
+            large[n_large] = i
+            n_large += 1
+    while n_small > 0 and n_large > 0:
+        n_small -= 1
+        lo = small[n_small]
+        hi = large[n_large - 1]
+        alias[lo] = hi
+        threshold[hi] -= 1.0 - threshold[lo]
+        if threshold[hi] < 1.0:
+            n_large -= 1
+            small[n_small] = hi
+            n_small += 1
+    # What is left is 1 up to rounding.
+    for k in range(n_large):
+        threshold[large[k]] = 1.0
+    for k in range(n_small):
+        threshold[small[k]] = 1.0
+
+
+@jit
+def sample_alias(rng: np.ndarray, threshold: np.ndarray, alias: np.ndarray) -> int:
+    """Index i with the probability the alias table (`build_alias`) was built for; one draw."""
+    u = rng_uniform(rng) * threshold.shape[0]
+    i = min(int(u), threshold.shape[0] - 1)
+    return i if u - i < threshold[i] else alias[i]

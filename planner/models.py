@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner._numba import jit, rng_int, rng_uniform
+from planner._numba import jit, rng_advance, rng_int, rng_uniform
 
 KIND_PAPER = 0
 KIND_FIELD = 1
@@ -57,6 +57,9 @@ FP_P_MOVE, FP_OBS_ACCURACY, FP_R_FOUND, FP_R_OUT, FP_DISCOUNT, FP_P_TARGET_MOVE 
 FP_TABLE = 6
 TABLE_STRIDE = 12
 MAX_TABLE_STATES = 40_000
+# The paper variant also keeps, after ip's five parameters, each state's facts (its bounds
+# mask, level and ring: `build_bounds_table`), so that a simulated step needs no division.
+IP_BOUNDS = 5
 # Tiger: fp = [discount, listen_accuracy, r_listen, r_correct, r_wrong]; actions listen, open-left,
 # open-right; states tiger-left, tiger-right; observations hear-left, hear-right, none.
 # RockSample: ip = [kind, n, k, start_x, start_y, rock_x..., rock_y...];
@@ -200,28 +203,110 @@ def build_move_table(ip: np.ndarray, fp: np.ndarray, n_states: int) -> np.ndarra
 
 
 @jit
-def _paper_table_move(ip: np.ndarray, fp: np.ndarray, s: int, a: int,
-                      rng: np.ndarray) -> tuple[int, int, float, bool]:
-    base = FP_TABLE + (s * 6 + a) * TABLE_STRIDE
-    u = rng_uniform(rng)
-    j = 0
-    while j < 5 and u >= fp[base + 2 * j]:
-        j += 1
-    s2 = int(fp[base + 2 * j + 1])
-    reward = fp[FP_R_OUT] if s2 == s else 0.0
+def build_bounds_table(ip: np.ndarray, n_states: int) -> np.ndarray:
+    """The paper variant's state facts (see IP_BOUNDS): bits 0-5 of entry s are its bounds
+    mask (bit d set when displacement d stays in bounds), bits 8-15 its level z, bits 16
+    and up its ring max(|dx|, |dy|)."""
+    facts = np.zeros(n_states, dtype=np.int64)
+    for s in range(n_states):
+        x, y, z, _, _ = search_decode(ip, s)
+        for d in range(6):
+            if search_in_bounds(ip, x + MOVE_DX[d], y + MOVE_DY[d], z + MOVE_DZ[d]):
+                facts[s] |= 1 << d
+        facts[s] |= (z << 8) | (max(abs(x), abs(y)) << 16)
+    return facts
+
+
+# Set-bit counts and positions of 6-bit masks, so that picking a random in-bounds
+# displacement is a lookup and not a loop (numba freezes these into the kernels).
+MASK_BITS = np.array([bin(mask).count("1") for mask in range(64)], dtype=np.int64)
+MASK_BIT = np.array([[bits[k] if k < len(bits) else 0 for k in range(6)]
+                     for bits in ([d for d in range(6) if mask >> d & 1] for mask in range(64))],
+                    dtype=np.int64)
+
+
+@jit
+def paper_move(mask: int, s: int, a: int, u: float, p_move: float, n: int) -> int:
+    """The state after move `a` (< 6) of the paper variant from s, driven by one uniform u,
+    with the outcome distribution of `search_move_outcomes`; `mask` is s's bounds mask.
+
+    The commanded displacement below p_move, else (u - p_move) / (1 - p_move), again
+    uniform, picks one of the other in-bounds ones. Out of bounds the drone stays: s
+    itself comes back, and only then (a real move always changes the state), which is
+    how callers know to charge r_out. Scalars in, no branch on the random displacement:
+    rollouts run this 50 times per simulation.
+    """
+    others = mask & ~(1 << a)
+    d = a
+    if others != 0 and u >= p_move:
+        count = MASK_BITS[others]
+        d = MASK_BIT[others, min(int((u - p_move) / (1.0 - p_move) * count), count - 1)]
+    if not (mask >> d) & 1:
+        return s
+    # The stride along d (n for y, 1 for x, n*n for z; even d up, odd d down), from 21-bit fields.
+    stride = ((n | (1 << 21) | ((n * n) << 42)) >> (21 * (d >> 1))) & 0x1FFFFF
+    return s + stride * (1 - 2 * (d & 1))
+
+
+@jit
+def paper_random_rollout(ip: np.ndarray, fp: np.ndarray, s: int, steps: int, discount: float,
+                         rng: np.ndarray) -> float:
+    """Discounted return of `steps` uniformly random actions from s (paper variant).
+
+    Textbook POMCP's rollout, with the distribution of states and rewards of
+    `search_step` at an eighth of its cost (n = 7): nothing in a rollout reads the
+    observation, so none is made; a look only spends a step (it changes no state and
+    earns nothing); a move is `paper_move`. One draw per step: its top 21 bits pick
+    the action, 32 lower ones drive the move.
+    """
     n = ip[IP_N]
-    h = ip[IP_HALF]
-    done = s2 == h * n + h
-    if done:
-        return s2, 4 + DET_FOUND, reward + fp[FP_R_FOUND], True
-    return s2, 4 * (s2 // (n * n) + 1), reward, False
+    terminal = ip[IP_HALF] * (n + 1)
+    p_move = fp[FP_P_MOVE]
+    r_out = fp[FP_R_OUT]
+    r_found = fp[FP_R_FOUND]
+    total = 0.0
+    weight = 1.0
+    s0 = rng[0]
+    s1 = rng[1]
+    for _ in range(steps):
+        bits, s0, s1 = rng_advance(s0, s1)
+        a = np.int64(((bits >> np.uint64(43)) * np.uint64(7)) >> np.uint64(21))
+        if a != LOOK_ACTION:
+            u = float((bits >> np.uint64(11)) & np.uint64(0xFFFFFFFF)) * (1.0 / 4294967296.0)
+            s2 = paper_move(ip[IP_BOUNDS + s] & 63, s, a, u, p_move, n)
+            if s2 == s:
+                total += weight * r_out
+            elif s2 == terminal:
+                total += weight * r_found
+                break
+            s = s2
+        weight *= discount
+    rng[0] = s0
+    rng[1] = s1
+    return total
+
+
+@jit
+def paper_step(ip: np.ndarray, fp: np.ndarray, s: int, a: int,
+               rng: np.ndarray) -> tuple[int, int, float, bool]:
+    """`search_step` of the paper variant from the state facts (IP_BOUNDS): no division."""
+    facts = ip[IP_BOUNDS + s]
+    n = ip[IP_N]
+    if a == LOOK_ACTION:
+        z = (facts >> 8) & 255
+        inside = (facts >> 16) <= z - 1
+        right = rng_uniform(rng) < detector_accuracy(fp[FP_OBS_ACCURACY], z)
+        return s, 4 * z + (DET_POSITIVE if inside == right else DET_NEGATIVE), 0.0, False
+    s2 = paper_move(facts & 63, s, a, rng_uniform(rng), fp[FP_P_MOVE], n)
+    if s2 == ip[IP_HALF] * (n + 1):
+        return s2, 4 + DET_FOUND, fp[FP_R_FOUND], True
+    reward = fp[FP_R_OUT] if s2 == s else 0.0
+    return s2, 4 * ((ip[IP_BOUNDS + s2] >> 8) & 255) + DET_NONE, reward, False
 
 
 @jit
 def search_step(ip: np.ndarray, fp: np.ndarray, s: int, a: int,
                 rng: np.ndarray) -> tuple[int, int, float, bool]:
-    if a != LOOK_ACTION and fp.shape[0] > FP_TABLE:
-        return _paper_table_move(ip, fp, s, a, rng)
     x, y, z, tx, ty = search_decode(ip, s)
     reward = 0.0
     detection = DET_NONE
@@ -489,6 +574,10 @@ def model_step(ip: np.ndarray, fp: np.ndarray, s: int, a: int,
                rng: np.ndarray) -> tuple[int, int, float, bool]:
     """The generative step: next state, observation, reward, done."""
     kind = ip[0]
+    # Straight to the paper variant's step: every call level costs (a tuple result and numba's
+    # error check), and POMCP's tree runs this at each level of each simulation.
+    if kind == KIND_PAPER and ip.shape[0] > IP_BOUNDS:
+        return paper_step(ip, fp, s, a, rng)
     if kind == KIND_PAPER or kind == KIND_FIELD:
         return search_step(ip, fp, s, a, rng)
     if kind == KIND_TIGER:

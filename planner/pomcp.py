@@ -37,6 +37,14 @@ there. Leaf values:
   decided worse than `belief` at the same simulations (docs/planner.md): its vectors
   cover the beliefs its own solver flew, and value the others too low.
 
+Speed (paper variant, n = 7, random rollout: about 1M simulations/s on one core, from
+190k): the kernel calls the paper variant's own step (`paper_step`, state facts instead
+of divisions) rather than the generic dispatch, a random rollout runs
+`paper_random_rollout` (no observations, one draw per step, no branch on the random
+displacement), root states come from an alias table, and UCB1's sqrt(ln N) and
+1/sqrt(n) come from tables for counts below 1,024. Each shortcut is tested against the
+computation it replaces (tests/planner/test_fast_paths.py).
+
 Budgets: a number of simulations, milliseconds, or both (whichever ends first).
 The kernel runs batches of simulations; Python checks the clock between them,
 so the RNG sequence, and the decision, depends only on the seed and the number
@@ -51,11 +59,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner._numba import jit, rng_in_mask, rng_int, sample_cdf
+from planner._numba import build_alias, jit, rng_in_mask, rng_int, sample_alias
 from planner.belief import search_belief_update
 from planner.models import (
     FP_P_MOVE,
     FP_R_FOUND,
+    IP_BOUNDS,
     IP_HALF,
     IP_LEVELS,
     IP_N,
@@ -64,6 +73,8 @@ from planner.models import (
     KIND_ROCKSAMPLE,
     LOOK_ACTION,
     model_step,
+    paper_random_rollout,
+    paper_step,
     rocksample_exit_state,
     rocksample_rock_at,
     search_decode,
@@ -74,6 +85,13 @@ from planner.rocksample_knowledge import (
     rocksample_observe,
     rocksample_preferred_action,
 )
+
+# UCB1's sqrt(ln N) and 1 / sqrt(n) for counts below COUNT_TABLE_SIZE (numba freezes the
+# tables into the kernel; 16 KiB, cache-resident). Entry 0 is never read for a real count.
+COUNT_TABLE_SIZE = 1024
+_COUNTS = np.maximum(np.arange(COUNT_TABLE_SIZE, dtype=np.float64), 1.0)
+SQRT_LOG = np.sqrt(np.log(_COUNTS))
+INVERSE_SQRT = 1.0 / np.sqrt(_COUNTS)
 
 LEAF_ROLLOUT = 0
 LEAF_ROLLOUT_POLICY = 1
@@ -247,6 +265,8 @@ def _rollout_action(ip: np.ndarray, s: int, n_actions: int, policy: bool, knowle
 @jit
 def _rollout(ip: np.ndarray, fp: np.ndarray, s: int, depth: int, max_depth: int, n_actions: int,
              discount: float, policy: bool, knowledge: np.ndarray, rng: np.ndarray) -> float:
+    if not policy and ip[0] == KIND_PAPER and ip.shape[0] > IP_BOUNDS:
+        return paper_random_rollout(ip, fp, s, max_depth - depth, discount, rng)
     total = 0.0
     weight = 1.0
     track = policy and ip[0] == KIND_ROCKSAMPLE
@@ -410,19 +430,30 @@ def _select_action(node: int, n_actions: int, node_visits: np.ndarray, edge_visi
                    edge_value: np.ndarray, mask: int, exploration: float,
                    rng: np.ndarray) -> int:
     base = node * n_actions
-    start = rng_int(rng, n_actions)
-    for k in range(n_actions):
-        a = (start + k) % n_actions
-        if edge_visits[base + a] == 0 and (mask >> a) & 1:
-            return a
-    log_n = math.log(node_visits[node])
+    # Untried actions first, in a random order. A node below the root has tried every
+    # allowed action once it has n_actions visits (one per visit, untried first), so the
+    # draw is skipped there; the root's mask is recomputed each search and may allow more.
+    if node == 0 or node_visits[node] < n_actions:
+        start = rng_int(rng, n_actions)
+        for k in range(n_actions):
+            a = (start + k) % n_actions
+            if edge_visits[base + a] == 0 and (mask >> a) & 1:
+                return a
+    # c * sqrt(ln N / n_a) as (c * sqrt(ln N)) * (1 / sqrt(n_a)), both from tables for the
+    # small counts that most nodes and edges have: no log or sqrt per edge, none per node
+    # below the top of the tree.
+    visits = node_visits[node]
+    root_log = SQRT_LOG[visits] if visits < COUNT_TABLE_SIZE else math.sqrt(math.log(visits))
+    scale = exploration * root_log
     best = 0
     best_score = -np.inf
     for a in range(n_actions):
         if not (mask >> a) & 1:
             continue
         e = base + a
-        score = edge_value[e] + exploration * math.sqrt(log_n / edge_visits[e])
+        visits = edge_visits[e]
+        inverse = INVERSE_SQRT[visits] if visits < COUNT_TABLE_SIZE else 1.0 / math.sqrt(visits)
+        score = edge_value[e] + scale * inverse
         if score > best_score:
             best_score = score
             best = a
@@ -435,7 +466,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
               edge_value: np.ndarray, edge_child: np.ndarray, node_row: np.ndarray,
               node_mask: np.ndarray, belief_rows: np.ndarray, counters: np.ndarray,
               root_states: np.ndarray,
-              root_cdf: np.ndarray, root_belief: np.ndarray, root_where: int, leaf_kind: int,
+              root_threshold: np.ndarray, root_alias: np.ndarray, root_belief: np.ndarray,
+              root_where: int, leaf_kind: int,
               mdp_value: np.ndarray, gamma_power: np.ndarray, leaf_cells: int,
               exploration: float, discount: float, max_depth: int, simulations: int,
               rng: np.ndarray, path_node: np.ndarray, path_action: np.ndarray,
@@ -456,8 +488,10 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
     use_belief = (leaf_kind == LEAF_BELIEF or leaf_kind == LEAF_BELIEF_ROLLOUT
                   or leaf_kind == LEAF_POINT_BASED)
     track_knowledge = ip[0] == KIND_ROCKSAMPLE and leaf_kind == LEAF_ROLLOUT_POLICY
+    # The paper variant's step called directly: through `model_step` it costs twice as much.
+    paper = ip[0] == KIND_PAPER and ip.shape[0] > IP_BOUNDS
     for _ in range(simulations):
-        s = root_states[sample_cdf(rng, root_cdf)]
+        s = root_states[sample_alias(rng, root_threshold, root_alias)]
         if track_knowledge:
             knowledge[:, :] = knowledge_root
         node = 0
@@ -470,7 +504,10 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
         while True:
             a = _select_action(node, n_actions, node_visits, edge_visits, edge_value,
                                node_mask[node], exploration, rng)
-            s2, o, r, done = model_step(ip, fp, s, a, rng)
+            if paper:
+                s2, o, r, done = paper_step(ip, fp, s, a, rng)
+            else:
+                s2, o, r, done = model_step(ip, fp, s, a, rng)
             if track_knowledge:
                 rocksample_observe(ip, fp, s, a, o, knowledge)
             path_node[depth] = node
@@ -829,6 +866,10 @@ class POMCP:
         else:
             tree.arrays[7][0] = allowed_actions(self.problem.ip, self.problem.n_actions,
                                                 root_belief, int(root_where), have_belief)
+        # Root states are drawn once per simulation: from an alias table, in O(1).
+        threshold = np.empty(root_states.shape[0])
+        alias = np.empty(root_states.shape[0], dtype=np.int64)
+        build_alias(root_cdf, threshold, alias)
         done = 0
         batch = 16
         while True:
@@ -838,7 +879,8 @@ class POMCP:
                 break
             done += _simulate(
                 self.problem.ip, self.problem.fp, self.problem.n_actions, *tree.arrays,
-                tree.belief_rows, tree.counters, root_states, root_cdf, root_belief, int(root_where),
+                tree.belief_rows, tree.counters, root_states, threshold, alias, root_belief,
+                int(root_where),
                 self.leaf_kind, self.mdp_value, self.gamma_power, self._leaf_cells,
                 float(settings.exploration), float(self.problem.discount),
                 int(settings.max_depth), int(batch), rng, self._path_node, self._path_action,

@@ -25,6 +25,7 @@ from planner.models import (
     KIND_TIGER,
     MAX_OUTCOMES,
     MAX_TABLE_STATES,
+    build_bounds_table,
     build_move_table,
     model_obs_prob,
     model_step,
@@ -125,6 +126,8 @@ class SearchProblem(Problem):
                             config.discount, config.p_target_move], dtype=np.float64)
         m = self.n * self.n
         self.n_states = m * self.levels if self.kind == KIND_PAPER else m * self.levels * m
+        if self.kind == KIND_PAPER:
+            self.ip = np.concatenate([self.ip, build_bounds_table(self.ip, self.n_states)])
         if self.kind == KIND_PAPER and self.n_states <= MAX_TABLE_STATES:
             self.fp = np.concatenate([self.fp, build_move_table(self.ip, self.fp, self.n_states)])
         self.discount = config.discount

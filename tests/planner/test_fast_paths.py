@@ -17,11 +17,13 @@ from planner._numba import build_alias, jit, make_rng, rng_int, sample_alias
 from planner.config import ModelConfig
 from planner.models import (
     FP_P_MOVE,
+    FP_TABLE,
     IP_BOUNDS,
     IP_N,
     MOVE_DX,
     MOVE_DY,
     MOVE_DZ,
+    TABLE_STRIDE,
     paper_move,
     paper_random_rollout,
     search_decode,
@@ -67,6 +69,25 @@ def test_paper_move_has_the_models_outcome_distribution(p_move: float) -> None:
             for state, p in zip(states, probs, strict=True):
                 assert abs(np.mean(landed == state) - p) < 2.0 / grid.size
             assert set(landed.tolist()) <= set(states.tolist())
+
+
+def test_paper_move_maps_each_uniform_as_the_move_table_does() -> None:
+    """The same uniform lands where the belief filter's move table (FP_TABLE) puts it, so
+    seeded worlds are the same with and without the fast path."""
+    problem = _paper(7, 0.82)
+    fp = problem.fp
+    n = int(problem.ip[IP_N])
+    grid = (np.arange(997) + 0.5) / 997
+    for s in range(0, problem.n_states, 5):
+        mask = int(problem.ip[IP_BOUNDS + s]) & 63
+        for a in range(6):
+            base = FP_TABLE + (s * 6 + a) * TABLE_STRIDE
+            for u in grid:
+                j = 0
+                while j < 5 and u >= fp[base + 2 * j]:
+                    j += 1
+                assert paper_move(mask, s, a, float(u), float(fp[FP_P_MOVE]), n) \
+                    == int(fp[base + 2 * j + 1])
 
 
 @jit

@@ -33,9 +33,10 @@ there. Leaf values:
 
 - `point-based` (paper variant): the leaf belief's value under alpha vectors solved
   offline when the planner is made (`planner.point_based`, seconds at n = 7, shared by
-  the planners of one model). It is a real policy's value and prices looks, but it
-  decided worse than `belief` at the same simulations (docs/planner.md): its vectors
-  cover the beliefs its own solver flew, and value the others too low.
+  the planners of one model). It is a real policy's value and prices looks. At the
+  same simulations it is near `belief` (ahead on noisy moves, behind elsewhere), and
+  below the vectors' own policy: searching on top of them loses to flying them, and
+  more simulations lose more (docs/planner.md).
 
 Speed (paper variant, n = 7, random rollout: about 1M simulations/s on one core, from
 190k): the kernel calls the paper variant's own step (`paper_step`, state facts instead

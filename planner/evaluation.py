@@ -99,7 +99,8 @@ def run_episode(model: ModelConfig, planner: PlannerConfig, index: int,
     return EpisodeRecord(index, total, steps, looks, found, tuple(latencies), simulations)
 
 
-def _interval(values: np.ndarray) -> tuple[float, float]:
+def mean_interval(values: np.ndarray) -> tuple[float, float]:
+    """Mean and 95% CI half-width (normal approximation; nan below two values)."""
     mean = float(values.mean()) if values.size else math.nan
     if values.size < 2:
         return mean, math.nan
@@ -131,8 +132,8 @@ def summarise(records: list[EpisodeRecord]) -> Summary:
     steps = np.array([r.steps for r in records], dtype=np.float64)
     looks = sum(r.looks for r in records)
     latencies = np.concatenate([np.asarray(r.latencies_ms) for r in records])
-    mean_return, return_ci = _interval(returns)
-    mean_steps, steps_ci = _interval(steps)
+    mean_return, return_ci = mean_interval(returns)
+    mean_steps, steps_ci = mean_interval(steps)
     return Summary(
         episodes=len(records),
         mean_return=mean_return,

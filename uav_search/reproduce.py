@@ -434,6 +434,70 @@ def summarise_setting(setting: Setting, records: dict[int, dict[str, Any]],
                          summary.simulations_per_decision, sum(r["seconds"] for r in chosen))
 
 
+@dataclass(frozen=True)
+class PairedResult:
+    """One policy against a reference on the episodes both flew (same setting, same world seed).
+
+    Differences are the policy's minus the reference's, pooled over those episodes; means
+    are over settings of the per-setting means on them. `ahead` counts the settings where
+    the policy's mean return on them is the higher."""
+
+    label: str
+    reference: str
+    settings: int
+    episodes: int
+    mean_return: float
+    reference_return: float
+    return_difference: float
+    return_ci95: float
+    steps_difference: float
+    steps_ci95: float
+    ahead: int
+
+
+def paired_results(records: dict[tuple[str, float, float], dict[int, dict[str, Any]]],
+                   reference: str) -> list[PairedResult]:
+    """Every other policy of `records` ((label, p_move, obs_accuracy) -> {index: record})
+    against `reference`, on the episodes they share; none for a policy sharing none."""
+    import numpy as np
+
+    from planner.evaluation import mean_interval
+
+    labels: list[str] = []
+    for label, _, _ in records:
+        if label != reference and label not in labels:
+            labels.append(label)
+    out = []
+    for label in labels:
+        returns: list[float] = []
+        steps: list[float] = []
+        mine: list[float] = []
+        theirs: list[float] = []
+        ahead = 0
+        for (other, p_move, obs_accuracy), episodes in records.items():
+            base = records.get((reference, p_move, obs_accuracy))
+            if other != label or base is None:
+                continue
+            shared = sorted(set(episodes) & set(base))
+            if not shared:
+                continue
+            differences = [episodes[i]["discounted_return"] - base[i]["discounted_return"]
+                           for i in shared]
+            returns += differences
+            steps += [episodes[i]["steps"] - base[i]["steps"] for i in shared]
+            mine.append(sum(episodes[i]["discounted_return"] for i in shared) / len(shared))
+            theirs.append(sum(base[i]["discounted_return"] for i in shared) / len(shared))
+            ahead += sum(differences) > 0
+        if not returns:
+            continue
+        return_mean, return_ci = mean_interval(np.array(returns))
+        steps_mean, steps_ci = mean_interval(np.array(steps))
+        out.append(PairedResult(label, reference, len(mine), len(returns), sum(mine) / len(mine),
+                                sum(theirs) / len(theirs), return_mean, return_ci, steps_mean,
+                                steps_ci, ahead))
+    return out
+
+
 def grid_average(results: Sequence[SettingResult], attribute: str) -> tuple[float, float]:
     """Mean over settings of a per-setting mean, and its 95% CI (independent settings)."""
     values = [getattr(r, attribute) for r in results]

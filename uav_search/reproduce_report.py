@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from uav_search.reproduce import ARTICLE_GRID, SettingResult, grid_average
+from uav_search.reproduce import ARTICLE_GRID, PairedResult, SettingResult, grid_average
 
 # The article's own figures (shared/spec/model.md, from its tables 1-3).
 ARTICLE_LOOKS_VS_OBS_ACCURACY = (0.00, 0.03, 0.10, 0.18, 0.21)   # p_move = 0.88
@@ -107,6 +107,21 @@ def averages_table(results: Sequence[SettingResult], complete: int) -> Table:
                   "not found"], rows,
                  "Each figure is the mean over settings of the per-setting mean; ± is a 95% CI. "
                  "Episodes that hit max_steps count at max_steps (column 'not found').")
+
+
+def paired_table(paired: Sequence[PairedResult]) -> Table:
+    reference = paired[0].reference if paired else ""
+    rows = [[r.label, str(r.settings), str(r.episodes), f"{r.mean_return:.3f}",
+             f"{r.reference_return:.3f}", _pm(r.return_difference, r.return_ci95, 3),
+             _pm(r.steps_difference, r.steps_ci95, 2), f"{r.ahead} of {r.settings}"]
+            for r in paired]
+    return Table(f"Paired with {reference} on the episodes both flew (same setting, same world seed)",
+                 ["policy", "settings", "episodes", "its return there", f"{reference}'s return there",
+                  "return difference", "steps difference", "settings ahead"], rows,
+                 "Differences are the policy's minus the reference's, pooled over the shared "
+                 "episodes; ± is a 95% CI. Returns 'there' are means over settings on those "
+                 "episodes only: beside the full averages above, they show how easy that "
+                 "sample of world seeds was.")
 
 
 def settings_table(results: Sequence[SettingResult]) -> Table:
@@ -366,7 +381,8 @@ def findings(results: Sequence[SettingResult], complete: int, article_episodes: 
 def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out: Path,
                  report: Path, *, p_moves: Sequence[float], obs_accuracies: Sequence[float],
                  command: str, strip: tuple[Any, int] | None, episodes_note: str,
-                 runs: Sequence[dict[str, Any]] = ()) -> list[Path]:
+                 runs: Sequence[dict[str, Any]] = (),
+                 paired: Sequence[PairedResult] = ()) -> list[Path]:
     """Write the tables (Markdown in `report`, CSV in `out`) and figures (PNG in `out`)."""
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -377,6 +393,8 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
         "table3_averages": averages_table(results, complete),
         "settings": settings_table(results),
     }
+    if paired:
+        tables["paired"] = paired_table(paired)
     for name, table in tables.items():
         path = out / f"{name}.csv"
         write_text(path, table.csv())
@@ -430,6 +448,10 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
         "## What it shows",
         "",
         *findings(results, complete),
+        *[f"- Paired with {r.reference} on the same {r.episodes} episodes (same settings, same "
+          f"world seeds): {r.label} earns {_pm(r.return_difference, r.return_ci95, 3)} more "
+          f"return in {_pm(r.steps_difference, r.steps_ci95, 2)} more steps, and more return "
+          f"at {r.ahead} of {r.settings} settings." for r in paired],
         "",
         "## Tables",
         "",

@@ -277,10 +277,18 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
                 cluster.close()
         logger.info("ran %d episodes", sum(ran.values()))
     results = []
+    flown: dict[tuple[str, float, float], dict[int, dict]] = {}
     for setting in settings:
-        result = sweep.summarise_setting(setting, store.load(setting), episodes(setting))
+        records = store.load(setting)
+        result = sweep.summarise_setting(setting, records, episodes(setting))
         if result is not None:
             results.append(result)
+        flown[(setting.label, setting.p_move, setting.obs_accuracy)] = {
+            i: record for i, record in records.items() if i < episodes(setting)}
+    # Every policy against POMCP at 100 ms (else the first POMCP budget), on shared world seeds.
+    searched = [r.label for r in results if r.label.startswith("pomcp")]
+    reference = "pomcp@100ms" if "pomcp@100ms" in searched else (searched[0] if searched else None)
+    paired = sweep.paired_results(flown, reference) if reference else []
     strip = None
     if not args.no_strip:
         candidates = [s for s in settings if s.p_move == 0.88 and s.obs_accuracy == 0.88] or settings
@@ -291,7 +299,7 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
     report = Path(args.report) if args.report else out / "results.md"
     written = write_report(settings, results, out, report, p_moves=p_moves,
                            obs_accuracies=obs_accuracies, command=command_line(args),
-                           strip=strip, runs=store.runs(),
+                           strip=strip, runs=store.runs(), paired=paired,
                            episodes_note=f"{args.episodes} per setting{pomcp_note}; seed {args.seed}")
     print(averages_table(results, len(p_moves) * len(obs_accuracies)).markdown())
     print(f"\nwrote {len(written)} files; report {report}")

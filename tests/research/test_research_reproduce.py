@@ -329,3 +329,52 @@ def test_dry_run_counts_stored_and_missing_episodes_and_runs_nothing(tmp_path, c
     printed = capsys.readouterr().out
     assert "| heuristic | 2 | 6 | 14 |" in printed and "| random | 2 | 6 | 14 |" in printed
     assert before == {p.name: p.read_bytes() for p in (out / "episodes").glob("*.jsonl")}
+
+
+def _record(index: int, ret: float, steps: int) -> dict:
+    return {"index": index, "discounted_return": ret, "steps": steps}
+
+
+def test_paired_results_compare_only_the_episodes_both_flew() -> None:
+    from uav_search.reproduce import paired_results
+
+    reference = {i: _record(i, 1.0, 20) for i in range(4)}
+    records = {
+        ("pomcp@100ms", 0.76, 0.88): reference,
+        ("pomcp@100ms", 1.0, 0.88): {i: _record(i, 2.0, 10) for i in range(4)},
+        # Six episodes, four shared: each shared one earns 0.5 more in 2 fewer steps.
+        ("offline", 0.76, 0.88): {i: _record(i, 1.5 if i < 4 else 9.0, 18) for i in range(6)},
+        ("offline", 1.0, 0.88): {i: _record(i, 1.0, 12) for i in range(2)},  # 1.0 less, 2 more
+        ("lonely", 0.5, 0.5): {0: _record(0, 5.0, 3)},  # no reference at its setting
+    }
+    [offline] = paired_results(records, "pomcp@100ms")
+    assert (offline.label, offline.reference, offline.settings, offline.episodes) == \
+        ("offline", "pomcp@100ms", 2, 6)
+    assert offline.return_difference == pytest.approx((4 * 0.5 + 2 * -1.0) / 6)
+    assert offline.steps_difference == pytest.approx((4 * -2 + 2 * 2) / 6)
+    assert offline.mean_return == pytest.approx((1.5 + 1.0) / 2)  # the unshared 9.0s left out
+    assert offline.reference_return == pytest.approx((1.0 + 2.0) / 2)
+    assert offline.ahead == 1
+    assert paired_results(records, "nobody") == []
+
+
+def test_report_pairs_every_policy_with_pomcp(tmp_path) -> None:
+    out = tmp_path / "sweep"
+    code = main(["reproduce", "--out", str(out), "--n", "3", "--p-move", "0.88,1.0",
+                 "--obs-accuracy", "0.88", "--policies", "pomcp,heuristic,random",
+                 "--episodes", "5", "--pomcp-episodes", "3", "--time-ms", "none",
+                 "--simulations", "20", "--workers", "1", "--no-progress", "--no-strip"])
+    assert code == 0
+    with open(out / "paired.csv") as handle:
+        rows = {row["policy"]: row for row in csv.DictReader(handle)}
+    assert set(rows) == {"heuristic", "random"}
+    assert rows["heuristic"]["episodes"] == "6"  # 2 settings x the 3 POMCP flew
+    # The heuristic's difference, recomputed from the stored episodes.
+    stored = {(e["header"]["label"], e["header"]["model"]["p_move"]): e["records"]
+              for e in _stored(out).values()}
+    differences = [stored[("heuristic", p)][i]["discounted_return"]
+                   - stored[("pomcp@20sims", p)][i]["discounted_return"]
+                   for p in (0.88, 1.0) for i in range(3)]
+    assert float(rows["heuristic"]["return difference"].split(" ± ")[0]) == pytest.approx(
+        np.mean(differences), abs=0.0005)
+    assert "Paired with pomcp@20sims on the same 6 episodes" in (out / "results.md").read_text()

@@ -206,7 +206,7 @@ def build_move_table(ip: np.ndarray, fp: np.ndarray, n_states: int) -> np.ndarra
 def build_bounds_table(ip: np.ndarray, n_states: int) -> np.ndarray:
     """The paper variant's state facts (see IP_BOUNDS): bits 0-5 of entry s are its bounds
     mask (bit d set when displacement d stays in bounds), bits 8-15 its level z, bits 16
-    and up its ring max(|dx|, |dy|)."""
+    and up its ring max(|dx|, |dy|). Eight bits hold any level: the config caps n at 101."""
     facts = np.zeros(n_states, dtype=np.int64)
     for s in range(n_states):
         x, y, z, _, _ = search_decode(ip, s)

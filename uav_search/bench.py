@@ -72,16 +72,17 @@ def rocksample(simulations: int, episodes: int, repeats: int) -> dict[str, Any]:
     """RockSample(7, 8): simulations per second with random and with preferred rollouts,
     and the mean discounted return with preferred rollouts (Silver and Veness's setting)."""
     from planner._numba import make_rng
-    from planner.evaluation import run_generic_episodes
+    from planner.evaluation import mean_interval, run_generic_episodes
     from planner.pomcp import POMCP, SearchSettings
     from planner.problem import RockSampleProblem
 
     problem = RockSampleProblem(n=7)
     states, cdf = problem.initial_states()
     rates = {}
-    for leaf in ("rollout", "rollout-policy"):
-        settings = SearchSettings(exploration=20.0, max_depth=90, leaf=leaf)
-        search = POMCP(problem, settings, max_nodes=200_000, reuse_tree=False)
+    settings = {leaf: SearchSettings(exploration=20.0, max_depth=90, leaf=leaf)
+                for leaf in ("rollout", "rollout-policy")}
+    for leaf in settings:
+        search = POMCP(problem, settings[leaf], max_nodes=200_000, reuse_tree=False)
         search.search(states, cdf, make_rng(0), 100, None)
         leaf_rates = []
         for r in range(repeats):
@@ -90,10 +91,8 @@ def rocksample(simulations: int, episodes: int, repeats: int) -> dict[str, Any]:
             search.search(states, cdf, make_rng(r), simulations, None)
             leaf_rates.append(simulations / (time.perf_counter() - began))
         rates[leaf] = statistics.median(leaf_rates)
-    settings = SearchSettings(exploration=20.0, max_depth=90, leaf="rollout-policy")
-    returns = run_generic_episodes(problem, settings, simulations, episodes, seed=1)
-    mean = float(np.mean(returns))
-    ci = float(1.96 * np.std(returns, ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
+    returns = run_generic_episodes(problem, settings["rollout-policy"], simulations, episodes, seed=1)
+    mean, ci = mean_interval(np.asarray(returns, dtype=np.float64))
     return {"problem": "RockSample(7,8)", "leaf": "rollout-policy",
             "simulations_per_s": rates["rollout-policy"],
             "simulations_per_s_random_rollout": rates["rollout"],

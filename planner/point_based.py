@@ -11,7 +11,9 @@ randomly chosen belief points until every point's value has improved, which
 keeps the vector sets small. Belief points are collected by flying the model
 from its start beliefs (uniform over a level's non-terminal offsets) with a mix
 of the current vectors' policy, a greedy ground search and random actions, in a
-few rounds, so that later points lie where a good policy goes.
+few rounds, so that later points lie where a good policy goes; with each belief
+flown through go the two beliefs a look from it would lead to, so that the
+backups can see what a look is worth even where the flights did not look.
 
 It starts from the vector 0 at every level (looking forever earns exactly 0),
 and every backup of a valid lower bound is one, so the result is the value of
@@ -49,6 +51,7 @@ from planner.models import (
 MAX_SUCCESSORS = 8
 N_MOVES = 6
 # n = 7: 4-15 s on one core, a start value within 0.1 of a converged 8,000-point solve.
+VALUE_TOLERANCE = 1e-9  # a point whose value is within this of its old one is not worse
 DEFAULT_SOLVE = {"max_points": 3000, "max_vectors": 3000, "rounds": 3, "iterations": 30}
 
 
@@ -125,14 +128,62 @@ def level_action(vectors: np.ndarray, counts: np.ndarray, actions: np.ndarray, z
 
 
 @jit
+def _project_look(z: int, belief: np.ndarray, seen: np.ndarray, projected: np.ndarray) -> None:
+    """A look's successor beliefs at level z, unnormalised: seen to `projected[0]`, unseen
+    to `projected[1]` (`seen` is P(seen | state) over all states)."""
+    m = belief.shape[0]
+    base = (z - 1) * m
+    for i in range(m):
+        w = belief[i]
+        projected[0, i] = w * seen[base + i] if w > 0.0 else 0.0
+        projected[1, i] = w * (1.0 - seen[base + i]) if w > 0.0 else 0.0
+
+
+@jit
+def _project(n: int, z: int, belief: np.ndarray, a: int, succ: np.ndarray, prob: np.ndarray,
+             count: np.ndarray, reward: np.ndarray, seen: np.ndarray,
+             projected: np.ndarray) -> float:
+    """Where action a takes the belief (z, belief): return its expected immediate reward and
+    write to `projected` (3, n*n) the unnormalised successor belief per next level z-1, z,
+    z+1 (a move) or per detection seen, unseen (a look, both at level z)."""
+    m = n * n
+    base = (z - 1) * m
+    for lz in range(3):
+        for i in range(m):
+            projected[lz, i] = 0.0
+    immediate = 0.0
+    if a == LOOK_ACTION:
+        _project_look(z, belief, seen, projected)
+        return immediate
+    for i in range(m):
+        w = belief[i]
+        if w <= 0.0:
+            continue
+        s = base + i
+        immediate += w * reward[s, a]
+        for j in range(count[s, a]):
+            s2 = succ[s, a, j]
+            projected[s2 // m + 1 - z + 1, s2 % m] += w * prob[s, a, j]
+    return immediate
+
+
+@jit
+def _successor_level(n: int, z: int, a: int, d: int) -> int:
+    """The level of `projected[d]` after action a at level z (0 where there is none)."""
+    if a == LOOK_ACTION:
+        return z if d < 2 else 0
+    z2 = z - 1 + d
+    return z2 if 1 <= z2 <= n else 0
+
+
+@jit
 def _backup(n: int, z: int, belief: np.ndarray, succ: np.ndarray, prob: np.ndarray,
             count: np.ndarray, reward: np.ndarray, seen: np.ndarray, discount: float,
             vectors: np.ndarray, counts: np.ndarray, out: np.ndarray,
             projected: np.ndarray) -> tuple[int, float]:
     """Point-based backup at (z, belief): write the new vector to `out`, return (action, value).
 
-    `projected` is scratch of shape (3, n*n): the unnormalised successor belief per
-    next level z-1, z, z+1 (a move), or per detection (a look)."""
+    `projected` is scratch of shape (3, n*n) for `_project`."""
     m = n * n
     base = (z - 1) * m
     best_q = -np.inf
@@ -140,52 +191,27 @@ def _backup(n: int, z: int, belief: np.ndarray, succ: np.ndarray, prob: np.ndarr
     chosen = np.zeros(3, dtype=np.int64)
     best_chosen = np.zeros(3, dtype=np.int64)
     for a in range(N_MOVES + 1):
-        for lz in range(3):
+        immediate = _project(n, z, belief, a, succ, prob, count, reward, seen, projected)
+        q = 0.0
+        for d in range(3):
+            chosen[d] = 0
+            z2 = _successor_level(n, z, a, d)
+            if z2 == 0:
+                continue
+            mass = 0.0
             for i in range(m):
-                projected[lz, i] = 0.0
-        immediate = 0.0
-        if a == LOOK_ACTION:
-            for i in range(m):
-                w = belief[i]
-                if w > 0.0:
-                    projected[0, i] = w * seen[base + i]
-                    projected[1, i] = w * (1.0 - seen[base + i])
-            q = 0.0
-            for d in range(2):
-                k, value = _best_vector(vectors, counts, z, projected[d])
-                chosen[d] = k
-                q += value
-            q *= discount
-        else:
-            for i in range(m):
-                w = belief[i]
-                if w <= 0.0:
-                    continue
-                s = base + i
-                immediate += w * reward[s, a]
-                for j in range(count[s, a]):
-                    s2 = succ[s, a, j]
-                    projected[s2 // m + 1 - z + 1, s2 % m] += w * prob[s, a, j]
-            q = 0.0
-            for lz in range(3):
-                z2 = z - 1 + lz
-                chosen[lz] = 0
-                if z2 < 1 or z2 > n:
-                    continue
-                mass = 0.0
-                for i in range(m):
-                    mass += projected[lz, i]
-                if mass <= 0.0:
-                    continue
-                k, value = _best_vector(vectors, counts, z2, projected[lz])
-                chosen[lz] = k
-                q += value
-            q = immediate + discount * q
+                mass += projected[d, i]
+            if mass <= 0.0:
+                continue
+            k, value = _best_vector(vectors, counts, z2, projected[d])
+            chosen[d] = k
+            q += value
+        q = immediate + discount * q
         if q > best_q:
             best_q = q
             best_action = a
-            for lz in range(3):
-                best_chosen[lz] = chosen[lz]
+            for d in range(3):
+                best_chosen[d] = chosen[d]
     # The new vector at every offset of level z, with the choices made for this belief.
     a = best_action
     for i in range(m):
@@ -257,7 +283,10 @@ def _perseus_iteration(n: int, points: np.ndarray, point_level: np.ndarray, n_po
                     total += candidate[i] * points[q, i]
                 if total > new_value[q]:
                     new_value[q] = total
-            if new_value[q] < old_value[q]:
+            # Rounding must not keep a point waiting: a backup that only matches its old
+            # value (summed in another order) would otherwise be repeated until the level
+            # is full of copies.
+            if new_value[q] < old_value[q] - VALUE_TOLERANCE:
                 todo[kept] = q
                 kept += 1
         left = kept
@@ -298,12 +327,27 @@ def _greedy_ground_action(n: int, h: int, z: int, belief: np.ndarray) -> int:
 
 
 @jit
+def _look_informs(belief: np.ndarray, seen: np.ndarray) -> bool:
+    """Whether a look changes this belief: its offsets are not all seen with one chance."""
+    first = -1.0
+    for i in range(belief.shape[0]):
+        if belief[i] > 0.0:
+            if first < 0.0:
+                first = seen[i]
+            elif seen[i] != first:
+                return True
+    return False
+
+
+@jit
 def _collect_points(ip: np.ndarray, fp: np.ndarray, start_cdf: np.ndarray,
                     start_beliefs: np.ndarray, trajectories: int, length: int,
                     vectors: np.ndarray, counts: np.ndarray, actions: np.ndarray,
                     p_random: float, p_ground: float, points: np.ndarray,
-                    point_level: np.ndarray, n_points: int, rng: np.ndarray) -> int:
-    """Fly `trajectories` episodes from the start beliefs; append the beliefs met."""
+                    point_level: np.ndarray, n_points: int, rng: np.ndarray,
+                    look_points: bool, seen: np.ndarray) -> int:
+    """Fly `trajectories` episodes from the start beliefs; append the beliefs met and, with
+    `look_points`, the two beliefs a look from each of them could lead to."""
     n = ip[IP_N]
     m = n * n
     h = ip[IP_HALF]
@@ -312,6 +356,7 @@ def _collect_points(ip: np.ndarray, fp: np.ndarray, start_cdf: np.ndarray,
     following = np.empty(m)
     scratch = np.empty(m)
     cdf = np.empty(m)
+    projected = np.empty((3, m))
     for _ in range(trajectories):
         if n_points >= capacity:
             break
@@ -330,6 +375,20 @@ def _collect_points(ip: np.ndarray, fp: np.ndarray, start_cdf: np.ndarray,
                 points[n_points, i] = belief[i]
             point_level[n_points] = z
             n_points += 1
+            if look_points and _look_informs(belief, seen[(z - 1) * m: z * m]):
+                # Both results of a look from here: without them no point shows what a
+                # look would be worth, and the vectors never learn to look.
+                _project_look(z, belief, seen, projected)
+                for d in range(2):
+                    mass = 0.0
+                    for i in range(m):
+                        mass += projected[d, i]
+                    if n_points >= capacity or mass <= 0.0:
+                        continue
+                    for i in range(m):
+                        points[n_points, i] = projected[d, i] / mass
+                    point_level[n_points] = z
+                    n_points += 1
             u = rng_uniform(rng)
             if u < p_random:
                 a = rng_int(rng, N_MOVES + 1)
@@ -357,13 +416,19 @@ class PointBasedBound:
         `length` steps and then runs `iterations` Perseus stages.
     max_vectors: vectors per level at most (memory: n * max_vectors * n^2 floats, twice).
     seed: fixes the points and the order of backups, so the vectors are the same every time.
+    look_points: also keep, for every belief met where a look would change it, the two
+        beliefs that look leads to (seen, unseen). Flown episodes rarely look, so without
+        them the vectors hardly ever find a look worth its step (docs/planner.md: over the
+        article's 25 settings the policy looks 9% instead of 1% and earns 0.05 more).
     """
 
     def __init__(self, problem, max_points: int = 6000, rounds: int = 4,  # noqa: ANN001
                  trajectories: int = 300, length: int = 40, iterations: int = 40,
-                 max_vectors: int = 1500, seed: int = 0) -> None:
+                 max_vectors: int = 1500, seed: int = 0, look_points: bool = True) -> None:
         if problem.kind != KIND_PAPER:
             raise ValueError("variant: the point-based bound is built for the paper variant only")
+        if not isinstance(look_points, bool):
+            raise ValueError(f"look_points: {look_points!r} is not true or false")
         for name, value in (("max_points", max_points), ("rounds", rounds),
                             ("trajectories", trajectories), ("length", length),
                             ("iterations", iterations), ("max_vectors", max_vectors)):
@@ -411,7 +476,8 @@ class PointBasedBound:
             n_points = _collect_points(problem.ip, problem.fp, start_cdf, self.start_beliefs,
                                        trajectories * (r + 1), length, self.vectors, self.counts,
                                        self.actions, p_random, p_ground, self.points[:limit],
-                                       self.point_level[:limit], n_points, rng)
+                                       self.point_level[:limit], n_points, rng,
+                                       look_points, self._seen)
             for _ in range(iterations):
                 improvement, _ = _perseus_iteration(
                     n, self.points, self.point_level, n_points, self._succ, self._prob,

@@ -100,7 +100,8 @@ def _solve_policy(args: argparse.Namespace) -> int:
         else:
             models = [ModelConfig.from_dict(base)]
         options = {"max_points": args.points, "max_vectors": args.points, "rounds": args.rounds,
-                   "iterations": args.iterations, "seed": args.seed}
+                   "iterations": args.iterations, "seed": args.seed,
+                   "look_points": not args.no_look_points}
         for model in models:
             if model.variant != "paper":
                 raise ValueError("variant: solve-policy solves the paper variant only")
@@ -193,7 +194,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         settings = sweep.build_settings(n=args.n, p_moves=p_moves, obs_accuracies=obs_accuracies,
                                         algorithms=algorithms, time_ms=time_ms,
                                         simulations=args.simulations, seed=args.seed,
-                                        policy_files=args.policy_files)
+                                        policy_files=args.policy_files, leaf=args.leaf)
     except ValueError as error:
         return _fail(str(error))
 
@@ -344,6 +345,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     solve.add_argument("--iterations", type=int, default=30,
                        help="Perseus stages per round (default 30)")
     solve.add_argument("--seed", type=int, default=0, help="fixes points and backups (default 0)")
+    solve.add_argument("--no-look-points", action="store_true",
+                       help="keep only the beliefs flown through, not also the two results of "
+                            "a look from each (the solver before 2026-12-13)")
     solve.add_argument("-o", "--output", required=True, metavar="PATH",
                        help="the .policy file to write (a folder with --article-grid)")
     solve.set_defaults(func=_solve_policy)
@@ -371,6 +375,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           "budget (10,100,1000); 'none' with --simulations")
     rep.add_argument("--simulations", type=int, default=None,
                      help="POMCP simulations per decision (alone: deterministic results)")
+    rep.add_argument("--leaf", default=None,
+                     choices=("belief", "belief-tour", "mdp", "point-based", "rollout",
+                              "rollout-policy"),
+                     help="POMCP's leaf value (default: the model's, point-based at n = 7; "
+                          "named in the label, e.g. pomcp-belief@100ms)")
     rep.add_argument("--policy-files", default=None, metavar="PATTERN",
                      help="SARSOP .policy per setting for alpha-vectors, e.g. "
                           "'policies/pm{p_move}-oa{obs_accuracy}.policy' (values as 0.88)")

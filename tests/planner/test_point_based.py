@@ -80,6 +80,55 @@ def test_it_beats_the_heuristic() -> None:
     assert mine.mean_return - mine.return_ci95 > heuristic.mean_return + heuristic.return_ci95
 
 
+@pytest.mark.parametrize("obs_accuracy", [1.0, 0.9])
+def test_a_stage_never_fills_a_level_with_copies_of_one_vector(obs_accuracy: float) -> None:
+    # With exact moves many backups only match a point's old value; summed in another order
+    # that value came out a rounding below, and the stage copied the vector until the level
+    # was full (589 copies of one vector at level 3 here, before the tolerance).
+    model = ModelConfig(variant="paper", n=5, p_move=1.0, obs_accuracy=obs_accuracy)
+    bound = PointBasedBound(SearchProblem(model), **SMALL, seed=1)
+    for z in range(bound.n):
+        level = bound.vectors[z, : bound.counts[z]]
+        assert len(np.unique(level, axis=0)) == level.shape[0]
+        assert bound.counts[z] < SMALL["max_vectors"]
+
+
+def test_look_points_add_both_results_of_a_look() -> None:
+    model = ModelConfig(variant="paper", n=5, p_move=0.8, obs_accuracy=0.9)
+    problem = SearchProblem(model)
+    with_looks = PointBasedBound(problem, **SMALL, seed=2)
+    without = PointBasedBound(problem, **SMALL, seed=2, look_points=False)
+    m = model.n * model.n
+    seen = with_looks._seen
+
+    def posteriors(points: np.ndarray, levels: np.ndarray, p: int) -> list[np.ndarray]:
+        z = int(levels[p])
+        like = seen[(z - 1) * m: z * m]
+        out = []
+        for weight in (like, 1.0 - like):
+            belief = points[p] * weight
+            out.append(belief / belief.sum())
+        return out
+
+    # At level 2 (a look sees a 3x3 window of the 5x5 offsets) every belief flown through
+    # is followed by its two look results: a third of the level's points are followed so,
+    # the other two thirds being those results. Without look points hardly any is.
+    def followed(bound: PointBasedBound) -> float:
+        hits = total = 0
+        for p in range(bound.n_points - 2):
+            if bound.point_level[p] != 2 or not 0.0 < bound.points[p] @ seen[m: 2 * m] < 1.0:
+                continue
+            total += 1
+            seen_belief, unseen_belief = posteriors(bound.points, bound.point_level, p)
+            hits += (np.allclose(bound.points[p + 1], seen_belief)
+                     and np.allclose(bound.points[p + 2], unseen_belief))
+        return hits / max(total, 1)
+
+    assert followed(with_looks) > 0.3
+    assert followed(without) < 0.05
+    assert with_looks.n_points == without.n_points  # the same budget, spent differently
+
+
 def test_bad_input_is_refused() -> None:
     with pytest.raises(ValueError, match="variant"):
         PointBasedBound(SearchProblem(ModelConfig(variant="field", n=5)))
@@ -88,6 +137,8 @@ def test_bad_input_is_refused() -> None:
         PointBasedBound(problem, max_points=0)
     with pytest.raises(ValueError, match="iterations"):
         PointBasedBound(problem, iterations=-1)
+    with pytest.raises(ValueError, match="look_points"):
+        PointBasedBound(problem, look_points="yes")
     bound = PointBasedBound(problem, **SMALL)
     with pytest.raises(ValueError, match="z"):
         bound.value(4, np.full(9, 1 / 9))

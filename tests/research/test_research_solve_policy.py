@@ -36,6 +36,14 @@ def test_the_same_seed_writes_the_same_file(tmp_path) -> None:
     assert first.read_bytes() == second.read_bytes()
 
 
+def test_no_look_points_solves_from_the_flown_beliefs_only(tmp_path) -> None:
+    plain, looked = tmp_path / "plain.policy", tmp_path / "looked.policy"
+    model = ["--n", "5", "--p-move", "0.8", "--obs-accuracy", "0.9", *SMALL]
+    assert main(["solve-policy", *model, "--no-look-points", "-o", str(plain)]) == 0
+    assert main(["solve-policy", *model, "-o", str(looked)]) == 0
+    assert plain.read_bytes() != looked.read_bytes()
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--model", "{\"variant\": \"field\", \"n\": 5}"], "variant"),
     (["--n", "4"], "n"),

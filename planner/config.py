@@ -166,7 +166,8 @@ class PlannerConfig:
     exploration: float | None = None  # UCB1 constant; None: the model's default
     max_nodes: int = 100_000
     max_depth: int = 60
-    leaf: str = "belief"
+    leaf: str | None = None  # None: the model's default (`planner.policy.default_leaf`)
+    guard: float | None = None  # None: the leaf's default (`planner.policy.DEFAULT_GUARD`)
     reuse_tree: bool = True
     belief: str = "exact"
     particles: int = 4000
@@ -186,8 +187,12 @@ class PlannerConfig:
             _check_real("exploration", self.exploration, 0.0, 1e6)
         _check_int("max_nodes", self.max_nodes, 16, 50_000_000)
         _check_int("max_depth", self.max_depth, 1, 10_000)
-        if self.leaf not in LEAF_VALUES:
+        if self.leaf is not None and self.leaf not in LEAF_VALUES:
             raise ValueError(f"leaf: {self.leaf!r} is not one of {LEAF_VALUES}")
+        if self.guard is not None:
+            _check_real("guard", self.guard, 0.0, 1e6)
+            if self.leaf is not None and self.leaf != "point-based":
+                raise ValueError("guard: needs leaf 'point-based' (the action of its vectors)")
         if not isinstance(self.reuse_tree, bool):
             raise ValueError("reuse_tree: expected true or false")
         if self.belief not in BELIEFS:

@@ -32,9 +32,24 @@ from planner.pomcp import POMCP, SearchSettings
 from planner.problem import SearchProblem
 
 # UCB1 constants per leaf value, for r_found = 10 (scaled with it); the belief leaf's was
-# the best of 0.3, 1 and 3 at 100 ms on the paper variant (docs/planner.md).
-DEFAULT_EXPLORATION = {"belief": 3.0, "belief-tour": 0.3, "mdp": 3.0, "point-based": 3.0,
+# the best of 0.3, 1 and 3 at 100 ms on the paper variant, the point-based leaf's 0.5
+# against 3 (docs/planner.md).
+DEFAULT_EXPLORATION = {"belief": 3.0, "belief-tour": 0.3, "mdp": 3.0, "point-based": 0.5,
                        "rollout": 3.0, "rollout-policy": 3.0}
+# With the point-based leaf the root keeps the vectors' action unless the search's returns
+# beat it by this many standard errors: the search alone, deciding by noisy means, earns
+# less than the vectors it searches over (docs/planner.md).
+DEFAULT_GUARD = 2.0
+# The point-based leaf solves its vectors when the planner is made: seconds up to here.
+POINT_BASED_MAX_N = 9
+
+
+def default_leaf(model: ModelConfig) -> str:
+    """POMCP's leaf value when the planner does not name one: the offline vectors
+    (`point-based`) on the paper variant while they solve in seconds, else `belief`."""
+    if model.variant == "paper" and model.n <= POINT_BASED_MAX_N:
+        return "point-based"
+    return "belief"
 
 
 class SearchPolicy:
@@ -190,11 +205,18 @@ class POMCPPolicy(SearchPolicy):
                  start: Mapping[str, Any] | Observation | None = None,
                  settings: SearchSettings | None = None) -> None:
         if settings is None:
+            leaf = planner.leaf or default_leaf(model)
             exploration = planner.exploration
             if exploration is None:
-                exploration = DEFAULT_EXPLORATION[planner.leaf] * model.r_found / 10.0
+                exploration = DEFAULT_EXPLORATION[leaf] * model.r_found / 10.0
+            guard = planner.guard
+            if guard is None and leaf == "point-based":
+                guard = DEFAULT_GUARD
+            if guard is not None and leaf != "point-based":
+                raise ValueError(f"guard: needs leaf 'point-based' (the action of its vectors), "
+                                 f"and this planner's leaf is {leaf!r}")
             settings = SearchSettings(exploration=exploration, max_depth=planner.max_depth,
-                                      leaf=planner.leaf)
+                                      leaf=leaf, guard=guard)
         self.settings = settings
         self._search: POMCP | None = None
         super().__init__(model, planner, start)
@@ -218,6 +240,10 @@ class POMCPPolicy(SearchPolicy):
         stats = self._search.search(states, cdf, rng, self.config.simulations,
                                     self.config.time_ms, root_belief, self.where)
         action = self._search.best_action()
+        if self.settings.guard:
+            # What the vectors wanted, and whether that overruled the search's own choice.
+            stats["vectors_action"] = ACTION_NAMES[self._search.guard_action]
+            stats["guard_kept"] = action != self._search.searched_action()
         stats["value"] = stats["action_values"][action]
         stats["nodes_reused"] = self._reused
         stats["action"] = ACTION_NAMES[action]

@@ -31,12 +31,15 @@ there. Leaf values:
   sharpens it is worth something; but it ignores the noise of the moves it
   plans, so on noisy settings the search prefers looking to moving, forever.
 
-- `point-based` (paper variant): the leaf belief's value under alpha vectors solved
-  offline when the planner is made (`planner.point_based`, seconds at n = 7, shared by
-  the planners of one model). It is a real policy's value and prices looks. At the
-  same simulations it is near `belief` (ahead on noisy moves, behind elsewhere), and
-  below the vectors' own policy: searching on top of them loses to flying them, and
-  more simulations lose more (docs/planner.md).
+- `point-based` (the default on the paper variant up to n = 9): the leaf belief's value
+  under alpha vectors solved offline when the planner is made (`planner.point_based`,
+  about 10 s at n = 7, shared by the planners of one model). It is a real policy's
+  value and prices looks. Searching on top of the vectors, deciding by the best mean
+  return, earns less than flying them (at 100 ms, -0.19 ± 0.25 over 400 paired
+  episodes): with returns this noisy (a find is worth 10) the best of seven means is
+  often a lucky one. So by default the root is guarded (`guard`): it keeps the vectors'
+  own action unless this decision's returns for another action beat it by more than
+  two standard errors (docs/planner.md).
 
 Speed (paper variant, n = 7, random rollout: about 1M simulations/s on one core, from
 190k): the kernel calls the paper variant's own step (`paper_step`, state facts instead
@@ -80,7 +83,7 @@ from planner.models import (
     rocksample_rock_at,
     search_decode,
 )
-from planner.point_based import level_value, solved_bound
+from planner.point_based import level_action, level_value, solved_bound
 from planner.rocksample_knowledge import (
     rocksample_marginals,
     rocksample_observe,
@@ -124,6 +127,9 @@ class SearchSettings:
     rollout_steps: steps the `belief` leaf's greedy search is flown before the tour value
         ends it (10 beat 30 at p_move 0.76: more simulations fit in a decision).
     batch: simulations per kernel call at most (the clock is read in between).
+    guard: with the `point-based` leaf, the root keeps its vectors' own action unless the
+        search's mean return for another action beats that one's by more than `guard`
+        standard errors (over this decision's simulations); None or 0: the search decides.
     """
 
     exploration: float = 5.0
@@ -134,6 +140,7 @@ class SearchSettings:
     belief_memory_mb: float = 16.0
     rollout_steps: int = 10
     batch: int = 4096
+    guard: float | None = None
 
 
 # --- leaf values -----------------------------------------------------------------------------
@@ -477,8 +484,11 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
               sel_y: np.ndarray, rollout_steps: int, rollout_a: np.ndarray,
               rollout_b: np.ndarray, bound_vectors: np.ndarray,
               bound_counts: np.ndarray, knowledge_root: np.ndarray,
-              knowledge: np.ndarray) -> int:
+              knowledge: np.ndarray, root_returns: np.ndarray) -> int:
     """Run `simulations` simulations from the root (node 0); return how many ran.
+
+    `root_returns` (3, n_actions) adds up, per root action, this search's returns: their
+    count, sum and sum of squares (the tree's own means also hold reused simulations).
 
     With the `belief` leaf, the exact belief of every node on the path is known:
     read from `belief_rows` where the node has a row (`node_row`), else
@@ -602,6 +612,11 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
             edge_visits[e] += 1
             edge_value[e] += (value - edge_value[e]) / edge_visits[e]
             node_visits[path_node[k]] += 1
+        if depth > 0:
+            # `value` is now the simulation's return from the root.
+            root_returns[0, path_action[0]] += 1.0
+            root_returns[1, path_action[0]] += value
+            root_returns[2, path_action[0]] += value * value
     return simulations
 
 
@@ -781,6 +796,11 @@ class POMCP:
             raise ValueError("exploration: must be non-negative")
         if settings.max_depth < 1:
             raise ValueError("max_depth: must be at least 1")
+        if settings.guard is not None:
+            if settings.leaf != "point-based":
+                raise ValueError("guard: needs the 'point-based' leaf (its vectors' action)")
+            if not settings.guard >= 0.0:
+                raise ValueError("guard: must be a non-negative number of standard errors")
         self.problem = problem
         self.settings = settings
         self.reuse_tree = reuse_tree
@@ -813,11 +833,18 @@ class POMCP:
         rocks = int(problem.ip[2]) if problem.kind == KIND_ROCKSAMPLE else 1
         self._knowledge_root = np.zeros((2, rocks))
         self._knowledge = np.zeros((2, rocks))
+        self.root_returns = np.zeros((3, problem.n_actions))
         self.bound_vectors = np.zeros((1, 1, 1))
         self.bound_counts = np.zeros(1, dtype=np.int64)
+        self.bound_actions = np.zeros((1, 1), dtype=np.int64)
+        self._bound_bytes = 0
         if self.leaf_kind == LEAF_POINT_BASED:
             bound = solved_bound(problem)
             self.bound_vectors, self.bound_counts = bound.vectors, bound.counts
+            self.bound_actions = bound.actions
+            # Shared by the planners of one model, and counted in each one's memory.
+            self._bound_bytes = bound.nbytes
+        self._guard_action = -1
 
     def _gamma_powers(self) -> np.ndarray:
         problem = self.problem
@@ -835,7 +862,7 @@ class POMCP:
         arrays = (self._path_node, self._path_action, self._path_reward, self._belief_a,
                   self._belief_b, self._scratch, self._sel_w, self._sel_x, self._sel_y,
                   self.gamma_power, self.mdp_value)
-        return self.tree.nbytes + sum(a.nbytes for a in arrays)
+        return self.tree.nbytes + sum(a.nbytes for a in arrays) + self._bound_bytes
 
     def search(self, root_states: np.ndarray, root_cdf: np.ndarray, rng: np.ndarray,
                simulations: int | None, time_ms: float | None,
@@ -857,6 +884,7 @@ class POMCP:
         tree = self.tree
         tree.counters[C_FULL] = 0
         tree.counters[C_DEPTH] = 0
+        self.root_returns[:] = 0.0
         have_belief = self.leaf_kind in BELIEF_LEAVES or root_belief_given
         if self.problem.kind == KIND_ROCKSAMPLE:
             # The rover's cell is observed: every root state has it.
@@ -888,7 +916,7 @@ class POMCP:
                 self._path_reward, self._belief_a, self._belief_b, self._scratch, self._sel_w,
                 self._sel_x, self._sel_y, int(settings.rollout_steps), self._rollout_a,
                 self._rollout_b, self.bound_vectors, self.bound_counts, self._knowledge_root,
-                self._knowledge)
+                self._knowledge, self.root_returns)
             now = time.perf_counter_ns()
             if deadline is not None:
                 left = deadline - now
@@ -901,6 +929,11 @@ class POMCP:
                 batch = settings.batch
         elapsed_ms = (time.perf_counter_ns() - start) / 1e6
         visits, values = tree.root_edges()
+        self._guard_action = -1
+        if settings.guard:
+            self._guard_action = int(level_action(self.bound_vectors, self.bound_counts,
+                                                  self.bound_actions, int(root_where),
+                                                  np.ascontiguousarray(root_belief)))
         return {
             "simulations": done,
             "elapsed_ms": elapsed_ms,
@@ -912,13 +945,41 @@ class POMCP:
             "action_values": [float(q) if v > 0 else None for q, v in zip(values, visits, strict=True)],
         }
 
-    def best_action(self) -> int:
+    @property
+    def guard_action(self) -> int:
+        """The vectors' action at the last searched root (-1 without a guard)."""
+        return self._guard_action
+
+    def searched_action(self) -> int:
+        """The root action with the best mean return (ties: more visits)."""
         visits, values = self.tree.root_edges()
         if visits.max() == 0:
             return 0
         scores = np.where(visits > 0, values, -np.inf)
         best = np.flatnonzero(scores == scores.max())
         return int(best[np.argmax(visits[best])])
+
+    def best_action(self) -> int:
+        """The search's action; with `guard`, the vectors' own action unless the search is
+        that sure of another."""
+        searched = self.searched_action()
+        kept = self._guard_action
+        if kept < 0 or kept == searched:
+            return searched
+        return searched if self._search_is_sure(searched, kept) else kept
+
+    def _search_is_sure(self, searched: int, kept: int) -> bool:
+        """Whether this decision's returns for `searched` beat those for `kept` by more than
+        `guard` standard errors (Welch's difference of two means)."""
+        if not (int(self.tree.arrays[7][0]) >> kept) & 1:
+            return True  # the vectors' action is dominated here (e.g. a look that shows nothing)
+        count, total, squares = self.root_returns
+        if count[searched] < 2 or count[kept] < 2:
+            return False  # too few of this decision's returns to be sure of anything
+        means = total / np.maximum(count, 1)
+        variances = np.maximum(squares / np.maximum(count, 1) - means ** 2, 0.0)
+        error = math.sqrt(variances[searched] / count[searched] + variances[kept] / count[kept])
+        return bool(means[searched] - means[kept] > self.settings.guard * error)
 
     def advance(self, action: int, observation: int) -> int:
         """Move the root after the real step; return the nodes reused."""

@@ -275,8 +275,10 @@ class MissionManager:
         from planner import make_policy
         from planner.world import SearchWorld
 
+        # n = 3 for the paper variant: its default leaf solves offline vectors when the
+        # planner is made, and the kernels compile the same for any size.
         cases = [
-            (ModelConfig(variant="paper", n=5), {"z": 3}),
+            (ModelConfig(variant="paper", n=3), {"z": 2}),
             (ModelConfig(variant="field", n=5, levels=3), {"x": 2, "y": 2, "z": 3}),
         ]
         for algorithm in ("pomcp", "heuristic", "random"):
@@ -427,6 +429,12 @@ class MissionManager:
             planner = PlannerConfig.from_dict(planner_data)
         except ValueError as error:
             raise from_value_error(error, "planner") from None
+        if planner.algorithm == "pomcp" and planner.guard is not None:
+            from planner.policy import default_leaf
+
+            if (planner.leaf or default_leaf(model)) != "point-based":
+                raise invalid("planner.guard: needs the point-based leaf (the paper variant, "
+                              "n up to 9)", "planner.guard")
         caps = (("time_ms", planner.time_ms, settings.max_time_ms),
                 ("simulations", planner.simulations, settings.max_simulations),
                 ("max_nodes", planner.max_nodes, settings.max_nodes),

@@ -75,7 +75,12 @@ class PlannerIn(StrictInput):
     exploration: float | None = Field(None, ge=0.0, le=1e6, description="UCB1 constant")
     max_nodes: json_int(16, 50_000_000) | None = Field(None)
     max_depth: json_int(1, 10_000) | None = Field(None)
-    leaf: Literal["belief", "mdp", "rollout", "rollout-policy"] | None = None
+    leaf: Literal["belief", "mdp", "point-based", "rollout", "rollout-policy"] | None = Field(
+        None, description="POMCP's leaf value; default: point-based on the paper variant up to "
+        "n = 9 (its vectors solve in seconds when the mission is made), else belief")
+    guard: float | None = Field(
+        None, ge=0.0, le=1e6, description="point-based leaf: keep the vectors' action unless "
+        "the search's returns beat it by this many standard errors (default 2)")
     reuse_tree: bool | None = None
     belief: Literal["exact", "particle"] | None = None
     particles: json_int(10, 10_000_000) | None = Field(None)

@@ -16,8 +16,8 @@ import numpy as np
 SIZES = (("paper", 7), ("paper", 15), ("paper", 31), ("field", 51))
 
 
-def _policy(variant: str, n: int, leaf: str, simulations: int | None, time_ms: float | None,
-            reuse: bool = False) -> Any:
+def _policy(variant: str, n: int, leaf: str | None, simulations: int | None,
+            time_ms: float | None, reuse: bool = False) -> Any:
     from planner.config import ModelConfig, PlannerConfig
     from planner.policy import POMCPPolicy
 
@@ -27,8 +27,9 @@ def _policy(variant: str, n: int, leaf: str, simulations: int | None, time_ms: f
     return POMCPPolicy(model, planner)
 
 
-def simulations_per_second(variant: str, n: int, leaf: str, simulations: int,
+def simulations_per_second(variant: str, n: int, leaf: str | None, simulations: int,
                            repeats: int) -> dict[str, Any]:
+    """Median simulations/s of one planner; leaf None: the model's default leaf value."""
     policy = _policy(variant, n, leaf, simulations, None)
     policy.act()  # load the kernels
     rates = []
@@ -38,14 +39,15 @@ def simulations_per_second(variant: str, n: int, leaf: str, simulations: int,
         began = time.perf_counter()
         stats = policy.act().stats
         rates.append(simulations / (time.perf_counter() - began))
-    return {"variant": variant, "n": n, "leaf": leaf, "simulations_per_s": statistics.median(rates),
+    return {"variant": variant, "n": n, "leaf": policy.settings.leaf,
+            "simulations_per_s": statistics.median(rates),
             "tree_depth": stats["max_depth"], "tree_size": stats["tree_size"]}
 
 
 def decision_latency(variant: str, n: int, time_ms: float, decisions: int) -> dict[str, Any]:
     from planner.world import SearchWorld
 
-    policy = _policy(variant, n, "belief", None, time_ms, reuse=True)
+    policy = _policy(variant, n, None, None, time_ms, reuse=True)
     policy.act()
     world = SearchWorld(policy.model, seed=3)
     start = {k: v for k, v in world.start_observation().items() if k != "detection"}
@@ -111,10 +113,11 @@ def run_benchmarks(repeats: int, simulations: int, decisions: int, time_ms: floa
     say("| variant | n | leaf | simulations/s | tree depth |")
     say("| --- | --- | --- | --- | --- |")
     for variant, n in SIZES:
-        for leaf in ("rollout", "belief"):
+        for leaf in ("rollout", None):
             row = simulations_per_second(variant, n, leaf, simulations, repeats)
             results["throughput"].append(row)
-            say(f"| {variant} | {n} | {leaf} | {row['simulations_per_s']:,.0f} | {row['tree_depth']} |")
+            say(f"| {variant} | {n} | {row['leaf']} | {row['simulations_per_s']:,.0f} "
+                f"| {row['tree_depth']} |")
     say("")
     say(f"decision latency at {time_ms:g} ms per decision ({decisions} decisions), memory per planner")
     say("| variant | n | p50 ms | p99 ms | simulations/decision | memory MiB |")

@@ -85,7 +85,13 @@ def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--exploration", type=float, default=None, help="UCB1 constant")
     group.add_argument("--leaf", choices=("belief", "belief-tour", "mdp", "point-based", "rollout",
                                           "rollout-policy"),
-                       default="belief")
+                       default=None,
+                       help="POMCP's leaf value (default: point-based on the paper variant up "
+                            "to n = 9, else belief)")
+    group.add_argument("--guard", type=float, default=None, metavar="ERRORS",
+                       help="point-based leaf: keep the vectors' action unless the search's "
+                            "returns beat it by this many standard errors (default 2; 0: the "
+                            "search decides)")
     group.add_argument("--max-nodes", type=int, default=100_000)
     group.add_argument("--max-depth", type=int, default=60)
     group.add_argument("--no-reuse", action="store_true", help="do not reuse the tree between decisions")
@@ -115,6 +121,7 @@ def _planner_dict(args: argparse.Namespace, algorithm: str) -> dict[str, Any]:
         "time_ms": None if args.no_time_limit else args.time_ms,
         "simulations": args.simulations, "seed": args.seed, "exploration": args.exploration,
         "max_nodes": args.max_nodes, "max_depth": args.max_depth, "leaf": args.leaf,
+        "guard": args.guard,
         "reuse_tree": not args.no_reuse, "belief": args.belief, "particles": args.particles,
         **({"policy_file": args.policy_file} if algorithm == "alpha-vectors" else {}),
     }

@@ -85,7 +85,8 @@ def planner_label(planner: dict[str, Any]) -> str:
         parts.append(f"{planner['time_ms']:g}ms")
     if planner.get("simulations") is not None:
         parts.append(f"{planner['simulations']}sims")
-    return "pomcp@" + "/".join(parts)
+    leaf = f"-{planner['leaf']}" if planner.get("leaf") is not None else ""
+    return f"pomcp{leaf}@" + "/".join(parts)
 
 
 def build_settings(*, n: int = 7, p_moves: Sequence[float] = ARTICLE_GRID,
@@ -93,8 +94,11 @@ def build_settings(*, n: int = 7, p_moves: Sequence[float] = ARTICLE_GRID,
                    algorithms: Sequence[str] = ("pomcp", "heuristic", "random"),
                    time_ms: Sequence[float | None] = (100.0,), simulations: int | None = None,
                    seed: int = 1, policy_files: str | None = None,
-                   model_extra: dict[str, Any] | None = None) -> list[Setting]:
+                   model_extra: dict[str, Any] | None = None,
+                   leaf: str | None = None) -> list[Setting]:
     """The sweep's settings; `ValueError` (naming the field) for a bad value, before any run.
+
+    `leaf` names POMCP's leaf value (None: the model's default, `planner.policy.default_leaf`).
 
     `policy_files` is a pattern with `{p_move}` and `{obs_accuracy}` (formatted
     `0.88`) naming each setting's SARSOP policy for `alpha-vectors`.
@@ -113,7 +117,8 @@ def build_settings(*, n: int = 7, p_moves: Sequence[float] = ARTICLE_GRID,
                     budgets = list(time_ms) if time_ms else [None]
                     for budget in budgets:
                         planner = PlannerConfig.from_dict({"algorithm": "pomcp", "time_ms": budget,
-                                                           "simulations": simulations, "seed": seed})
+                                                           "simulations": simulations, "seed": seed,
+                                                           "leaf": leaf})
                         data = planner.to_dict()
                         settings.append(Setting(planner_label(data), model_dict, data))
                     continue

@@ -169,16 +169,17 @@ def _stored_tolerant(out: Path) -> dict[str, dict[int, dict]]:
 def test_pipeline_at_a_tiny_episode_count(tmp_path) -> None:
     out = tmp_path / "sweep"
     report = tmp_path / "docs" / "results.md"
+    # The belief leaf: the default one would solve offline vectors for each of 25 settings.
     code = main(["reproduce", "--out", str(out), "--report", str(report), "--episodes", "3",
                  "--policies", "pomcp,heuristic,random", "--time-ms", "none", "--simulations", "20",
-                 "--workers", "1", "--no-progress"])
+                 "--leaf", "belief", "--workers", "1", "--no-progress"])
     assert code == 0
     for name in ("fig11_heatmaps.png", "fig12_lines.png", "belief_strip.png"):
         data = (out / name).read_bytes()
         assert data.startswith(b"\x89PNG") and len(data) > 5000, name
     with open(out / "table3_averages.csv") as handle:
         rows = {row["policy"]: row for row in csv.DictReader(handle)}
-    assert set(rows) >= {"pomcp@20sims", "heuristic", "random", "article: POMDP (SARSOP)"}
+    assert set(rows) >= {"pomcp-belief@20sims", "heuristic", "random", "article: POMDP (SARSOP)"}
     assert rows["article: heuristic"]["mean steps"] == "85.26"
     # The grid average of the heuristic equals one computed here from run_episode itself.
     per_setting = []
@@ -200,7 +201,8 @@ def test_pipeline_at_a_tiny_episode_count(tmp_path) -> None:
     # --report-only rebuilds the same tables from the stored episodes without running.
     shutil.copy(out / "table3_averages.csv", tmp_path / "before.csv")
     assert main(["reproduce", "--out", str(out), "--episodes", "3", "--time-ms", "none",
-                 "--simulations", "20", "--report-only", "--no-strip", "--no-progress"]) == 0
+                 "--simulations", "20", "--leaf", "belief", "--report-only", "--no-strip",
+                 "--no-progress"]) == 0
     assert (out / "table3_averages.csv").read_text() == (tmp_path / "before.csv").read_text()
 
 
@@ -378,3 +380,16 @@ def test_report_pairs_every_policy_with_pomcp(tmp_path) -> None:
     assert float(rows["heuristic"]["return difference"].split(" ± ")[0]) == pytest.approx(
         np.mean(differences), abs=0.0005)
     assert "Paired with pomcp@20sims on the same 6 episodes" in (out / "results.md").read_text()
+
+
+def test_a_named_leaf_is_part_of_the_label_and_of_the_planner() -> None:
+    from uav_search.reproduce import planner_label
+
+    default, = build_settings(algorithms=("pomcp",), p_moves=(0.88,), obs_accuracies=(0.88,))
+    named, = build_settings(algorithms=("pomcp",), p_moves=(0.88,), obs_accuracies=(0.88,),
+                            leaf="belief")
+    assert default.label == "pomcp@100ms" and default.planner["leaf"] is None
+    assert named.label == "pomcp-belief@100ms" and named.planner["leaf"] == "belief"
+    assert planner_label({"algorithm": "pomcp", "simulations": 20, "leaf": "mdp"}) == "pomcp-mdp@20sims"
+    with pytest.raises(ValueError, match="leaf"):
+        build_settings(algorithms=("pomcp",), leaf="oracle")

@@ -540,7 +540,11 @@ _SOLVE_LOCK = threading.Lock()
 
 def solved_bound(problem) -> PointBasedBound:  # noqa: ANN001
     """The default bound for this model, solved once per process and shared (read-only)."""
-    key = problem.ip.tobytes() + problem.fp[:FP_TABLE].tobytes() + repr(problem.discount).encode()
+    # What the vectors depend on: kind, n, levels and the model's numbers. Not max_steps
+    # (an episode cap the infinite-horizon solve never sees), so missions that differ only
+    # there share one solve.
+    key = (problem.ip[:IP_HALF + 1].tobytes() + problem.fp[:FP_TABLE].tobytes()
+           + repr(problem.discount).encode())
     with _SOLVE_LOCK:
         bound = _SOLVED.get(key)
         if bound is None:

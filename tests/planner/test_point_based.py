@@ -144,3 +144,13 @@ def test_bad_input_is_refused() -> None:
         bound.value(4, np.full(9, 1 / 9))
     with pytest.raises(ValueError, match="belief"):
         bound.value(1, np.full(8, 1 / 8))
+
+
+def test_missions_that_differ_only_in_their_step_cap_share_one_solve() -> None:
+    from planner.point_based import solved_bound
+
+    capped = SearchProblem(ModelConfig(variant="paper", n=3, p_move=0.9, max_steps=2))
+    default = SearchProblem(ModelConfig(variant="paper", n=3, p_move=0.9))
+    other = SearchProblem(ModelConfig(variant="paper", n=3, p_move=0.8))
+    assert solved_bound(capped) is solved_bound(default)
+    assert solved_bound(other) is not solved_bound(default)

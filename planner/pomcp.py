@@ -488,7 +488,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
     """Run `simulations` simulations from the root (node 0); return how many ran.
 
     `root_returns` (3, n_actions) adds up, per root action, this search's returns: their
-    count, sum and sum of squares (the tree's own means also hold reused simulations).
+    count, sum and sum of squares (the tree's own means also hold reused simulations);
+    an empty one (3, 0) keeps nothing.
 
     With the `belief` leaf, the exact belief of every node on the path is known:
     read from `belief_rows` where the node has a row (`node_row`), else
@@ -612,8 +613,8 @@ def _simulate(ip: np.ndarray, fp: np.ndarray, n_actions: int, node_visits: np.nd
             edge_visits[e] += 1
             edge_value[e] += (value - edge_value[e]) / edge_visits[e]
             node_visits[path_node[k]] += 1
-        if depth > 0:
-            # `value` is now the simulation's return from the root.
+        if depth > 0 and root_returns.shape[1] > 0:
+            # `value` is now the simulation's return from the root (kept for the guard).
             root_returns[0, path_action[0]] += 1.0
             root_returns[1, path_action[0]] += value
             root_returns[2, path_action[0]] += value * value
@@ -833,7 +834,8 @@ class POMCP:
         rocks = int(problem.ip[2]) if problem.kind == KIND_ROCKSAMPLE else 1
         self._knowledge_root = np.zeros((2, rocks))
         self._knowledge = np.zeros((2, rocks))
-        self.root_returns = np.zeros((3, problem.n_actions))
+        # Only the guard reads them; without it the kernel keeps none (an empty array).
+        self.root_returns = np.zeros((3, problem.n_actions if settings.guard else 0))
         self.bound_vectors = np.zeros((1, 1, 1))
         self.bound_counts = np.zeros(1, dtype=np.int64)
         self.bound_actions = np.zeros((1, 1), dtype=np.int64)

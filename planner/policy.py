@@ -52,6 +52,19 @@ def default_leaf(model: ModelConfig) -> str:
     return "belief"
 
 
+def search_leaf_and_guard(model: ModelConfig, planner: PlannerConfig) -> tuple[str, float | None]:
+    """POMCP's leaf value and root guard for this model, defaults filled in; `ValueError`
+    ("guard: ...") for a guard without the vectors it keeps to."""
+    leaf = planner.leaf or default_leaf(model)
+    guard = planner.guard
+    if guard is None and leaf == "point-based":
+        guard = DEFAULT_GUARD
+    if guard is not None and leaf != "point-based":
+        raise ValueError(f"guard: needs the point-based leaf (the paper variant up to "
+                         f"n = {POINT_BASED_MAX_N}), and this planner's leaf is {leaf!r}")
+    return leaf, guard
+
+
 class SearchPolicy:
     """A policy on the search model: the shared belief and bookkeeping of all algorithms."""
 
@@ -205,16 +218,10 @@ class POMCPPolicy(SearchPolicy):
                  start: Mapping[str, Any] | Observation | None = None,
                  settings: SearchSettings | None = None) -> None:
         if settings is None:
-            leaf = planner.leaf or default_leaf(model)
+            leaf, guard = search_leaf_and_guard(model, planner)
             exploration = planner.exploration
             if exploration is None:
                 exploration = DEFAULT_EXPLORATION[leaf] * model.r_found / 10.0
-            guard = planner.guard
-            if guard is None and leaf == "point-based":
-                guard = DEFAULT_GUARD
-            if guard is not None and leaf != "point-based":
-                raise ValueError(f"guard: needs leaf 'point-based' (the action of its vectors), "
-                                 f"and this planner's leaf is {leaf!r}")
             settings = SearchSettings(exploration=exploration, max_depth=planner.max_depth,
                                       leaf=leaf, guard=guard)
         self.settings = settings

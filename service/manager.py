@@ -429,12 +429,13 @@ class MissionManager:
             planner = PlannerConfig.from_dict(planner_data)
         except ValueError as error:
             raise from_value_error(error, "planner") from None
-        if planner.algorithm == "pomcp" and planner.guard is not None:
-            from planner.policy import default_leaf
+        if planner.algorithm == "pomcp":
+            from planner.policy import search_leaf_and_guard
 
-            if (planner.leaf or default_leaf(model)) != "point-based":
-                raise invalid("planner.guard: needs the point-based leaf (the paper variant, "
-                              "n up to 9)", "planner.guard")
+            try:
+                search_leaf_and_guard(model, planner)
+            except ValueError as error:
+                raise from_value_error(error, "planner") from None
         caps = (("time_ms", planner.time_ms, settings.max_time_ms),
                 ("simulations", planner.simulations, settings.max_simulations),
                 ("max_nodes", planner.max_nodes, settings.max_nodes),

@@ -50,8 +50,8 @@ from planner.models import (
 
 MAX_SUCCESSORS = 8
 N_MOVES = 6
-# n = 7: 4-15 s on one core, a start value within 0.1 of a converged 8,000-point solve.
 VALUE_TOLERANCE = 1e-9  # a point whose value is within this of its old one is not worse
+# n = 7: 6-15 s on one core, a start value within 0.1 of a converged 8,000-point solve.
 DEFAULT_SOLVE = {"max_points": 3000, "max_vectors": 3000, "rounds": 3, "iterations": 30}
 
 

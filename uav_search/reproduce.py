@@ -503,6 +503,84 @@ def paired_results(records: dict[tuple[str, float, float], dict[int, dict[str, A
     return out
 
 
+@dataclass(frozen=True)
+class SeedAdjusted:
+    """A policy's grid mean return over a control policy's larger set of world seeds.
+
+    The difference estimator: per setting, the control's mean over all its episodes plus
+    the policy's paired difference on the episodes both flew. Where the policy flew a few
+    hundred seeds and the control a thousand, this corrects for how easy the policy's own
+    block of seeds was (a block of easy seeds lifts every policy alike). `own_return` is
+    the policy's plain mean over its own episodes, for comparison."""
+
+    label: str
+    control: str
+    settings: int
+    episodes: int
+    control_episodes: int
+    mean_return: float
+    return_ci95: float
+    own_return: float
+
+
+def seed_adjusted(records: dict[tuple[str, float, float], dict[int, dict[str, Any]]],
+                  label: str, control: str) -> SeedAdjusted | None:
+    """`label`'s mean return over `control`'s world seeds (see `SeedAdjusted`); None unless
+    at every setting of `label` the control flew every one of its seeds and more."""
+    import numpy as np
+
+    estimates: list[float] = []
+    variances: list[float] = []
+    own: list[float] = []
+    episodes = control_episodes = 0
+    for (other, p_move, obs_accuracy), mine in records.items():
+        if other != label or not mine:
+            continue
+        base = records.get((control, p_move, obs_accuracy))
+        if base is None or not set(mine) <= set(base) or len(base) <= len(mine):
+            return None
+        shared = sorted(mine)
+        x = np.array([mine[i]["discounted_return"] for i in shared])
+        c_shared = np.array([base[i]["discounted_return"] for i in shared])
+        c_all = np.array([r["discounted_return"] for r in base.values()])
+        if x.size < 2:
+            return None
+        d = x - c_shared
+        big_n, n = c_all.size, x.size
+        # Var(mean c over N) + Var(mean d over n) + 2 Cov: the shared seeds are in both.
+        cov = float(np.cov(c_shared, d, ddof=1)[0, 1])
+        variance = c_all.var(ddof=1) / big_n + d.var(ddof=1) / n + 2.0 * cov / big_n
+        estimates.append(float(c_all.mean() + d.mean()))
+        variances.append(max(float(variance), 0.0))
+        own.append(float(x.mean()))
+        episodes += n
+        control_episodes += big_n
+    if not estimates:
+        return None
+    k = len(estimates)
+    return SeedAdjusted(label, control, k, episodes, control_episodes, sum(estimates) / k,
+                        1.96 * math.sqrt(sum(variances)) / k, sum(own) / k)
+
+
+def best_seed_adjusted(records: dict[tuple[str, float, float], dict[int, dict[str, Any]]]
+                       ) -> list[SeedAdjusted]:
+    """For every policy, its `seed_adjusted` mean against the control that gives the
+    narrowest interval (a control whose returns move with the policy's, such as an offline
+    policy beside the search over it, narrows it most); policies with no control left out."""
+    labels: list[str] = []
+    for label, _, _ in records:
+        if label not in labels:
+            labels.append(label)
+    out = []
+    for label in labels:
+        candidates = [seed_adjusted(records, label, control) for control in labels
+                      if control != label]
+        candidates = [c for c in candidates if c is not None]
+        if candidates:
+            out.append(min(candidates, key=lambda c: c.return_ci95))
+    return out
+
+
 def grid_average(results: Sequence[SettingResult], attribute: str) -> tuple[float, float]:
     """Mean over settings of a per-setting mean, and its 95% CI (independent settings)."""
     values = [getattr(r, attribute) for r in results]

@@ -12,7 +12,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from uav_search.reproduce import ARTICLE_GRID, PairedResult, SettingResult, grid_average
+from uav_search.reproduce import (
+    ARTICLE_GRID,
+    PairedResult,
+    SeedAdjusted,
+    SettingResult,
+    grid_average,
+)
 
 # The article's own figures (shared/spec/model.md, from its tables 1-3).
 ARTICLE_LOOKS_VS_OBS_ACCURACY = (0.00, 0.03, 0.10, 0.18, 0.21)   # p_move = 0.88
@@ -122,6 +128,19 @@ def paired_table(paired: Sequence[PairedResult]) -> Table:
                  "episodes; ± is a 95% CI. Returns 'there' are means over settings on those "
                  "episodes only: beside the full averages above, they show how easy that "
                  "sample of world seeds was.")
+
+
+def seed_adjusted_table(adjusted: Sequence[SeedAdjusted]) -> Table:
+    rows = [[r.label, r.control, str(r.settings), str(r.episodes), f"{r.own_return:.3f}",
+             str(r.control_episodes), _pm(r.mean_return, r.return_ci95, 3)] for r in adjusted]
+    return Table("Over more world seeds: each policy's mean return estimated on a control's seeds",
+                 ["policy", "control", "settings", "its episodes", "its mean on them",
+                  "control's episodes", "its mean estimated on those"], rows,
+                 "Per setting, the control's mean over all its episodes plus the policy's paired "
+                 "difference on the episodes both flew (the difference estimator), averaged over "
+                 "the settings; ± is a 95% CI. A block of easy world seeds lifts every policy "
+                 "alike, so this corrects a policy flown on few seeds by one flown on many; the "
+                 "control is the one giving the narrowest interval.")
 
 
 def settings_table(results: Sequence[SettingResult]) -> Table:
@@ -382,7 +401,8 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
                  report: Path, *, p_moves: Sequence[float], obs_accuracies: Sequence[float],
                  command: str, strip: tuple[Any, int] | None, episodes_note: str,
                  runs: Sequence[dict[str, Any]] = (),
-                 paired: Sequence[PairedResult] = ()) -> list[Path]:
+                 paired: Sequence[PairedResult] = (),
+                 adjusted: Sequence[SeedAdjusted] = ()) -> list[Path]:
     """Write the tables (Markdown in `report`, CSV in `out`) and figures (PNG in `out`)."""
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -395,6 +415,8 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
     }
     if paired:
         tables["paired"] = paired_table(paired)
+    if adjusted:
+        tables["seed_adjusted"] = seed_adjusted_table(adjusted)
     for name, table in tables.items():
         path = out / f"{name}.csv"
         write_text(path, table.csv())
@@ -452,6 +474,10 @@ def write_report(settings: Sequence[Any], results: Sequence[SettingResult], out:
           f"world seeds): {r.label} earns {_pm(r.return_difference, r.return_ci95, 3)} more "
           f"return in {_pm(r.steps_difference, r.steps_ci95, 2)} more steps, and more return "
           f"at {r.ahead} of {r.settings} settings." for r in paired],
+        *[f"- Over more world seeds: {r.label} earns {_pm(r.mean_return, r.return_ci95, 3)} "
+          f"estimated over {r.control}'s {r.control_episodes} episodes, against "
+          f"{r.own_return:.3f} on its own {r.episodes} (table 'Over more world seeds')."
+          for r in adjusted],
         "",
         "## Tables",
         "",

@@ -290,6 +290,8 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
     searched = [r.label for r in results if r.label.startswith("pomcp")]
     reference = "pomcp@100ms" if "pomcp@100ms" in searched else (searched[0] if searched else None)
     paired = sweep.paired_results(flown, reference) if reference else []
+    # A policy flown on fewer seeds, corrected by one flown on more (easy seed blocks).
+    adjusted = sweep.best_seed_adjusted(flown)
     strip = None
     if not args.no_strip:
         candidates = [s for s in settings if s.p_move == 0.88 and s.obs_accuracy == 0.88] or settings
@@ -300,7 +302,7 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
     report = Path(args.report) if args.report else out / "results.md"
     written = write_report(settings, results, out, report, p_moves=p_moves,
                            obs_accuracies=obs_accuracies, command=command_line(args),
-                           strip=strip, runs=store.runs(), paired=paired,
+                           strip=strip, runs=store.runs(), paired=paired, adjusted=adjusted,
                            episodes_note=f"{args.episodes} per setting{pomcp_note}; seed {args.seed}")
     print(averages_table(results, len(p_moves) * len(obs_accuracies)).markdown())
     print(f"\nwrote {len(written)} files; report {report}")

@@ -360,6 +360,35 @@ def test_paired_results_compare_only_the_episodes_both_flew() -> None:
     assert paired_results(records, "nobody") == []
 
 
+def test_seed_adjusted_corrects_a_policy_by_a_control_flown_on_more_seeds() -> None:
+    from uav_search.reproduce import best_seed_adjusted, seed_adjusted
+
+    control = [1.0, 3.0, 0.0, 2.0, 4.0, 0.0, 1.0, 5.0]
+    records = {
+        ("offline", 0.88, 0.88): {i: _record(i, r, 20) for i, r in enumerate(control)},
+        # The search flew seeds 0-3 only and earned exactly 0.5 more on each.
+        ("pomcp@100ms", 0.88, 0.88): {i: _record(i, control[i] + 0.5, 20) for i in range(4)},
+        # A noisier control: the same mean difference, with scatter.
+        ("noisy", 0.88, 0.88): {i: _record(i, control[i] + 0.5 + (-1) ** i * 2.0, 20)
+                                for i in range(8)},
+    }
+    adjusted = seed_adjusted(records, "pomcp@100ms", "offline")
+    assert adjusted is not None
+    assert (adjusted.settings, adjusted.episodes, adjusted.control_episodes) == (1, 4, 8)
+    assert adjusted.own_return == pytest.approx(np.mean(control[:4]) + 0.5)
+    assert adjusted.mean_return == pytest.approx(np.mean(control) + 0.5)
+    # A constant difference has no variance: only the control's own mean is uncertain.
+    assert adjusted.return_ci95 == pytest.approx(1.96 * np.std(control, ddof=1) / np.sqrt(8))
+    # The same seeds as the control, or a seed it lacks: nothing to correct with.
+    assert seed_adjusted(records, "offline", "noisy") is None
+    records[("pomcp@100ms", 0.88, 0.88)][9] = _record(9, 1.0, 20)
+    assert seed_adjusted(records, "pomcp@100ms", "offline") is None
+    del records[("pomcp@100ms", 0.88, 0.88)][9]
+    [best] = [r for r in best_seed_adjusted(records) if r.label == "pomcp@100ms"]
+    assert best.control == "offline"  # the narrower of the two controls
+    assert seed_adjusted(records, "pomcp@100ms", "noisy").return_ci95 > best.return_ci95
+
+
 def test_report_pairs_every_policy_with_pomcp(tmp_path) -> None:
     out = tmp_path / "sweep"
     code = main(["reproduce", "--out", str(out), "--n", "3", "--p-move", "0.88,1.0",
@@ -380,6 +409,17 @@ def test_report_pairs_every_policy_with_pomcp(tmp_path) -> None:
     assert float(rows["heuristic"]["return difference"].split(" ± ")[0]) == pytest.approx(
         np.mean(differences), abs=0.0005)
     assert "Paired with pomcp@20sims on the same 6 episodes" in (out / "results.md").read_text()
+    # POMCP flew 3 seeds, the baselines 5: its mean is also estimated over a baseline's 5.
+    with open(out / "seed_adjusted.csv") as handle:
+        [adjusted] = list(csv.DictReader(handle))
+    control = adjusted["control"]
+    assert adjusted["policy"] == "pomcp@20sims" and control in ("heuristic", "random")
+    estimate = np.mean([np.mean([r["discounted_return"] for r in stored[(control, p)].values()])
+                        + np.mean([stored[("pomcp@20sims", p)][i]["discounted_return"]
+                                   - stored[(control, p)][i]["discounted_return"] for i in range(3)])
+                        for p in (0.88, 1.0)])
+    assert float(adjusted["its mean estimated on those"].split(" ± ")[0]) == pytest.approx(
+        estimate, abs=0.0005)
 
 
 def test_a_named_leaf_is_part_of_the_label_and_of_the_planner() -> None:

@@ -28,7 +28,10 @@ a policy the vectors define, never an optimistic guess. It is used two ways:
 
 from __future__ import annotations
 
+import hashlib
 import threading
+from collections.abc import Mapping
+from typing import Protocol
 
 import numpy as np
 
@@ -434,28 +437,14 @@ class PointBasedBound:
                             ("iterations", iterations), ("max_vectors", max_vectors)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}: {value!r} is not a positive integer")
-        self.problem = problem
-        n = problem.n
-        m = n * n
-        self.n = n
-        n_states = n * m
-        self._succ = np.zeros((n_states, N_MOVES, MAX_SUCCESSORS), dtype=np.int64)
-        self._prob = np.zeros((n_states, N_MOVES, MAX_SUCCESSORS))
-        self._count = np.zeros((n_states, N_MOVES), dtype=np.int64)
-        self._reward = np.zeros((n_states, N_MOVES + 1))
-        self._seen = np.zeros(n_states)
-        _build_tables(problem.ip, problem.fp, self._succ, self._prob, self._count,
-                      self._reward, self._seen)
+        self._prepare(problem)
+        n, m = self.n, self.n * self.n
         self.vectors = np.zeros((n, max_vectors, m))
         self.actions = np.full((n, max_vectors), LOOK_ACTION, dtype=np.int64)
         self.counts = np.ones(n, dtype=np.int64)  # the 0 vector: look forever
         spare_vectors = np.zeros_like(self.vectors)
         spare_actions = np.zeros_like(self.actions)
         spare_counts = np.zeros_like(self.counts)
-        self.start_beliefs = np.stack([problem.start_belief(z) for z in range(1, n + 1)])
-        # Start levels weighted as the uniform start over non-terminal states draws them.
-        weights = np.array([np.count_nonzero(row) for row in self.start_beliefs], dtype=np.float64)
-        self.start_weights = weights / weights.sum()
         start_cdf = np.cumsum(self.start_weights)
         self.points = np.zeros((max_points, m))
         self.point_level = np.zeros(max_points, dtype=np.int64)
@@ -488,6 +477,74 @@ class PointBasedBound:
                 self.counts, spare_counts = spare_counts, self.counts
                 self.improvements.append(float(improvement))
         self.n_points = n_points
+
+    def _prepare(self, problem) -> None:  # noqa: ANN001
+        """The model's tables and start beliefs: everything but the vectors."""
+        self.problem = problem
+        n = problem.n
+        m = n * n
+        self.n = n
+        n_states = n * m
+        self._succ = np.zeros((n_states, N_MOVES, MAX_SUCCESSORS), dtype=np.int64)
+        self._prob = np.zeros((n_states, N_MOVES, MAX_SUCCESSORS))
+        self._count = np.zeros((n_states, N_MOVES), dtype=np.int64)
+        self._reward = np.zeros((n_states, N_MOVES + 1))
+        self._seen = np.zeros(n_states)
+        _build_tables(problem.ip, problem.fp, self._succ, self._prob, self._count,
+                      self._reward, self._seen)
+        self.start_beliefs = np.stack([problem.start_belief(z) for z in range(1, n + 1)])
+        # Start levels weighted as the uniform start over non-terminal states draws them.
+        weights = np.array([np.count_nonzero(row) for row in self.start_beliefs], dtype=np.float64)
+        self.start_weights = weights / weights.sum()
+
+    def solution(self) -> dict[str, np.ndarray]:
+        """The solved vectors as plain arrays (`from_solution` takes them back): each level's
+        first `counts[z - 1]` rows of `vectors` (n, K, n*n) and `actions` (n, K) are its own."""
+        k = int(self.counts.max())
+        return {"vectors": self.vectors[:, :k].copy(), "actions": self.actions[:, :k].copy(),
+                "counts": self.counts.copy()}
+
+    @classmethod
+    def from_solution(cls, problem, solution: Mapping[str, np.ndarray]) -> PointBasedBound:  # noqa: ANN001
+        """A bound from vectors solved before (`solution()`), without solving again.
+
+        `ValueError` naming the array for anything that does not fit the model: wrong
+        shapes or types, a count outside 1..K, an action outside 0..6, a value not finite."""
+        if problem.kind != KIND_PAPER:
+            raise ValueError("variant: the point-based bound is built for the paper variant only")
+        n, m = problem.n, problem.n * problem.n
+        try:
+            vectors = np.asarray(solution["vectors"])
+            actions = np.asarray(solution["actions"])
+            counts = np.asarray(solution["counts"])
+        except KeyError as missing:
+            raise ValueError(f"solution: no {missing.args[0]!r} array") from None
+        if vectors.ndim != 3 or vectors.shape[0] != n or vectors.shape[2] != m \
+                or vectors.dtype.kind != "f":
+            raise ValueError(f"vectors: expected floats of shape ({n}, K, {m}), got "
+                             f"{vectors.dtype} {vectors.shape}")
+        k = vectors.shape[1]
+        if actions.shape != (n, k) or actions.dtype.kind not in "iu":
+            raise ValueError(f"actions: expected integers of shape ({n}, {k}), got "
+                             f"{actions.dtype} {actions.shape}")
+        if counts.shape != (n,) or counts.dtype.kind not in "iu" or counts.min() < 1 \
+                or counts.max() > k:
+            raise ValueError(f"counts: expected {n} integers in 1..{k}, got {counts!r}")
+        used = np.arange(k)[None, :] < counts[:, None]
+        if not np.isfinite(vectors[used]).all():
+            raise ValueError("vectors: a value is not finite")
+        if actions[used].min() < 0 or actions[used].max() > LOOK_ACTION:
+            raise ValueError(f"actions: an action outside 0..{LOOK_ACTION}")
+        bound = cls.__new__(cls)
+        bound._prepare(problem)
+        bound.vectors = np.ascontiguousarray(vectors, dtype=np.float64).copy()
+        bound.actions = np.ascontiguousarray(actions, dtype=np.int64).copy()
+        bound.counts = np.ascontiguousarray(counts, dtype=np.int64).copy()
+        bound.points = np.zeros((0, m))
+        bound.point_level = np.zeros(0, dtype=np.int64)
+        bound.n_points = 0
+        bound.improvements = []
+        return bound
 
     @property
     def nbytes(self) -> int:
@@ -532,26 +589,73 @@ class PointBasedBound:
                          for z, w in zip(range(1, self.n + 1), self.start_weights, strict=True)))
 
 
+class SolveStore(Protocol):
+    """Where solved vectors outlive the process (the service keeps them on disk). The
+    planner does no I/O itself: a store is handed in with `use_solve_store`."""
+
+    def load(self, key: str) -> Mapping[str, np.ndarray] | None:
+        """The `solution()` saved under `key`, or None (none saved, or unreadable)."""
+
+    def save(self, key: str, solution: Mapping[str, np.ndarray]) -> None:
+        """Keep `solution` under `key`; a failure must not raise (the solve stands)."""
+
+
 # Solving takes seconds, and every planner of one model needs the same vectors: keep a few.
-_SOLVED: dict[bytes, PointBasedBound] = {}
+_SOLVED: dict[str, PointBasedBound] = {}
 _SOLVED_KEEP = 8
 _SOLVE_LOCK = threading.Lock()
+_STORE: SolveStore | None = None
+# Part of every solve key: raise it whenever the solver's results change for the same
+# model and DEFAULT_SOLVE, so that vectors kept by a `SolveStore` are solved again.
+SOLVER_VERSION = 2  # 2: look points and VALUE_TOLERANCE
+
+
+def use_solve_store(store: SolveStore | None) -> None:
+    """Look solved vectors up in `store` before solving, and keep new solves there."""
+    global _STORE
+    with _SOLVE_LOCK:
+        _STORE = store
+
+
+def solve_key(problem) -> str:  # noqa: ANN001
+    """What the default solve depends on, as a hex digest: the model's kind, n, levels and
+    numbers, the discount, DEFAULT_SOLVE and SOLVER_VERSION. Not max_steps (an episode
+    cap the infinite-horizon solve never sees), so missions that differ only there share
+    one solve."""
+    text = (problem.ip[:IP_HALF + 1].tobytes() + problem.fp[:FP_TABLE].tobytes()
+            + repr((problem.discount, sorted(DEFAULT_SOLVE.items()), SOLVER_VERSION)).encode())
+    return hashlib.sha256(text).hexdigest()[:32]
 
 
 def solved_bound(problem) -> PointBasedBound:  # noqa: ANN001
-    """The default bound for this model, solved once per process and shared (read-only)."""
-    # What the vectors depend on: kind, n, levels and the model's numbers. Not max_steps
-    # (an episode cap the infinite-horizon solve never sees), so missions that differ only
-    # there share one solve.
-    key = (problem.ip[:IP_HALF + 1].tobytes() + problem.fp[:FP_TABLE].tobytes()
-           + repr(problem.discount).encode())
+    """The default bound for this model, solved once per process and shared (read-only);
+    with a `SolveStore` (`use_solve_store`), solved once per store."""
+    key = solve_key(problem)
     with _SOLVE_LOCK:
         bound = _SOLVED.get(key)
         if bound is None:
-            bound = PointBasedBound(problem, **DEFAULT_SOLVE)
+            bound = _from_store(problem, key)
+            if bound is None:
+                bound = PointBasedBound(problem, **DEFAULT_SOLVE)
+                if _STORE is not None:
+                    _STORE.save(key, bound.solution())
             bound.vectors.setflags(write=False)
             bound.counts.setflags(write=False)
             if len(_SOLVED) >= _SOLVED_KEEP:
                 _SOLVED.pop(next(iter(_SOLVED)))
             _SOLVED[key] = bound
         return bound
+
+
+def _from_store(problem, key: str) -> PointBasedBound | None:  # noqa: ANN001
+    """The store's vectors for `key`, or None: none kept, or kept vectors that do not fit
+    (they are solved again and saved over)."""
+    if _STORE is None:
+        return None
+    solution = _STORE.load(key)
+    if solution is None:
+        return None
+    try:
+        return PointBasedBound.from_solution(problem, solution)
+    except ValueError:
+        return None

@@ -154,3 +154,103 @@ def test_missions_that_differ_only_in_their_step_cap_share_one_solve() -> None:
     other = SearchProblem(ModelConfig(variant="paper", n=3, p_move=0.8))
     assert solved_bound(capped) is solved_bound(default)
     assert solved_bound(other) is not solved_bound(default)
+
+
+def test_a_solution_comes_back_as_the_same_bound(bound3) -> None:
+    solution = bound3.solution()
+    again = PointBasedBound.from_solution(bound3.problem, solution)
+    assert (again.counts == bound3.counts).all()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        z = int(rng.integers(1, bound3.n + 1))
+        belief = rng.dirichlet(np.ones(bound3.n * bound3.n))
+        assert again.value(z, belief) == bound3.value(z, belief)
+        assert level_action(again.vectors, again.counts, again.actions, z, belief) == \
+            level_action(bound3.vectors, bound3.counts, bound3.actions, z, belief)
+    assert again.start_value() == bound3.start_value()
+
+
+@pytest.mark.parametrize(("change", "named"), [
+    (lambda s: s.pop("counts"), "counts"),
+    (lambda s: s.update(vectors=s["vectors"][:, :, :-1]), "vectors"),
+    (lambda s: s.update(vectors=s["vectors"].astype(np.int64)), "vectors"),
+    (lambda s: s.update(actions=s["actions"][:, :-1]), "actions"),
+    (lambda s: s.update(counts=s["counts"] * 0), "counts"),
+    (lambda s: s.update(counts=s["counts"] + 10_000), "counts"),
+    (lambda s: s["actions"].__setitem__((0, 0), 7), "actions"),
+    (lambda s: s["vectors"].__setitem__((1, 0, 0), np.nan), "vectors"),
+])
+def test_a_solution_that_does_not_fit_is_refused_by_name(bound3, change, named) -> None:
+    solution = bound3.solution()
+    change(solution)
+    kept = {k: v.copy() for k, v in solution.items()}
+    with pytest.raises(ValueError, match=named):
+        PointBasedBound.from_solution(bound3.problem, solution)
+    for name, array in kept.items():  # the arrays handed in are left as they were
+        np.testing.assert_array_equal(solution[name], array)
+    other = SearchProblem(ModelConfig(variant="paper", n=5))
+    with pytest.raises(ValueError, match="vectors"):
+        PointBasedBound.from_solution(other, bound3.solution())
+
+
+class _DictStore:
+    """A `SolveStore` in memory, counting what passes through it."""
+
+    def __init__(self) -> None:
+        self.kept: dict[str, dict[str, np.ndarray]] = {}
+        self.loads = self.saves = 0
+
+    def load(self, key: str):  # noqa: ANN201
+        self.loads += 1
+        return self.kept.get(key)
+
+    def save(self, key: str, solution) -> None:  # noqa: ANN001
+        self.saves += 1
+        self.kept[key] = {k: np.array(v) for k, v in solution.items()}
+
+
+def test_a_solve_store_is_used_before_solving_and_filled_after(monkeypatch) -> None:
+    from planner import point_based
+
+    problem = SearchProblem(ModelConfig(variant="paper", n=3, p_move=0.83))
+    store = _DictStore()
+    monkeypatch.setattr(point_based, "_SOLVED", {})
+    point_based.use_solve_store(store)
+    try:
+        solved = point_based.solved_bound(problem)
+        key = point_based.solve_key(problem)
+        assert store.saves == 1 and set(store.kept) == {key}
+        # A new process (an empty memory cache) loads it and does not solve.
+        monkeypatch.setattr(point_based, "_SOLVED", {})
+
+        def no_solving(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            raise AssertionError("solved again although the store had the vectors")
+
+        with monkeypatch.context() as patched:
+            patched.setattr(point_based.PointBasedBound, "__init__", no_solving)
+            loaded = point_based.solved_bound(problem)
+        assert loaded is not solved and store.saves == 1
+        assert loaded.start_value() == solved.start_value()
+        # Kept vectors that do not fit the model are solved again and saved over.
+        monkeypatch.setattr(point_based, "_SOLVED", {})
+        store.kept[key]["counts"] = store.kept[key]["counts"] * 0
+        again = point_based.solved_bound(problem)
+        assert store.saves == 2 and again.start_value() == solved.start_value()
+        assert store.kept[key]["counts"].min() >= 1
+    finally:
+        point_based.use_solve_store(None)
+
+
+def test_the_solve_key_follows_the_model_and_the_solver(monkeypatch) -> None:
+    from planner import point_based
+
+    base = SearchProblem(ModelConfig(variant="paper", n=3))
+    assert point_based.solve_key(base) == point_based.solve_key(
+        SearchProblem(ModelConfig(variant="paper", n=3, max_steps=50)))
+    assert point_based.solve_key(base) != point_based.solve_key(
+        SearchProblem(ModelConfig(variant="paper", n=3, obs_accuracy=0.8)))
+    key = point_based.solve_key(base)
+    monkeypatch.setattr(point_based, "SOLVER_VERSION", point_based.SOLVER_VERSION + 1)
+    assert point_based.solve_key(base) != key
+    monkeypatch.setattr(point_based, "DEFAULT_SOLVE", {**point_based.DEFAULT_SOLVE, "rounds": 9})
+    assert point_based.solve_key(base) != key

@@ -21,6 +21,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--policy-dir", type=Path, default=None,
                         help="folder of SARSOP .policy files that alpha-vectors missions may "
                         "name (bare file names); default: none, no alpha-vectors missions")
+    parser.add_argument("--vector-dir", type=Path, default=None,
+                        help="folder where solved offline vectors are kept, so that a model is "
+                        "solved once (default: 'vectors' beside the mission log)")
     parser.add_argument("--log-level", default="info",
                         choices=("critical", "error", "warning", "info", "debug"))
     parser.set_defaults(func=serve)
@@ -41,7 +44,8 @@ def serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("db", args.db),
-                                   ("policy_dir", args.policy_dir))
+                                   ("policy_dir", args.policy_dir),
+                                   ("vector_dir", args.vector_dir))
                  if v is not None}
     try:
         settings = Settings(**overrides)

@@ -56,9 +56,16 @@ class Settings(BaseSettings):
     max_telemetry_bytes: int = Field(16_384, ge=256, description="a telemetry frame's cap: it "
                                      "goes to every watcher, several times a second")
     event_queue_size: int = Field(256, ge=8, description="frames buffered per watcher")
+    vector_dir: Path | None = Field(None, description="folder where solved offline vectors "
+                                    "are kept (POMCP's default leaf on the paper variant); "
+                                    "unset: 'vectors' beside the mission log")
     # alpha-vectors missions name a file in this folder (bare names only); unset: no such missions.
     policy_dir: DirectoryPath | None = Field(None, description="folder of SARSOP .policy files "
                                              "that alpha-vectors missions may fly")
+
+    @property
+    def vector_folder(self) -> Path:
+        return self.vector_dir if self.vector_dir is not None else self.db.parent / "vectors"
 
 
 @lru_cache

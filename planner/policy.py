@@ -28,6 +28,7 @@ from planner.config import (
     action_index,
 )
 from planner.models import DET_FOUND, DET_POSITIVE
+from planner.point_based import solve_key
 from planner.pomcp import POMCP, SearchSettings
 from planner.problem import SearchProblem
 
@@ -38,8 +39,10 @@ DEFAULT_EXPLORATION = {"belief": 3.0, "belief-tour": 0.3, "mdp": 3.0, "point-bas
                        "rollout": 3.0, "rollout-policy": 3.0}
 # With the point-based leaf the root keeps the vectors' action unless the search's returns
 # beat it by this many standard errors: the search alone, deciding by noisy means, earns
-# less than the vectors it searches over (docs/planner.md).
-DEFAULT_GUARD = 2.0
+# less than the vectors it searches over, and at 2 the best of six other means still beat
+# the vectors' too often (10 ms, 2,400 paired episodes: 4 earned +0.089 ± 0.068 more than
+# 2; docs/planner.md, "The guard's width").
+DEFAULT_GUARD = 4.0
 # The point-based leaf solves its vectors when the planner is made: seconds up to here.
 POINT_BASED_MAX_N = 9
 
@@ -63,6 +66,22 @@ def search_leaf_and_guard(model: ModelConfig, planner: PlannerConfig) -> tuple[s
         raise ValueError(f"guard: needs the point-based leaf (the paper variant up to "
                          f"n = {POINT_BASED_MAX_N}), and this planner's leaf is {leaf!r}")
     return leaf, guard
+
+
+def resolved_search(model: ModelConfig, planner: PlannerConfig,
+                    with_vectors: bool = True) -> dict[str, Any]:
+    """What POMCP searches with for this model once the planner's unset fields take the
+    model's defaults: its leaf, guard and UCB1 constant, and (`with_vectors`, for the
+    point-based leaf) the key of the solve its vectors come from. A study keys its
+    episodes by this, so that a changed default is a different planner."""
+    leaf, guard = search_leaf_and_guard(model, planner)
+    exploration = planner.exploration
+    if exploration is None:
+        exploration = DEFAULT_EXPLORATION[leaf] * model.r_found / 10.0
+    search: dict[str, Any] = {"leaf": leaf, "guard": guard, "exploration": exploration}
+    if with_vectors and leaf == "point-based":
+        search["vectors"] = solve_key(SearchProblem(model))
+    return search
 
 
 class SearchPolicy:
@@ -218,12 +237,10 @@ class POMCPPolicy(SearchPolicy):
                  start: Mapping[str, Any] | Observation | None = None,
                  settings: SearchSettings | None = None) -> None:
         if settings is None:
-            leaf, guard = search_leaf_and_guard(model, planner)
-            exploration = planner.exploration
-            if exploration is None:
-                exploration = DEFAULT_EXPLORATION[leaf] * model.r_found / 10.0
-            settings = SearchSettings(exploration=exploration, max_depth=planner.max_depth,
-                                      leaf=leaf, guard=guard)
+            search = resolved_search(model, planner, with_vectors=False)
+            settings = SearchSettings(exploration=search["exploration"],
+                                      max_depth=planner.max_depth, leaf=search["leaf"],
+                                      guard=search["guard"])
         self.settings = settings
         self._search: POMCP | None = None
         super().__init__(model, planner, start)

@@ -104,6 +104,7 @@ def build_settings(*, n: int = 7, p_moves: Sequence[float] = ARTICLE_GRID,
     `0.88`) naming each setting's SARSOP policy for `alpha-vectors`.
     """
     from planner.config import ModelConfig, PlannerConfig
+    from planner.policy import resolved_search
 
     settings: list[Setting] = []
     for p_move in p_moves:
@@ -120,7 +121,10 @@ def build_settings(*, n: int = 7, p_moves: Sequence[float] = ARTICLE_GRID,
                                                            "simulations": simulations, "seed": seed,
                                                            "leaf": leaf})
                         data = planner.to_dict()
-                        settings.append(Setting(planner_label(data), model_dict, data))
+                        # The defaults it resolves to are part of the key: episodes flown
+                        # with another default leaf, guard or solve are not found again.
+                        search = {"search": resolved_search(model, planner)}
+                        settings.append(Setting(planner_label(data), model_dict, data, search))
                     continue
                 data = {"algorithm": algorithm, "time_ms": None, "seed": seed}
                 if algorithm == "alpha-vectors":

@@ -433,3 +433,25 @@ def test_a_named_leaf_is_part_of_the_label_and_of_the_planner() -> None:
     assert planner_label({"algorithm": "pomcp", "simulations": 20, "leaf": "mdp"}) == "pomcp-mdp@20sims"
     with pytest.raises(ValueError, match="leaf"):
         build_settings(algorithms=("pomcp",), leaf="oracle")
+
+
+def test_a_changed_default_makes_another_pomcp_setting(monkeypatch) -> None:
+    """Episodes flown under one default (leaf, guard, solve) are not found under another."""
+    from planner import point_based, policy
+
+    def only():  # noqa: ANN202
+        [setting] = build_settings(algorithms=("pomcp",), p_moves=(0.88,), obs_accuracies=(0.88,))
+        return setting
+
+    default = only()
+    assert default.planner["guard"] is None  # the config says "the default"...
+    assert default.extra_key["search"]["guard"] == policy.DEFAULT_GUARD  # ...the key says which
+    assert default.extra_key["search"]["leaf"] == "point-based"
+    monkeypatch.setattr(policy, "DEFAULT_GUARD", policy.DEFAULT_GUARD + 1.0)
+    wider = only()
+    assert wider.planner == default.planner and wider.key != default.key
+    monkeypatch.undo()
+    monkeypatch.setattr(point_based, "SOLVER_VERSION", point_based.SOLVER_VERSION + 1)
+    assert only().key != default.key
+    monkeypatch.undo()
+    assert only().key == default.key

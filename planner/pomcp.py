@@ -39,7 +39,8 @@ there. Leaf values:
   episodes): with returns this noisy (a find is worth 10) the best of seven means is
   often a lucky one. So by default the root is guarded (`guard`): it keeps the vectors'
   own action unless this decision's returns for another action beat it by more than
-  two standard errors (docs/planner.md).
+  four standard errors (`planner.policy.DEFAULT_GUARD`; at two, the best of seven
+  noisy means still beat the vectors' by luck too often: docs/planner.md).
 
 Speed (paper variant, n = 7, random rollout: about 1M simulations/s on one core, from
 190k): the kernel calls the paper variant's own step (`paper_step`, state facts instead

@@ -80,7 +80,7 @@ class PlannerIn(StrictInput):
         "n = 9 (its vectors solve in seconds when the mission is made), else belief")
     guard: float | None = Field(
         None, ge=0.0, le=1e6, description="point-based leaf: keep the vectors' action unless "
-        "the search's returns beat it by this many standard errors (default 2)")
+        "the search's returns beat it by this many standard errors (default 4)")
     reuse_tree: bool | None = None
     belief: Literal["exact", "particle"] | None = None
     particles: json_int(10, 10_000_000) | None = Field(None)

@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 from service_helpers import create, mission_body
 
+from planner.config import ModelConfig
+from planner.point_based import solve_key
+from planner.problem import SearchProblem
 from service.vector_store import VectorStore
 
 KEY = "0123456789abcdef0123456789abcdef"
@@ -86,10 +89,11 @@ def test_the_service_solves_a_model_once_and_keeps_it_across_restarts(make_servi
             assert reply.status_code == 200, reply.text
             decisions.append(reply.json())
     first.stop()
-    folder = tmp_path / "vectors"  # beside the mission log
-    kept = list(folder.glob("*.npz"))
-    assert len(kept) == 1
-    assert first.output().count("solved vectors kept") == 1
+    # Beside the mission log, under the model's solve key (the warm-up's model has its own).
+    key = solve_key(SearchProblem(ModelConfig.from_dict(body["model"])))
+    kept = tmp_path / "vectors" / f"{key}.npz"
+    assert kept.is_file()
+    assert first.output().count(f"solved vectors kept in {kept}") == 1
     # Restarted: the vectors are loaded, not solved, and decide the same.
     second = make_service().start()
     with second.client() as api:
@@ -101,11 +105,12 @@ def test_the_service_solves_a_model_once_and_keeps_it_across_restarts(make_servi
     assert reply.json()["action"] == decisions[0]["action"] == decisions[1]["action"]
     assert reply.json()["stats"]["vectors_action"] == decisions[0]["stats"]["vectors_action"]
     # A torn file is solved again and written over.
-    kept[0].write_bytes(b"not a zip file")
+    kept.write_bytes(b"not a zip file")
     third = make_service().start()
     with third.client() as api:
         create(api, body)
     third.stop()
-    assert "unreadable" in third.output() and "solved vectors kept" in third.output()
-    with np.load(kept[0]) as archive:
+    assert f"solved vectors {kept} unreadable" in third.output()
+    assert f"solved vectors kept in {kept}" in third.output()
+    with np.load(kept) as archive:
         assert set(archive.files) == {"vectors", "actions", "counts"}

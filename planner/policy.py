@@ -40,7 +40,7 @@ DEFAULT_EXPLORATION = {"belief": 3.0, "belief-tour": 0.3, "mdp": 3.0, "point-bas
 # With the point-based leaf the root keeps the vectors' action unless the search's returns
 # beat it by this many standard errors: the search alone, deciding by noisy means, earns
 # less than the vectors it searches over, and at 2 the best of six other means still beat
-# the vectors' too often (10 ms, 2,400 paired episodes: 4 earned +0.089 ± 0.068 more than
+# the vectors' too often (10 ms, 2,500 paired episodes: 4 earned +0.090 ± 0.066 more than
 # 2; docs/planner.md, "The guard's width").
 DEFAULT_GUARD = 4.0
 # The point-based leaf solves its vectors when the planner is made: seconds up to here.

@@ -14,12 +14,13 @@ from __future__ import annotations
 import logging
 import os
 import re
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+
+from uav_search.atomic import write_atomically
 
 logger = logging.getLogger(__name__)
 
@@ -55,20 +56,9 @@ class VectorStore:
 
     def save(self, key: str, solution: Mapping[str, np.ndarray]) -> None:
         path = self.path(key)
-        temporary = None
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz",
-                                                 dir=self.folder)
-            with os.fdopen(handle, "wb") as out:
-                np.savez(out, **solution)
-                out.flush()
-                os.fsync(out.fileno())
-            os.replace(temporary, path)  # a crash leaves the old file or the whole new one
-            temporary = None
+            # A crash leaves the old file or the whole new one.
+            write_atomically(path, lambda out: np.savez(out, **solution))
             logger.info("solved vectors kept in %s", path)
         except OSError as error:
             logger.warning("could not keep solved vectors in %s (%s)", path, error)
-        finally:
-            if temporary is not None:
-                Path(temporary).unlink(missing_ok=True)

@@ -610,11 +610,13 @@ _STORE: SolveStore | None = None
 SOLVER_VERSION = 2  # 2: look points and VALUE_TOLERANCE
 
 
-def use_solve_store(store: SolveStore | None) -> None:
-    """Look solved vectors up in `store` before solving, and keep new solves there."""
+def use_solve_store(store: SolveStore | None) -> SolveStore | None:
+    """Look solved vectors up in `store` before solving, and keep new solves there (None:
+    keep none). Returns the store used until now, so that a caller can put it back."""
     global _STORE
     with _SOLVE_LOCK:
-        _STORE = store
+        previous, _STORE = _STORE, store
+    return previous
 
 
 def solve_key(problem) -> str:  # noqa: ANN001

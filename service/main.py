@@ -29,7 +29,7 @@ from service.metrics import ServiceMetrics
 from service.middleware import BodySizeLimit
 from service.routers import health, missions, policies, steps, websockets
 from service.store import MissionStore, StoreError
-from service.vector_store import VectorStore
+from uav_search.vector_store import VectorStore
 
 logger = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     from planner.point_based import use_solve_store
 
     # Solved vectors outlive the process: a model is solved once, not once per start.
-    use_solve_store(VectorStore(settings.vector_folder))
+    previous_solve_store = use_solve_store(VectorStore(settings.vector_folder))
     manager = MissionManager(store, settings, app.state.metrics, on_ready=app.state.on_ready)
     await anyio.to_thread.run_sync(manager.load)
     app.state.manager = manager
@@ -74,7 +74,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             logger.info("start-up cancelled by shutdown")
         await manager.close()
         await anyio.to_thread.run_sync(store.close)
-        use_solve_store(None)
+        use_solve_store(previous_solve_store)
 
 
 def _docs_assets() -> str | None:

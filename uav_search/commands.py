@@ -36,6 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     simulate.add_argument("--article-grid", action="store_true",
                           help="run the article's 25 settings (p_move x obs_accuracy in "
                                "0.76..1.0), n = 7 paper variant, and print the averages")
+    simulate.add_argument("--vector-dir", default=None, metavar="DIR",
+                          help="keep POMCP's solved vectors in DIR, so that a model is solved "
+                               "once, not once per worker and run (default: none, keep none)")
     simulate.add_argument("--workers", type=int, default=1,
                           help="processes to spread episodes over (time budgets: at most one per core)")
     simulate.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
@@ -143,16 +146,18 @@ def _start(args: argparse.Namespace) -> dict[str, int] | None:
     return dict(zip(("x", "y", "z"), values, strict=True))
 
 
-def _episodes_worker(job: tuple[dict, dict, list[int], dict | None]) -> list:
+def _episodes_worker(job: tuple[dict, dict, list[int], dict | None, str | None]) -> list:
     from planner.config import ModelConfig, PlannerConfig
     from planner.evaluation import run_episode
     from planner.policy import make_policy
+    from uav_search.vector_store import kept_solves
 
-    model_data, planner_data, indices, start = job
+    model_data, planner_data, indices, start, vector_dir = job
     model = ModelConfig.from_dict(model_data)
     planner = PlannerConfig.from_dict(planner_data)
-    _warm_up(model, planner)
-    policy = make_policy(model, planner)
+    with kept_solves(vector_dir):
+        _warm_up(model, planner)
+        policy = make_policy(model, planner)
     return [run_episode(model, planner, i, start=start, policy=policy) for i in indices]
 
 
@@ -167,10 +172,10 @@ def _warm_up(model: Any, planner: Any) -> None:
 
 
 def _run_setting(model_data: dict, planner_data: dict, episodes: int, start: dict | None,
-                 workers: int, progress: Any) -> list:
+                 workers: int, progress: Any, vector_dir: str | None = None) -> list:
     chunk = max(1, min(25, episodes // max(workers, 1) // 4 or 1))
-    jobs = [(model_data, planner_data, list(range(i, min(i + chunk, episodes))), start)
-            for i in range(0, episodes, chunk)]
+    jobs = [(model_data, planner_data, list(range(i, min(i + chunk, episodes))), start,
+             vector_dir) for i in range(0, episodes, chunk)]
     records = []
     if workers <= 1:
         for job in jobs:
@@ -192,6 +197,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     from planner.config import ModelConfig, Observation, PlannerConfig
     from planner.evaluation import summarise
     from planner.problem import SearchProblem
+    from uav_search.vector_store import vector_dir_option
 
     algorithms = args.algorithm or ["pomcp"]
     if args.episodes < 1:
@@ -202,6 +208,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         return 2
     try:
         start = _start(args)
+        folder = vector_dir_option(args.vector_dir, None)
+        vector_dir = None if folder is None else str(folder)
         if args.article_grid:
             if args.variant != "paper" or args.n != 7:
                 raise ValueError("article-grid: the article's grid is the paper variant with n = 7")
@@ -227,7 +235,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         for algorithm, p_move, obs_accuracy, model_data, planner_data in jobs:
             progress.set_description(f"{algorithm} p={p_move} oa={obs_accuracy}")
             records = _run_setting(model_data, planner_data, args.episodes, start,
-                                   args.workers, progress)
+                                   args.workers, progress, vector_dir)
             summary = summarise(records)
             row = {"algorithm": algorithm, "p_move": p_move, "obs_accuracy": obs_accuracy,
                    **summary.to_dict()}

@@ -156,16 +156,22 @@ def record_to_dict(record: Any, seconds: float) -> dict[str, Any]:
             "seconds": round(seconds, 6), "pid": os.getpid()}
 
 
-def run_chunk(model: dict[str, Any], planner: dict[str, Any],
-              indices: Sequence[int]) -> list[dict[str, Any]]:
-    """Episodes `indices` of one setting (what a Dask worker runs); one policy, reset per episode."""
+def run_chunk(model: dict[str, Any], planner: dict[str, Any], indices: Sequence[int],
+              vector_dir: str | None = None) -> list[dict[str, Any]]:
+    """Episodes `indices` of one setting (what a Dask worker runs); one policy, reset per episode.
+
+    `vector_dir`: a folder where solved vectors are looked up and kept
+    (`uav_search.vector_store`), so that each setting is solved once per study rather
+    than once per worker process; None solves in the process."""
     from planner.config import ModelConfig, PlannerConfig
     from planner.evaluation import run_episode
     from planner.policy import make_policy
+    from uav_search.vector_store import kept_solves
 
     model_config = ModelConfig.from_dict(model)
     planner_config = PlannerConfig.from_dict(planner)
-    policy = make_policy(model_config, planner_config)
+    with kept_solves(vector_dir):
+        policy = make_policy(model_config, planner_config)
     out = []
     for index in indices:
         began = time.perf_counter()
@@ -294,11 +300,15 @@ def default_chunk(setting: Setting) -> int:
 
 def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], int],
               store: ResultStore, *, client: Any = None, chunk_size: int | None = None,
-              progress: bool = True) -> dict[str, int]:
+              progress: bool = True, vector_dir: str | os.PathLike[str] | None = None
+              ) -> dict[str, int]:
     """Run every missing episode; return how many ran per setting file.
 
-    `client`: a `distributed.Client` (None: run here, in this process).
+    `client`: a `distributed.Client` (None: run here, in this process). `vector_dir`:
+    where the workers keep solved vectors (`run_chunk`); it must be a folder they can
+    reach, and one they cannot only costs each of them the solves.
     """
+    vector_folder = None if vector_dir is None else os.fspath(vector_dir)
     tasks: list[tuple[Setting, list[int]]] = []
     for setting in settings:
         wanted = episodes(setting) if callable(episodes) else episodes
@@ -318,7 +328,7 @@ def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], i
         if client is None:
             for setting, chunk in tasks:
                 try:
-                    records = run_chunk(setting.model, setting.planner, chunk)
+                    records = run_chunk(setting.model, setting.planner, chunk, vector_folder)
                 except Exception as error:  # one bad setting must not lose the others' episodes
                     failures.append((setting, chunk, error))
                     continue
@@ -328,7 +338,8 @@ def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], i
 
             futures = {}
             for setting, chunk in tasks:
-                future = client.submit(run_chunk, setting.model, setting.planner, chunk, pure=False)
+                future = client.submit(run_chunk, setting.model, setting.planner, chunk,
+                                       vector_folder, pure=False)
                 futures[future] = (setting, chunk)
             for future in as_completed(futures):
                 # Dropping our reference lets the cluster free the result once it is stored.

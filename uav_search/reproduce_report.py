@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from uav_search.atomic import write_atomically
 from uav_search.reproduce import (
     ARTICLE_GRID,
     PairedResult,
@@ -337,10 +338,8 @@ def machine_description() -> str:
 
 
 def write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(text, encoding="utf-8")
-    os.replace(temporary, path)
+    """A report file written atomically (`uav_search.atomic`): a crash leaves the old one."""
+    write_atomically(path, lambda out: out.write(text.encode("utf-8")))
 
 
 def rows_csv(results: Sequence[SettingResult]) -> str:

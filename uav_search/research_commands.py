@@ -160,6 +160,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     import time
 
     from uav_search import reproduce as sweep
+    from uav_search.vector_store import vector_dir_option
 
     began = time.perf_counter()
     try:
@@ -204,6 +205,10 @@ def _reproduce(args: argparse.Namespace) -> int:
         return args.episodes
 
     out = Path(args.out)
+    try:
+        vector_folder = vector_dir_option(args.vector_dir, out / "vectors")
+    except ValueError as error:
+        return _fail(str(error))
     store = sweep.ResultStore(out)
     try:
         for setting in settings:  # a mismatched or unreadable folder fails before any run
@@ -212,13 +217,15 @@ def _reproduce(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as error:
         return _fail(f"--out: {error}")
     try:
-        return _run_and_report(args, settings, store, episodes, began, p_moves, obs_accuracies)
+        return _run_and_report(args, settings, store, episodes, began, p_moves, obs_accuracies,
+                               vector_folder)
     finally:
         lock.close()
 
 
 def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episodes: Any,
-                    began: float, p_moves: list[float], obs_accuracies: list[float]) -> int:
+                    began: float, p_moves: list[float], obs_accuracies: list[float],
+                    vector_folder: Path | None) -> int:
     import os
     import time
 
@@ -262,7 +269,8 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
                 cluster_note = f"Dask LocalCluster, {workers} worker processes, 1 thread each"
             try:
                 ran = sweep.run_sweep(settings, episodes, store, client=client,
-                                      chunk_size=args.chunk, progress=not args.no_progress)
+                                      chunk_size=args.chunk, progress=not args.no_progress,
+                                      vector_dir=vector_folder)
             except sweep.SweepError as error:
                 store.log_run(command_line(args), time.perf_counter() - began, error.ran,
                               cluster_note, load_average, failed=str(error))
@@ -399,6 +407,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="LocalCluster worker processes (default: one per core; 1: in this process)")
     rep.add_argument("--chunk", type=int, default=None,
                      help="episodes per task (default 4 for POMCP, 100 otherwise)")
+    rep.add_argument("--vector-dir", default=None, metavar="DIR",
+                     help="where POMCP's solved vectors are kept, so that each setting is "
+                          "solved once, not once per worker and run (default OUT/vectors; "
+                          "'none': solve in every worker, keep nothing)")
     rep.add_argument("--dry-run", action="store_true",
                      help="run nothing: print what is stored, what is missing and an estimate "
                           "of the time from the stored episodes")

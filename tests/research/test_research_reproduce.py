@@ -22,7 +22,7 @@ from planner.evaluation import run_episode, summarise
 from uav_search.cli import main
 from uav_search.pomdp_export import build_tables
 from uav_search.reproduce import build_settings
-from uav_search.reproduce_report import trace_episode
+from uav_search.reproduce_report import trace_episode, write_text
 from uav_search.sarsop import write_policy
 
 COMPARED = ("discounted_return", "steps", "looks", "found", "simulations")
@@ -455,3 +455,17 @@ def test_a_changed_default_makes_another_pomcp_setting(monkeypatch) -> None:
     assert only().key != default.key
     monkeypatch.undo()
     assert only().key == default.key
+
+
+def test_a_report_that_fails_to_be_written_leaves_the_old_one(tmp_path, monkeypatch) -> None:
+    report = tmp_path / "results.md"
+    write_text(report, "the old report\n")
+
+    def full_disk(descriptor: int) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(OSError, match="No space"):
+        write_text(report, "a new report, never finished\n")
+    assert report.read_text() == "the old report\n"
+    assert list(tmp_path.iterdir()) == [report]  # no temporary left behind

@@ -1,79 +1,15 @@
-"""Solved offline vectors kept on disk by the service: a model is solved once, a bad file is
-solved again, a failed write loses nothing but the cache."""
+"""Solved offline vectors kept on disk by the service: a model is solved once, across
+restarts too, and a bad file is solved again (the store itself:
+tests/research/test_research_vector_store.py)."""
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
-import pytest
 from service_helpers import create, mission_body
 
 from planner.config import ModelConfig
 from planner.point_based import solve_key
 from planner.problem import SearchProblem
-from service.vector_store import VectorStore
-
-KEY = "0123456789abcdef0123456789abcdef"
-SOLUTION = {"vectors": np.arange(24.0).reshape(2, 3, 4), "actions": np.ones((2, 3), dtype=np.int64),
-            "counts": np.array([3, 1])}
-
-
-def test_vectors_come_back_as_they_were_kept(tmp_path) -> None:
-    store = VectorStore(tmp_path / "vectors")
-    assert store.load(KEY) is None
-    store.save(KEY, SOLUTION)
-    loaded = store.load(KEY)
-    assert set(loaded) == set(SOLUTION)
-    for name, array in SOLUTION.items():
-        assert loaded[name].dtype == array.dtype
-        np.testing.assert_array_equal(loaded[name], array)
-    assert [p.name for p in (tmp_path / "vectors").iterdir()] == [f"{KEY}.npz"]  # no temporaries
-
-
-@pytest.mark.parametrize("key", ["../../etc/passwd", "ABC", "", "0123456789abcdeg"])
-def test_a_key_that_is_not_a_solve_key_is_refused(tmp_path, key) -> None:
-    store = VectorStore(tmp_path)
-    with pytest.raises(ValueError, match="key"):
-        store.load(key)
-    with pytest.raises(ValueError, match="key"):
-        store.save(key, SOLUTION)
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_an_unreadable_file_is_no_vectors_and_a_warning(tmp_path, caplog) -> None:
-    store = VectorStore(tmp_path)
-    store.save(KEY, SOLUTION)
-    path = store.path(KEY)
-    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # torn by a crash
-    with caplog.at_level(logging.WARNING, logger="service.vector_store"):
-        assert store.load(KEY) is None
-    assert "unreadable" in caplog.text
-    with path.open("wb") as out:
-        np.save(out, np.zeros(3))  # an array, not an archive of them
-    with caplog.at_level(logging.WARNING, logger="service.vector_store"):
-        assert store.load(KEY) is None
-    assert "not an .npz archive" in caplog.text
-
-
-def test_a_failed_write_is_logged_and_leaves_the_old_file(tmp_path, caplog, monkeypatch) -> None:
-    store = VectorStore(tmp_path)
-    store.save(KEY, SOLUTION)
-    before = store.path(KEY).read_bytes()
-
-    def full_disk(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
-        raise OSError(28, "No space left on device")
-
-    monkeypatch.setattr(np, "savez", full_disk)
-    with caplog.at_level(logging.WARNING, logger="service.vector_store"):
-        store.save(KEY, {"vectors": np.zeros((1, 1, 1))})
-    assert "could not keep" in caplog.text
-    assert store.path(KEY).read_bytes() == before
-    assert [p.name for p in tmp_path.iterdir()] == [f"{KEY}.npz"]
-    # A folder that cannot be made (a file is in the way) is a warning, not a failure.
-    blocked = VectorStore(tmp_path / f"{KEY}.npz" / "inside")
-    monkeypatch.undo()
-    blocked.save(KEY, SOLUTION)
 
 
 def test_the_service_solves_a_model_once_and_keeps_it_across_restarts(make_service, tmp_path) -> None:

@@ -1,12 +1,13 @@
-"""Solved offline vectors kept on disk, so that the service solves each model once.
+"""Solved offline vectors kept on disk, so that each model is solved once per folder.
 
 POMCP's default leaf on the paper variant (n <= 9) solves alpha vectors when a
-planner is made: about 10 s at n = 7, 22 s at n = 9, in the request that creates
-the mission. Kept here (one `.npz` per solve key, beside the mission log), a
-second mission of the same model, or the same model after a restart, loads them
-in milliseconds. A file that cannot be read, or whose arrays do not fit the model,
-is solved again and written over; a failed write is logged and the mission goes
-on with the vectors in memory.
+planner is made: about 10 s at n = 7, 22 s at n = 9. The service would pay that in
+the request that creates a mission, and every process of a study (`reproduce`'s
+workers, `simulate --workers`) once per setting. Kept in a folder (one `.npz` per
+solve key), the same model loads them in milliseconds, after a restart too. A file
+that cannot be read, or whose arrays do not fit the model, is solved again and
+written over; a failed write is logged and the caller goes on with the vectors in
+memory.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import logging
 import os
 import re
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -62,3 +64,29 @@ class VectorStore:
             logger.info("solved vectors kept in %s", path)
         except OSError as error:
             logger.warning("could not keep solved vectors in %s (%s)", path, error)
+
+
+@contextmanager
+def kept_solves(folder: str | os.PathLike[str] | None) -> Iterator[VectorStore | None]:
+    """Within the block, the planner's solves are looked up in and kept in `folder`
+    (None: the block keeps none); the store in use before is put back after it."""
+    from planner.point_based import use_solve_store
+
+    store = None if folder is None else VectorStore(folder)
+    previous = use_solve_store(store)
+    try:
+        yield store
+    finally:
+        use_solve_store(previous)
+
+
+def vector_dir_option(option: str | None, default: Path | None) -> Path | None:
+    """A command's `--vector-dir`: absent gives `default`, 'none' no folder. A path that is
+    there and is not a folder is a ValueError, raised before any work (the folder itself
+    is made when the first solve is kept)."""
+    if option is not None and option.strip().lower() == "none":
+        return None
+    folder = default if option is None else Path(option)
+    if folder is not None and folder.exists() and not folder.is_dir():
+        raise ValueError(f"--vector-dir: {folder} is not a folder")
+    return folder

@@ -308,7 +308,8 @@ def run_sweep(settings: Sequence[Setting], episodes: int | Callable[[Setting], i
     where the workers keep solved vectors (`run_chunk`); it must be a folder they can
     reach, and one they cannot only costs each of them the solves.
     """
-    vector_folder = None if vector_dir is None else os.fspath(vector_dir)
+    # Absolute: a worker's working folder need not be this process's.
+    vector_folder = None if vector_dir is None else os.path.abspath(vector_dir)
     tasks: list[tuple[Setting, list[int]]] = []
     for setting in settings:
         wanted = episodes(setting) if callable(episodes) else episodes

@@ -173,3 +173,21 @@ def test_simulate_keeps_vectors_only_when_asked(tmp_path, capsys, monkeypatch) -
     (tmp_path / "file").write_text("x")
     assert main([*argv, "--vector-dir", str(tmp_path / "file")]) == 2
     assert "--vector-dir" in capsys.readouterr().err
+
+
+def test_the_workers_get_the_vector_folder_as_an_absolute_path(tmp_path, monkeypatch) -> None:
+    from uav_search import reproduce as sweep
+
+    seen = []
+
+    def run_chunk(model, planner, indices, vector_dir=None):  # noqa: ANN001, ANN202
+        seen.append(vector_dir)
+        return []
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sweep, "run_chunk", run_chunk)
+    (setting,) = sweep.build_settings(n=5, p_moves=[0.88], obs_accuracies=[0.88],
+                                      algorithms=["heuristic"])
+    sweep.run_sweep([setting], 1, sweep.ResultStore(tmp_path / "out"), progress=False,
+                    vector_dir="out/vectors")
+    assert seen == [str(tmp_path / "out" / "vectors")]

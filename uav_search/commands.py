@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 ARTICLE_GRID = (0.76, 0.82, 0.88, 0.94, 1.0)
@@ -146,7 +147,7 @@ def _start(args: argparse.Namespace) -> dict[str, int] | None:
     return dict(zip(("x", "y", "z"), values, strict=True))
 
 
-def _episodes_worker(job: tuple[dict, dict, list[int], dict | None, str | None]) -> list:
+def _episodes_worker(job: tuple[dict, dict, list[int], dict | None, Path | None]) -> list:
     from planner.config import ModelConfig, PlannerConfig
     from planner.evaluation import run_episode
     from planner.policy import make_policy
@@ -172,7 +173,7 @@ def _warm_up(model: Any, planner: Any) -> None:
 
 
 def _run_setting(model_data: dict, planner_data: dict, episodes: int, start: dict | None,
-                 workers: int, progress: Any, vector_dir: str | None = None) -> list:
+                 workers: int, progress: Any, vector_dir: Path | None = None) -> list:
     chunk = max(1, min(25, episodes // max(workers, 1) // 4 or 1))
     jobs = [(model_data, planner_data, list(range(i, min(i + chunk, episodes))), start,
              vector_dir) for i in range(0, episodes, chunk)]
@@ -208,8 +209,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         return 2
     try:
         start = _start(args)
-        folder = vector_dir_option(args.vector_dir, None)
-        vector_dir = None if folder is None else str(folder)
+        vector_dir = vector_dir_option(args.vector_dir, None)
         if args.article_grid:
             if args.variant != "paper" or args.n != 7:
                 raise ValueError("article-grid: the article's grid is the paper variant with n = 7")

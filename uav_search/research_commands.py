@@ -1,4 +1,5 @@
-"""`uav-search export-pomdp`, `solve-policy` and `reproduce`: the article's offline model and experiment.
+"""`uav-search export-pomdp`, `solve-policy`, `reproduce` and `exact-optimum`: the article's
+offline model and experiment, and the one setting whose optimum can be computed.
 
 Nothing heavy is imported here: each handler imports its module when it runs.
 """
@@ -317,6 +318,89 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
     return 0
 
 
+# --- exact-optimum ---------------------------------------------------------------------------
+
+EXACT_COMPARE = ("alpha-vectors", "pomcp", "heuristic", "random")
+
+
+def _exact_optimum(args: argparse.Namespace) -> int:
+    import time
+
+    from planner.config import ModelConfig, PlannerConfig
+    from planner.exact import DeterministicOptimum, exact_policy_return, policy_episode
+    from uav_search.vector_store import kept_solves, vector_dir_option
+
+    try:
+        data = _model_dict(args)
+        data.setdefault("p_move", 1.0)
+        data.setdefault("obs_accuracy", 1.0)
+        model = ModelConfig.from_dict(data)
+        compare = [a.strip() for a in args.compare.split(",") if a.strip()] \
+            if args.compare.strip().lower() != "none" else []
+        for algorithm in compare:
+            if algorithm not in EXACT_COMPARE:
+                raise ValueError(f"--compare: {algorithm!r} is not one of {EXACT_COMPARE}")
+        if args.simulations < 1:
+            raise ValueError("--simulations: must be at least 1")
+        optimum = DeterministicOptimum(model, max_beliefs=args.max_beliefs)
+        vector_folder = vector_dir_option(args.vector_dir, None)
+    except ValueError as error:
+        return _fail(str(error))
+    began = time.perf_counter()
+    converged = optimum.solve()
+    solve_seconds = time.perf_counter() - began
+    rows: dict[str, dict[str, Any]] = {
+        "optimum" if converged else "upper bound (not converged)": {
+            "mean": optimum.start_value, "per_level": optimum.start_values.tolist(),
+            "seconds": solve_seconds}}
+    for algorithm in compare:
+        began = time.perf_counter()
+        if algorithm == "alpha-vectors":
+            from planner.alpha_vectors import AlphaVectorPolicy
+            from planner.point_based import solved_bound
+
+            with kept_solves(vector_folder):
+                vectors = solved_bound(optimum.problem).as_alpha_vectors()
+            planner = PlannerConfig(algorithm="alpha-vectors", policy_file="(the default solve)",
+                                    time_ms=None, seed=args.seed)
+            policy = AlphaVectorPolicy(model, planner, vectors=vectors)
+        else:
+            from planner.policy import make_policy
+
+            fields: dict[str, Any] = {"time_ms": None, "seed": args.seed}
+            if algorithm == "pomcp":
+                fields["simulations"] = args.simulations
+            with kept_solves(vector_folder):
+                policy = make_policy(model, PlannerConfig(algorithm=algorithm, **fields))
+        mean, per_level = exact_policy_return(model, policy_episode(policy))
+        label = {"pomcp": f"pomcp ({args.simulations} simulations)",
+                 # A random policy's exact return is one seed's: another seed flies otherwise.
+                 "random": f"random (seed {args.seed})"}.get(algorithm, algorithm)
+        rows[label] = {"mean": mean, "per_level": per_level.tolist(),
+                       "seconds": time.perf_counter() - began}
+    result = {"model": model.to_dict(), "converged": converged,
+              "beliefs_expanded": optimum.beliefs_expanded, "passes": optimum.passes,
+              "start_weights": optimum.start_weights.tolist(), "returns": rows}
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    levels = range(1, model.n + 1)
+    print(f"paper variant, n = {model.n}, p_move = obs_accuracy = 1: every episode is one fixed "
+          f"path, so each return below is exact (flown from all {model.n ** 3 - 1} start states)")
+    print(f"ILAO* over {optimum.beliefs_expanded} beliefs, {optimum.passes} passes, "
+          f"{solve_seconds:.1f} s: {'converged' if converged else 'NOT converged (an upper bound)'}")
+    print()
+    print("| policy | mean return | minus the optimum | " + " | ".join(f"start z = {z}" for z in levels)
+          + " | seconds |")
+    print("| --- " * (model.n + 4) + "|")
+    best = optimum.start_value
+    for label, row in rows.items():
+        gap = "" if label == next(iter(rows)) else f"{row['mean'] - best:+.4f}"
+        print(f"| {label} | {row['mean']:.4f} | {gap} | "
+              + " | ".join(f"{v:.4f}" for v in row["per_level"]) + f" | {row['seconds']:.1f} |")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     export = subparsers.add_parser(
         "export-pomdp",
@@ -361,6 +445,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     solve.add_argument("-o", "--output", required=True, metavar="PATH",
                        help="the .policy file to write (a folder with --article-grid)")
     solve.set_defaults(func=_solve_policy)
+
+    exact = subparsers.add_parser(
+        "exact-optimum",
+        help="the exact optimum at p_move = obs_accuracy = 1, and other policies against it",
+        description="Solve the paper variant with exact moves and a perfect detector exactly "
+                    "(planner.exact: ILAO* over the finitely many beliefs, the MDP's value as "
+                    "the optimistic heuristic) and fly the --compare policies from every start "
+                    "state, so that each figure is an exact mean return, not an estimate. The "
+                    "one setting of the article's grid where the optimum can be computed.")
+    _add_model_flags(exact)
+    exact.add_argument("--compare", default="alpha-vectors,heuristic",
+                       help=f"comma-separated, flown from every start state: "
+                            f"{', '.join(EXACT_COMPARE)}; or none (default alpha-vectors,heuristic)")
+    exact.add_argument("--simulations", type=int, default=3000,
+                       help="POMCP simulations per decision with --compare pomcp (default 3000)")
+    exact.add_argument("--seed", type=int, default=0, help="policy seed (default 0)")
+    exact.add_argument("--max-beliefs", type=int, default=1_000_000,
+                       help="beliefs expanded at most (default 1,000,000; n = 7 needs about "
+                            "175,000); short of convergence the figure is an upper bound")
+    exact.add_argument("--vector-dir", default=None, metavar="DIR",
+                       help="where the vectors of alpha-vectors and POMCP are kept (default none)")
+    exact.add_argument("--json", action="store_true", help="print the figures as JSON")
+    exact.set_defaults(func=_exact_optimum)
 
     rep = subparsers.add_parser(
         "reproduce",

@@ -323,6 +323,21 @@ def _run_and_report(args: argparse.Namespace, settings: list, store: Any, episod
 EXACT_COMPARE = ("alpha-vectors", "pomcp", "heuristic", "random")
 
 
+def _pomcp_fields(text: str | None) -> dict[str, Any]:
+    if text is None:
+        return {}
+    try:
+        fields = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--pomcp: not JSON ({error.msg})") from None
+    if not isinstance(fields, dict):
+        raise ValueError("--pomcp: expected a JSON object of planner fields")
+    for name in ("algorithm", "time_ms", "simulations"):
+        if name in fields:
+            raise ValueError(f"--pomcp: {name!r} is set by the command (use --simulations)")
+    return fields
+
+
 def _exact_optimum(args: argparse.Namespace) -> int:
     import time
 
@@ -342,6 +357,10 @@ def _exact_optimum(args: argparse.Namespace) -> int:
                 raise ValueError(f"--compare: {algorithm!r} is not one of {EXACT_COMPARE}")
         if args.simulations < 1:
             raise ValueError("--simulations: must be at least 1")
+        pomcp_fields = _pomcp_fields(args.pomcp)
+        # Checked now, not after the solve: a bad field fails before a minute of solving.
+        PlannerConfig(algorithm="pomcp", **{"simulations": args.simulations, "time_ms": None,
+                                            **pomcp_fields})
         optimum = DeterministicOptimum(model, max_beliefs=args.max_beliefs)
         vector_folder = vector_dir_option(args.vector_dir, None)
     except ValueError as error:
@@ -369,11 +388,12 @@ def _exact_optimum(args: argparse.Namespace) -> int:
 
             fields: dict[str, Any] = {"time_ms": None, "seed": args.seed}
             if algorithm == "pomcp":
-                fields["simulations"] = args.simulations
+                fields.update({"simulations": args.simulations, **pomcp_fields})
             with kept_solves(vector_folder):
                 policy = make_policy(model, PlannerConfig(algorithm=algorithm, **fields))
         mean, per_level = exact_policy_return(model, policy_episode(policy))
-        label = {"pomcp": f"pomcp ({args.simulations} simulations)",
+        extra = "".join(f", {k} {v}" for k, v in pomcp_fields.items())
+        label = {"pomcp": f"pomcp ({args.simulations} simulations{extra})",
                  # A random policy's exact return is one seed's: another seed flies otherwise.
                  "random": f"random (seed {args.seed})"}.get(algorithm, algorithm)
         rows[label] = {"mean": mean, "per_level": per_level.tolist(),
@@ -460,6 +480,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                             f"{', '.join(EXACT_COMPARE)}; or none (default alpha-vectors,heuristic)")
     exact.add_argument("--simulations", type=int, default=3000,
                        help="POMCP simulations per decision with --compare pomcp (default 3000)")
+    exact.add_argument("--pomcp", default=None, metavar="JSON",
+                       help='POMCP\'s other planner fields, e.g. \'{"guard": 8}\' (default: '
+                            "its defaults)")
     exact.add_argument("--seed", type=int, default=0, help="policy seed (default 0)")
     exact.add_argument("--max-beliefs", type=int, default=1_000_000,
                        help="beliefs expanded at most (default 1,000,000; n = 7 needs about "

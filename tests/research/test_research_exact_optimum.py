@@ -28,6 +28,13 @@ def test_it_prints_the_optimum_and_each_policy_below_it(capsys) -> None:
     assert returns["heuristic"]["mean"] < returns["optimum"]["mean"] - 1.0
 
 
+def test_pomcp_takes_its_other_fields_from_the_command_line(capsys) -> None:
+    assert main(["exact-optimum", "--n", "3", "--compare", "pomcp", "--simulations", "100",
+                 "--pomcp", '{"guard": 0, "exploration": 1.0}', "--json"]) == 0
+    returns = json.loads(capsys.readouterr().out)["returns"]
+    assert "pomcp (100 simulations, guard 0, exploration 1.0)" in returns
+
+
 def test_the_table_names_an_upper_bound_when_the_solve_stops_short(capsys) -> None:
     assert main(["exact-optimum", "--n", "5", "--compare", "none", "--max-beliefs", "50"]) == 0
     out = capsys.readouterr().out
@@ -42,6 +49,10 @@ def test_the_table_names_an_upper_bound_when_the_solve_stops_short(capsys) -> No
     (["--compare", "sarsop"], "--compare"),
     (["--simulations", "0"], "--simulations"),
     (["--max-beliefs", "0"], "max_beliefs"),
+    (["--pomcp", "[1]"], "--pomcp: expected a JSON object"),
+    (["--pomcp", "{guard"], "--pomcp: not JSON"),
+    (["--pomcp", '{"time_ms": 5}'], "'time_ms' is set by the command"),
+    (["--pomcp", '{"guard": -1}'], "guard"),
 ])
 def test_bad_input_is_refused_before_any_solve(args, message, capsys) -> None:
     assert main(["exact-optimum", "--n", "3", *args]) == 2

@@ -43,6 +43,9 @@ DEFAULT_EXPLORATION = {"belief": 3.0, "belief-tour": 0.3, "mdp": 3.0, "point-bas
 # the vectors' too often (10 ms, 2,500 paired episodes: 4 earned +0.090 ± 0.066 more than
 # 2; docs/planner.md, "The guard's width").
 DEFAULT_GUARD = 4.0
+# How the guard values the vectors' action: "vectors-floor", the larger of its mean return
+# and the vectors' value at the root (planner.pomcp.POMCP._search_is_sure).
+GUARD_RULE = "vectors-floor"
 # The point-based leaf solves its vectors when the planner is made: seconds up to here.
 POINT_BASED_MAX_N = 9
 
@@ -79,6 +82,10 @@ def resolved_search(model: ModelConfig, planner: PlannerConfig,
     if exploration is None:
         exploration = DEFAULT_EXPLORATION[leaf] * model.r_found / 10.0
     search: dict[str, Any] = {"leaf": leaf, "guard": guard, "exploration": exploration}
+    if guard:
+        # The guard compares with the larger of the vectors' action's mean and the vectors'
+        # value (2026-12-13); episodes flown with the plain comparison are another planner.
+        search["guard_rule"] = GUARD_RULE
     if with_vectors and leaf == "point-based":
         search["vectors"] = solve_key(SearchProblem(model))
     return search

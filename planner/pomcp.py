@@ -40,7 +40,9 @@ there. Leaf values:
   often a lucky one. So by default the root is guarded (`guard`): it keeps the vectors'
   own action unless this decision's returns for another action beat it by more than
   four standard errors (`planner.policy.DEFAULT_GUARD`; at two, the best of seven
-  noisy means still beat the vectors' by luck too often: docs/planner.md).
+  noisy means still beat the vectors' by luck too often: docs/planner.md). What the
+  vectors' action is worth is the larger of its mean return and the vectors' value at
+  the root: its mean is biased low by the exploration below it.
 
 Speed (paper variant, n = 7, random rollout: about 1M simulations/s on one core, from
 190k): the kernel calls the paper variant's own step (`paper_step`, state facts instead
@@ -129,7 +131,8 @@ class SearchSettings:
         ends it (10 beat 30 at p_move 0.76: more simulations fit in a decision).
     batch: simulations per kernel call at most (the clock is read in between).
     guard: with the `point-based` leaf, the root keeps its vectors' own action unless the
-        search's mean return for another action beats that one's by more than `guard`
+        search's mean return for another action beats what that one is worth (the larger
+        of its mean return and the vectors' value at the root) by more than `guard`
         standard errors (over this decision's simulations); None or 0: the search decides.
     """
 
@@ -848,6 +851,7 @@ class POMCP:
             # Shared by the planners of one model, and counted in each one's memory.
             self._bound_bytes = bound.nbytes
         self._guard_action = -1
+        self._guard_value = -math.inf
 
     def _gamma_powers(self) -> np.ndarray:
         problem = self.problem
@@ -934,9 +938,11 @@ class POMCP:
         visits, values = tree.root_edges()
         self._guard_action = -1
         if settings.guard:
+            belief = np.ascontiguousarray(root_belief)
             self._guard_action = int(level_action(self.bound_vectors, self.bound_counts,
-                                                  self.bound_actions, int(root_where),
-                                                  np.ascontiguousarray(root_belief)))
+                                                  self.bound_actions, int(root_where), belief))
+            self._guard_value = float(level_value(self.bound_vectors, self.bound_counts,
+                                                  int(root_where), belief))
         return {
             "simulations": done,
             "elapsed_ms": elapsed_ms,
@@ -972,17 +978,33 @@ class POMCP:
         return searched if self._search_is_sure(searched, kept) else kept
 
     def _search_is_sure(self, searched: int, kept: int) -> bool:
-        """Whether this decision's returns for `searched` beat those for `kept` by more than
-        `guard` standard errors (Welch's difference of two means)."""
+        """Whether this decision's returns for `searched` beat what the vectors' action `kept`
+        is worth by more than `guard` standard errors.
+
+        What `kept` is worth is the larger of the search's mean return for it and the
+        vectors' value at the root belief. The vectors' action earns at least that value
+        (it is the value of flying the vectors from here, and a lower bound on it), while
+        the search's mean for it is biased low: its simulations include the search's own
+        exploration below it, and they weigh the most with the fewest visits. At p_move =
+        obs_accuracy = 1, where the optimum is known exactly (`planner.exact`), the guard
+        on the two means alone overrode the vectors at 16 standard errors and lost 0.035
+        to the optimum at 20,000 simulations; with the floor it loses 0.007, less than the
+        vectors' own 0.011 (docs/planner.md, "The exact optimum")."""
         if not (int(self.tree.arrays[7][0]) >> kept) & 1:
             return True  # the vectors' action is dominated here (e.g. a look that shows nothing)
         count, total, squares = self.root_returns
-        if count[searched] < 2 or count[kept] < 2:
+        if count[searched] < 2:
             return False  # too few of this decision's returns to be sure of anything
         means = total / np.maximum(count, 1)
         variances = np.maximum(squares / np.maximum(count, 1) - means ** 2, 0.0)
-        error = math.sqrt(variances[searched] / count[searched] + variances[kept] / count[kept])
-        return bool(means[searched] - means[kept] > self.settings.guard * error)
+        if count[kept] >= 2 and means[kept] >= self._guard_value:
+            # Welch's difference of two means.
+            error = math.sqrt(variances[searched] / count[searched]
+                              + variances[kept] / count[kept])
+            return bool(means[searched] - means[kept] > self.settings.guard * error)
+        # Against the vectors' value, which has no sampling error.
+        error = math.sqrt(variances[searched] / count[searched])
+        return bool(means[searched] - self._guard_value > self.settings.guard * error)
 
     def advance(self, action: int, observation: int) -> int:
         """Move the root after the real step; return the nodes reused."""

@@ -83,3 +83,56 @@ def test_the_guard_needs_the_vectors_of_the_paper_variant() -> None:
     with pytest.raises(ValueError, match="guard|leaf"):
         POMCP(problem, SearchSettings(leaf="belief", guard=1.0), 1000)
     assert np.isfinite(solved_bound(SearchProblem(MODEL)).start_value())
+
+
+def _searched_root(guard: float = 4.0):  # noqa: ANN202
+    """A POMCP after one search at the start, its root returns left to be set by the test."""
+    policy = make_policy(MODEL, "pomcp", time_ms=None, simulations=300, seed=1,
+                         leaf="point-based", exploration=0.5, guard=guard, start={"z": 3})
+    policy.act()
+    return policy._search
+
+
+def _set_returns(search, kept: int, searched: int, kept_mean: float, searched_mean: float,
+                 spread: float = 1.0, count: int = 1000) -> None:
+    returns = np.zeros_like(search.root_returns)
+    for action, mean in ((kept, kept_mean), (searched, searched_mean)):
+        returns[0, action] = count
+        returns[1, action] = mean * count
+        returns[2, action] = (mean ** 2 + spread ** 2) * count
+    search.root_returns[:] = returns
+
+
+def test_the_guard_values_the_vectors_action_at_least_at_the_vectors_value() -> None:
+    search = _searched_root()
+    kept, searched = 0, 2
+    assert search.tree.arrays[7][0] >> kept & 1  # the action is allowed at this root
+    # The search's mean for the vectors' action is far below another's: sure, by the two
+    # means alone (1.0 at a standard error of 0.045) ...
+    _set_returns(search, kept, searched, kept_mean=4.0, searched_mean=5.0)
+    search._guard_value = 3.0
+    assert search._search_is_sure(searched, kept)
+    # ... but the vectors earn 5.5 from here by themselves: that is what their action is
+    # worth, whatever its biased-low mean says.
+    search._guard_value = 5.5
+    assert not search._search_is_sure(searched, kept)
+    # Above the vectors' value by more than 4 of its own standard errors (0.032): sure.
+    search._guard_value = 4.8
+    assert search._search_is_sure(searched, kept)
+    search._guard_value = 4.9
+    assert not search._search_is_sure(searched, kept)
+
+
+def test_where_the_vectors_are_optimal_the_guarded_search_loses_nothing() -> None:
+    # n = 5 with exact moves and a perfect detector: the default solve's vectors earn the
+    # exact optimum (planner.exact), so every override can only lose. Comparing the two
+    # means alone, the guard let the search override and lost 0.015 of the optimum.
+    from planner.exact import DeterministicOptimum, exact_policy_return, policy_episode
+
+    model = ModelConfig(variant="paper", n=5, p_move=1.0, obs_accuracy=1.0)
+    optimum = DeterministicOptimum(model)
+    assert optimum.solve()
+    policy = make_policy(model, "pomcp", time_ms=None, simulations=2000, seed=0)
+    mean, per_level = exact_policy_return(model, policy_episode(policy))
+    assert mean == pytest.approx(optimum.start_value, abs=1e-9)
+    assert per_level == pytest.approx(optimum.start_values, abs=1e-9)

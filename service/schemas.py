@@ -80,7 +80,8 @@ class PlannerIn(StrictInput):
         "n = 9 (its vectors solve in seconds when the mission is made), else belief")
     guard: float | None = Field(
         None, ge=0.0, le=1e6, description="point-based leaf: keep the vectors' action unless "
-        "the search's returns beat it by this many standard errors (default 4)")
+        "the search's returns for another beat what it is worth (the larger of its mean "
+        "return and the vectors' value) by this many standard errors (default 4)")
     reuse_tree: bool | None = None
     belief: Literal["exact", "particle"] | None = None
     particles: json_int(10, 10_000_000) | None = Field(None)

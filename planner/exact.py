@@ -34,7 +34,7 @@ import numpy as np
 
 from planner._numba import jit, make_rng
 from planner.config import LOOK, ModelConfig
-from planner.models import DET_NEGATIVE, DET_POSITIVE, model_step
+from planner.models import DET_NEGATIVE, DET_NONE, DET_POSITIVE, model_step
 from planner.policy import SearchPolicy
 from planner.problem import SearchProblem
 
@@ -322,6 +322,9 @@ class DeterministicOptimum:
             raise ValueError("belief: not one the solve expanded")
         if action == LOOK:
             detection = observation % 4
+            if observation // 4 != key[0]:
+                raise ValueError(f"observation: a look reports level {observation // 4}, "
+                                 f"but the drone is at {key[0]}")
             if detection not in (DET_POSITIVE, DET_NEGATIVE):
                 raise ValueError(f"observation: {observation!r} is not a look's detection")
             successors = self._successors(key, LOOK)
@@ -332,7 +335,11 @@ class DeterministicOptimum:
         successors = self._successors(key, action)
         if not successors:
             raise ValueError("observation: this move finds the target from every offset")
-        return successors[0][0]
+        following = successors[0][0]
+        if observation % 4 != DET_NONE or observation // 4 != following[0]:
+            raise ValueError(f"observation: {observation!r} is not what this move can report "
+                             f"without finding the target (level {following[0]}, no detection)")
+        return following
 
     def episode(self, state: int) -> float:
         """The discounted return of the optimal policy from `state`, flown through the

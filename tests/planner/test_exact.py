@@ -9,10 +9,11 @@ from collections import deque
 import numpy as np
 import pytest
 
+from planner._numba import make_rng
 from planner.alpha_vectors import AlphaVectorPolicy
 from planner.config import LOOK, ModelConfig, PlannerConfig
 from planner.exact import DeterministicOptimum, exact_policy_return, policy_episode
-from planner.models import DET_NEGATIVE, DET_NONE
+from planner.models import DET_FOUND, DET_NEGATIVE, DET_NONE, model_step
 from planner.point_based import PointBasedBound
 from planner.policy import make_policy
 from planner.world import DISPLACEMENTS, in_view
@@ -137,20 +138,22 @@ def test_short_of_convergence_the_values_are_upper_bounds(optimum5) -> None:
 
 
 def test_following_the_optimal_actions_stays_on_expanded_beliefs(optimum5) -> None:
-    belief = optimum5.start(5)
-    z = 5
-    for _ in range(30):
-        action = optimum5.decide(belief)
-        if action == LOOK:
-            belief = optimum5.follow(belief, action, 4 * z + DET_NEGATIVE)
-        else:
-            belief = optimum5.follow(belief, action, 4 * z + DET_NONE)
-        z = belief[0]
-        level, probabilities = optimum5.belief(belief)
-        assert probabilities.sum() == pytest.approx(1.0)
-        if probabilities.max() == 1.0 and level == 1:
-            break
-    assert belief in optimum5.policy_beliefs()
+    problem = optimum5.problem
+    on_policy = optimum5.policy_beliefs()
+    rng = make_rng(0, 0)
+    for state in (0, 60, 124 - 1):  # starts at levels 1, 3 and 5
+        belief = optimum5.start(state // 25 + 1)
+        for _ in range(100):
+            assert belief in on_policy
+            level, probabilities = optimum5.belief(belief)
+            # The true offset is always one the belief allows.
+            assert probabilities[state % 25] > 0 and level == state // 25 + 1
+            action = optimum5.decide(belief)
+            state, observation, _, done = model_step(problem.ip, problem.fp, state, action, rng)
+            if done:
+                break
+            belief = optimum5.follow(belief, action, int(observation))
+        assert done
 
 
 @pytest.mark.parametrize(("fields", "message"), [
@@ -179,5 +182,13 @@ def test_bad_beliefs_and_observations_are_refused(optimum5) -> None:
     start = optimum5.start(5)
     with pytest.raises(ValueError, match="observation"):
         optimum5.follow(start, LOOK, 4 * 5 + DET_NONE)
+    with pytest.raises(ValueError, match="observation: a look reports level 4"):
+        optimum5.follow(start, LOOK, 4 * 4 + DET_NEGATIVE)
+    down = 5  # from level 5 the drone reaches level 4: a report of level 5, or a find, is wrong
+    with pytest.raises(ValueError, match="observation"):
+        optimum5.follow(start, down, 4 * 5 + DET_NONE)
+    with pytest.raises(ValueError, match="observation"):
+        optimum5.follow(start, down, 4 + DET_FOUND)
+    assert optimum5.follow(start, down, 4 * 4 + DET_NONE)[0] == 4
     with pytest.raises(ValueError, match="model"):
         exact_policy_return(ModelConfig(variant="paper", n=5), optimum5.episode)

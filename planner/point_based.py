@@ -126,8 +126,15 @@ def level_value(vectors: np.ndarray, counts: np.ndarray, z: int, belief: np.ndar
 def level_action(vectors: np.ndarray, counts: np.ndarray, actions: np.ndarray, z: int,
                  belief: np.ndarray) -> int:
     """The action of level z's best vector at this belief."""
-    k, _ = _best_vector(vectors, counts, z, belief)
-    return actions[z - 1, k]
+    return level_choice(vectors, counts, actions, z, belief)[0]
+
+
+@jit
+def level_choice(vectors: np.ndarray, counts: np.ndarray, actions: np.ndarray, z: int,
+                 belief: np.ndarray) -> tuple[int, float]:
+    """(action, value) of level z's best vector at this belief, in one pass."""
+    k, value = _best_vector(vectors, counts, z, belief)
+    return actions[z - 1, k], value
 
 
 @jit

@@ -86,7 +86,7 @@ from planner.models import (
     rocksample_rock_at,
     search_decode,
 )
-from planner.point_based import level_action, level_value, solved_bound
+from planner.point_based import level_choice, level_value, solved_bound
 from planner.rocksample_knowledge import (
     rocksample_marginals,
     rocksample_observe,
@@ -938,11 +938,10 @@ class POMCP:
         visits, values = tree.root_edges()
         self._guard_action = -1
         if settings.guard:
-            belief = np.ascontiguousarray(root_belief)
-            self._guard_action = int(level_action(self.bound_vectors, self.bound_counts,
-                                                  self.bound_actions, int(root_where), belief))
-            self._guard_value = float(level_value(self.bound_vectors, self.bound_counts,
-                                                  int(root_where), belief))
+            action, value = level_choice(self.bound_vectors, self.bound_counts,
+                                         self.bound_actions, int(root_where),
+                                         np.ascontiguousarray(root_belief))
+            self._guard_action, self._guard_value = int(action), float(value)
         return {
             "simulations": done,
             "elapsed_ms": elapsed_ms,

@@ -986,9 +986,9 @@ class POMCP:
         the search's mean for it is biased low: its simulations include the search's own
         exploration below it, and they weigh the most with the fewest visits. At p_move =
         obs_accuracy = 1, where the optimum is known exactly (`planner.exact`), the guard
-        on the two means alone overrode the vectors at 16 standard errors and lost 0.035
-        to the optimum at 20,000 simulations; with the floor it loses 0.007, less than the
-        vectors' own 0.011 (docs/planner.md, "The exact optimum")."""
+        on the two means alone lost 0.036 to the optimum at 20,000 simulations (4
+        standard errors), and still 0.026 at 16; with the floor it loses 0.0073, less
+        than the vectors' own 0.0115 (docs/planner.md, "The exact optimum")."""
         if not (int(self.tree.arrays[7][0]) >> kept) & 1:
             return True  # the vectors' action is dominated here (e.g. a look that shows nothing)
         count, total, squares = self.root_returns

@@ -21,9 +21,13 @@ demo: setup
 browser:
 	test -x /usr/bin/chromium || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium chromium-driver)
 
+# Two workers for everything but the browser tests, which run after them in one process:
+# Playwright's session keeps an event loop running in its worker's main thread, and every
+# later test there that calls asyncio.run() would fail.
 test: setup browser
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/pytest --durations=25
+	$(VENV)/bin/pytest -n 2 --dist loadfile -m "not browser" --durations=25
+	$(VENV)/bin/pytest -m browser --durations=10
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -11,7 +11,8 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from service.auth import Principal, tokens_equal
 from service.config import Settings
 from service.errors import ApiError, invalid
-from service.manager import Mission, MissionManager
+from service.manager import MissionManager
+from service.mission import Mission
 
 bearer_scheme = HTTPBearer(auto_error=False, description="the operator token, or a mission token "
                            "on the routes of that mission's drone")
@@ -45,7 +46,7 @@ def check_operator(settings: Settings, manager: MissionManager, token: str | Non
             raise unauthorized()
         if tokens_equal(token, operator_token(settings)):
             return Principal("operator")
-        if any(manager.token_matches(m, token) for m in manager.missions.values()):
+        if manager.any_token_matches(token):
             raise ApiError(403, "forbidden", "a mission token cannot do this: operator routes "
                            "take the operator token")
         raise unauthorized("wrong token")
@@ -71,10 +72,10 @@ def authorize_mission(settings: Settings, manager: MissionManager, mission_id: s
     try:
         if token is None:
             raise unauthorized()
-        mission = manager.missions.get(mission_id)
+        mission = manager.find(mission_id)
         if mission is not None and manager.token_matches(mission, token):
             return mission
-        if any(manager.token_matches(m, token) for m in manager.missions.values()):
+        if manager.any_token_matches(token):
             raise ApiError(403, "forbidden", "this mission token is for another mission")
         raise unauthorized("wrong token")
     except ApiError as error:

@@ -77,13 +77,27 @@ def validation_error(exc: RequestValidationError) -> ApiError:
     first = errors[0]
     if first.get("type") == "json_invalid":
         return invalid(f"body: malformed JSON ({first.get('msg', 'cannot parse')})", "body")
-    field = _loc_to_field(first.get("loc", ()))
-    message = f"{field or 'body'}: {first.get('msg', 'invalid value')}"
-    details = [
-        {"field": _loc_to_field(e.get("loc", ())), "message": str(e.get("msg", ""))}
-        for e in errors[:20]
-    ]
+    field, message = _field_and_message(first)
+    details = [dict(zip(("field", "message"), _field_and_message(e, bare=True), strict=True))
+               for e in errors[:20]]
     return invalid(message, field, details=details)
+
+
+def _field_and_message(error: Any, bare: bool = False) -> tuple[str | None, str]:
+    """The field an error names and its message, `field: what` (or only `what`, `bare`).
+
+    A schema validator's `ValueError` reads as the planner's do: pydantic's "Value error, "
+    prefix dropped, and a message naming a field inside the one validated (`start.x` in
+    `start`) names that field."""
+    field = _loc_to_field(error.get("loc", ()))
+    text = str(error.get("msg", "invalid value"))
+    if error.get("type") == "value_error" and text.startswith("Value error, "):
+        text = text.removeprefix("Value error, ")
+        match = _FIELD_PREFIX.match(text)
+        if match and field is not None and match.group(1).startswith(field + "."):
+            field = match.group(1)
+            return field, text[match.end():] if bare else text
+    return field, text if bare else f"{field or 'body'}: {text}"
 
 
 _STATUS_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",

@@ -13,7 +13,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator
 
 from planner.config import (
     ACTION_NAMES,
@@ -22,6 +22,7 @@ from planner.config import (
     LEAF_VALUES,
     MAX_N,
     POINT_BASED_MAX_N,
+    ModelConfig,
 )
 
 # `preparing`: created, its offline vectors (POMCP's point-based leaf on a new model) being
@@ -122,12 +123,63 @@ class FieldIn(StrictInput):
     camera_hfov_deg: float = Field(70.0, gt=0.0, lt=180.0)
     min_alt_m: float = Field(5.0, ge=0.0, le=10_000.0)
 
+    @field_validator("altitudes_m")
+    @classmethod
+    def _increasing(cls, altitudes: list[float] | None) -> list[float] | None:
+        if altitudes is not None and any(b <= a for a, b in zip(altitudes, altitudes[1:],
+                                                                strict=False)):
+            raise ValueError("altitudes must increase with the level")
+        return altitudes
+
+
+def check_start(model: ModelConfig, start: dict[str, Any]) -> None:
+    """A start the model's grid holds, else `ValueError("start.<name>: ...")`."""
+    if model.variant == "paper":
+        extra = sorted(set(start) - {"z"})
+        if extra:
+            raise ValueError(f"start.{extra[0]}: the paper variant starts from a level z only")
+    bounds = {"x": (0, model.n - 1), "y": (0, model.n - 1), "z": (1, model.n_levels)}
+    for name, value in start.items():
+        low, high = bounds[name]
+        if not low <= value <= high:
+            raise ValueError(f"start.{name}: {value} is outside [{low}, {high}]")
+
+
+def _model_of(info: ValidationInfo) -> ModelConfig | None:
+    """The body's model as the planner reads it; None when it is refused (its own error
+    is answered then, by the schema or by `ModelConfig`)."""
+    model = info.data.get("model")
+    if model is None:
+        return None
+    try:
+        return ModelConfig.from_dict(model.model_dump(exclude_none=True))
+    except (ValueError, TypeError):
+        return None
+
 
 class MissionCreate(StrictInput):
     model: ModelIn
     planner: PlannerIn = PlannerIn()
     start: StartIn | None = None
     field: FieldIn | None = None
+
+    @field_validator("start")
+    @classmethod
+    def _start_on_the_grid(cls, start: StartIn | None, info: ValidationInfo) -> StartIn | None:
+        model = _model_of(info)
+        if start is not None and model is not None:
+            check_start(model, start.model_dump(exclude_none=True))
+        return start
+
+    @field_validator("field")
+    @classmethod
+    def _one_altitude_a_level(cls, block: FieldIn | None, info: ValidationInfo) -> FieldIn | None:
+        model = _model_of(info)
+        if block is not None and block.altitudes_m is not None and model is not None:
+            if len(block.altitudes_m) != model.n_levels:
+                raise ValueError(f"field.altitudes_m: expected {model.n_levels} altitudes (one "
+                                 f"per level), got {len(block.altitudes_m)}")
+        return block
 
 
 class ObservationIn(StrictInput):

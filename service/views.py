@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from planner.config import ACTION_NAMES
-from service.manager import Mission, decision_json, step_json
+from service.mission import Mission, decision_json, step_json
 
 
 def summary(mission: Mission) -> dict[str, Any]:

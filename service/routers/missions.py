@@ -6,13 +6,12 @@ import json
 from collections.abc import Iterator
 from typing import Annotated, Any
 
-import anyio.to_thread
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
+from planner.config import ACTION_NAMES
 from service.deps import ManagerDep, OperatorDep, OperatorMissionDep, StrictQuery
 from service.errors import ApiError
-from service.manager import ACTION_NAMES
 from service.schemas import (
     Belief,
     CommandAccepted,
@@ -44,8 +43,7 @@ async def create_mission(body: MissionCreate, manager: ManagerDep,
 async def list_missions(manager: ManagerDep, _operator: OperatorDep,
                         state: MissionState | None = None) -> dict[str, Any]:
     """Every mission, oldest first; `state` filters."""
-    missions = [m for m in manager.missions.values() if state is None or m.state == state]
-    return {"missions": [summary(m) for m in missions]}
+    return {"missions": [summary(m) for m in manager.listing(state)]}
 
 
 @router.get("/{mission_id}", response_model=MissionPublic, responses=error_responses(404))
@@ -96,8 +94,7 @@ async def get_belief(mission: OperatorMissionDep) -> dict[str, Any]:
 })
 async def get_log(mission: OperatorMissionDep, manager: ManagerDep) -> StreamingResponse:
     """The mission's log as JSON lines, read from the database (the record that survives)."""
-    steps = await anyio.to_thread.run_sync(manager.store.steps, mission.id)
-    events = await anyio.to_thread.run_sync(manager.store.events, mission.id)
+    steps, events = await manager.logged(mission)
     header = {"type": "mission", "id": mission.id, "created_at": mission.created_at,
               "config": config(mission)}
     footer = None

@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter
 
 from service.deps import DroneMissionDep, ManagerDep, StrictQuery
-from service.manager import decision_json
+from service.mission import decision_json
 from service.schemas import DecisionOut, StepIn, error_responses
 
 router = APIRouter(prefix="/api/v1/missions", tags=["steps"],

@@ -21,7 +21,8 @@ from service.auth import bearer_token
 from service.deps import authorize_mission, check_operator
 from service.errors import ApiError, from_pydantic
 from service.events import Link
-from service.manager import Mission, MissionManager, decision_json
+from service.manager import MissionManager
+from service.mission import Mission, decision_json
 from service.schemas import StepIn
 from service.views import detail
 

@@ -11,7 +11,7 @@ import pytest
 from pydantic import SecretStr
 from waits import WORK_TIMEOUT_S
 
-import service.manager as manager_module
+import service.event_log as event_log_module
 from service.config import Settings
 from service.errors import ApiError
 from service.events import LINK_OUTBOX_SIZE
@@ -72,7 +72,7 @@ def test_a_log_that_refuses_the_write_sends_nothing(tmp_path, monkeypatch):
 
 
 def test_the_agent_events_kept_are_capped_and_shown_beyond_it(tmp_path, monkeypatch):
-    monkeypatch.setattr(manager_module, "MAX_AGENT_EVENTS_LOGGED", 3)
+    monkeypatch.setattr(event_log_module, "MAX_AGENT_EVENTS_LOGGED", 3)
 
     async def scenario():
         manager, mission = await _manager_and_mission(tmp_path)
@@ -81,7 +81,7 @@ def test_the_agent_events_kept_are_capped_and_shown_beyond_it(tmp_path, monkeypa
                 manager.telemetry(mission, {"event": "refused", "message": f"move {i}"})
             manager.telemetry(mission, {"battery_percent": 70.0})  # no event: not logged
             for _ in range(200):  # the writes run off the link's path
-                if len(manager.store.events(mission.id)) >= 3 and not manager._background:
+                if len(manager.store.events(mission.id)) >= 3 and not manager.background:
                     break
                 await asyncio.sleep(0.01)
             shown = [watcher.queue.get_nowait() for _ in range(watcher.queue.qsize())]

@@ -63,7 +63,7 @@ def test_a_mission_over_the_decision_ceiling_is_refused_at_once(tmp_path, model,
         try:
             started = time.perf_counter()
             if field is None:  # 10 s of time and a cap on simulations: within the ceiling
-                config, _model, _planner = manager._mission_config(body)
+                config, _model, _planner = manager.mission_config(body)
                 assert config["planner"]["time_ms"] == 10_000
                 return
             with pytest.raises(ApiError) as refused:

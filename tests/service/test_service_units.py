@@ -21,8 +21,9 @@ from service.auth import (
 )
 from service.config import Settings
 from service.errors import ApiError, from_value_error
-from service.manager import MissionManager, json_safe
+from service.manager import MissionManager
 from service.metrics import Histogram, ServiceMetrics
+from service.mission import json_safe
 from service.schemas import MissionCreate
 from service.store import MissionStore, StoredMission, StoredStep, StoreError, StoreInUse
 
@@ -249,7 +250,7 @@ def test_a_planner_crash_the_fallback_cannot_fly_fails_the_mission_and_is_logged
         mission.policy.act = crash
         # The fallback crashes as well (a planner crash alone hands over to it:
         # tests/service/test_service_abuse.py).
-        manager._fallback_policy = lambda _mission, failed: failed
+        manager.planning.fallback_policy = lambda _mission, failed: failed
         step = await manager.step(mission, 0, {"z": 4})
         assert step.action is None and step.state == "failed"
         assert "kernel exploded" in step.stats["end_reason"]
@@ -306,7 +307,7 @@ def test_a_mission_replaying_its_log_holds_its_steps_and_no_one_else(tmp_path):
         settings = _settings(tmp_path, rebuild_wait_s=0.0)
         second = MissionManager(MissionStore(settings.db), settings, ServiceMetrics())
         second.load()
-        second.ready, second.available_algorithms = True, {"pomcp"}
+        second.lifecycle.ready, second.planning.available_algorithms = True, {"pomcp"}
         loaded = second.missions[mission.id]
         assert loaded.state == "flying" and not loaded.rebuilt.is_set()
         assert (await second.step(loaded, 0, {"z": 4})).action == step0.action  # a retry
@@ -317,7 +318,7 @@ def test_a_mission_replaying_its_log_holds_its_steps_and_no_one_else(tmp_path):
         assert waiting.value.status == 503 and waiting.value.code == "rebuilding"
         other, _ = await second.create(_body())  # new missions do not wait
         assert (await second.step(other, 0, {"z": 4})).action == step0.action
-        await second._rebuild_guarded(loaded)
+        await second.lifecycle.rebuild_from_log(loaded)
         assert loaded.rebuilt.is_set()
         assert (await second.step(loaded, 1, observation)).seq == 1
 

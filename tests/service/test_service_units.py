@@ -8,7 +8,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
-from pydantic import SecretStr
+from pydantic import SecretStr, ValidationError
 from waits import WORK_TIMEOUT_S
 
 from service.auth import (
@@ -20,7 +20,7 @@ from service.auth import (
     tokens_equal,
 )
 from service.config import Settings
-from service.errors import ApiError, from_value_error
+from service.errors import ApiError, from_pydantic, from_value_error
 from service.manager import MissionManager
 from service.metrics import Histogram, ServiceMetrics
 from service.mission import json_safe
@@ -126,6 +126,33 @@ def test_value_errors_become_422_naming_the_field(message, section, field, text)
     error = from_value_error(ValueError(message), section)
     assert (error.status, error.field, error.message) == (422, field, text)
     assert error.body() == {"error": {"code": "invalid_input", "message": text, "field": field}}
+
+
+@pytest.mark.parametrize(("body", "field", "message"), [
+    ({"model": {"variant": "paper", "n": 7}, "start": {"x": 1, "z": 3}}, "start.x",
+     "start.x: the paper variant starts from a level z only"),
+    ({"model": {"variant": "paper", "n": 7}, "start": {"z": 8}}, "start.z",
+     "start.z: 8 is outside [1, 7]"),
+    ({"model": {"variant": "field", "n": 6}, "start": {"x": 6, "y": 0, "z": 1}}, "start.x",
+     "start.x: 6 is outside [0, 5]"),
+    ({"model": {"variant": "field", "n": 5, "levels": 3}, "field": {"altitudes_m": [5, 10]}},
+     "field.altitudes_m", "field.altitudes_m: expected 3 altitudes (one per level), got 2"),
+    ({"model": {"variant": "field", "n": 5, "levels": 3},
+      "field": {"altitudes_m": [5, 20, 10]}},
+     "field.altitudes_m", "field.altitudes_m: altitudes must increase with the level"),
+])
+def test_the_schemas_cross_field_checks_name_the_field(body, field, message):
+    with pytest.raises(ValidationError) as refused:
+        MissionCreate.model_validate(body)
+    error = from_pydantic(refused.value)
+    assert (error.status, error.code, error.field, error.message) == (
+        422, "invalid_input", field, message)
+    # The grid's own bounds: the same start on a larger grid is taken.
+    if field.startswith("start"):
+        body = {**body, "model": {**body["model"], "n": 9}}
+        if body["model"]["variant"] == "paper":
+            body["start"] = {"z": 8}
+        assert MissionCreate.model_validate(body).start is not None
 
 
 def test_tokens_compare_in_constant_time_helpers():

@@ -232,7 +232,7 @@ class Decisions:
         ended = step.state != "flying"
         try:
             self.store.record_step(mission.id, step, end_reason=step.stats.get("end_reason"),
-                                   final_belief=belief if ended else None)
+                                   final_belief=belief if ended else None, belief=belief)
         except Exception as error:
             # The planner has moved on but the log has not: rebuild it from the log next time.
             mission.policy_stale = True

@@ -132,6 +132,10 @@ class MissionManager:
         events = await anyio.to_thread.run_sync(self.store.events, mission.id)
         return steps, events
 
+    async def step_belief(self, mission: Mission, seq: int) -> list[list[float]] | None:
+        """The belief decision `seq` was planned from, as the log has it (None: not logged)."""
+        return await anyio.to_thread.run_sync(self.store.step_belief, mission.id, seq)
+
     # ------------------------------------------------------------------ life
 
     def load(self) -> None:

@@ -55,6 +55,15 @@ CREATE TABLE IF NOT EXISTS events (
     data        TEXT NOT NULL
 );
 CREATE INDEX IF NOT EXISTS events_by_mission ON events (mission_id, id);
+-- The belief each decision was planned from, as the watchers got it with the step. A table
+-- of its own: a log written without it opens as it is (its steps have no belief to serve).
+CREATE TABLE IF NOT EXISTS step_beliefs (
+    mission_id  TEXT NOT NULL,
+    seq         INTEGER NOT NULL,
+    grid        TEXT NOT NULL,
+    PRIMARY KEY (mission_id, seq),
+    FOREIGN KEY (mission_id, seq) REFERENCES steps(mission_id, seq)
+);
 """
 
 
@@ -207,8 +216,10 @@ class MissionStore:
             )
 
     def record_step(self, mission_id: str, step: StoredStep, *, end_reason: str | None = None,
-                    final_belief: list[list[float]] | None = None) -> None:
-        """Append one step and move the mission to the step's state, in one transaction."""
+                    final_belief: list[list[float]] | None = None,
+                    belief: list[list[float]] | None = None) -> None:
+        """Append one step (and the belief it was planned from) and move the mission to the
+        step's state, in one transaction."""
         ended = step.state not in ("preparing", "ready", "flying")
         try:
             with self._lock, self._db:
@@ -219,6 +230,10 @@ class MissionStore:
                     (mission_id, step.seq, _dumps(step.observation), step.action, step.state,
                      _dumps(step.stats), step.received_at, step.decided_at),
                 )
+                if belief is not None:
+                    self._db.execute(
+                        "INSERT INTO step_beliefs (mission_id, seq, grid) VALUES (?, ?, ?)",
+                        (mission_id, step.seq, _dumps(belief)))
                 self._db.execute(
                     "UPDATE missions SET state = ?, updated_at = ?, ended_at = ?, end_reason = ?,"
                     " final_belief = ? WHERE id = ?",
@@ -338,3 +353,11 @@ class MissionStore:
     def steps(self, mission_id: str) -> list[StoredStep]:
         with self._lock:
             return list(self._steps(mission_id))
+
+    def step_belief(self, mission_id: str, seq: int) -> list[list[float]] | None:
+        """The belief decision `seq` was planned from, or None when the log has none."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT grid FROM step_beliefs WHERE mission_id = ? AND seq = ?",
+                (mission_id, seq)).fetchone()
+        return json.loads(row[0]) if row is not None else None

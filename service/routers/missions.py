@@ -6,13 +6,14 @@ import json
 from collections.abc import Iterator
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Path, Query
 from fastapi.responses import StreamingResponse
 
 from planner.config import ACTION_NAMES
 from service.deps import ManagerDep, OperatorDep, OperatorMissionDep, StrictQuery
 from service.errors import ApiError
 from service.schemas import (
+    SEQ_MAX,
     Belief,
     CommandAccepted,
     CommandIn,
@@ -84,6 +85,23 @@ async def get_belief(mission: OperatorMissionDep) -> dict[str, Any]:
                        "(it ended before this service started)")
     return {"n": mission.model.n, "variant": mission.model.variant, "seq": mission.belief_seq,
             "grid": mission.belief}
+
+
+@router.get("/{mission_id}/steps/{seq}/belief", response_model=Belief,
+            responses=error_responses(404))
+async def get_step_belief(mission: OperatorMissionDep, manager: ManagerDep,
+                          seq: Annotated[int, Path(ge=0, le=SEQ_MAX)]) -> dict[str, Any]:
+    """The belief decision `seq` was planned from, as the step's watchers got it; read from
+    the log, so a replay draws the planner's own beliefs."""
+    if seq >= mission.next_seq:
+        raise ApiError(404, "no_step", f"mission {mission.id} has no step {seq} (its steps are "
+                       f"0 to {mission.next_seq - 1})" if mission.next_seq else
+                       f"mission {mission.id} has no step {seq} (it has no steps yet)", "seq")
+    grid = await manager.step_belief(mission, seq)
+    if grid is None:
+        raise ApiError(404, "no_belief", f"mission {mission.id}: the log has no belief for "
+                       f"step {seq} (it was logged without one)", "seq")
+    return {"n": mission.model.n, "variant": mission.model.variant, "seq": seq, "grid": grid}
 
 
 @router.get("/{mission_id}/log", responses={

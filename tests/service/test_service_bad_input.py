@@ -230,7 +230,8 @@ def test_start_observation_must_match_the_mission_start(api):
 
 
 def test_unknown_mission_is_404_everywhere(api):
-    for method, path in (("GET", ""), ("POST", "/abort"), ("GET", "/belief"), ("GET", "/log")):
+    for method, path in (("GET", ""), ("POST", "/abort"), ("GET", "/belief"), ("GET", "/log"),
+                         ("GET", "/steps/0/belief")):
         response = api.request(method, f"{MISSIONS}/no-such-mission{path}")
         assert response.status_code == 404, path
         assert error_of(response)["code"] == "not_found"
@@ -246,7 +247,8 @@ def test_tokens(service, api):
     with service.client(token=None) as anonymous:
         for method, path in (("GET", MISSIONS), ("POST", MISSIONS), ("GET", url),
                              ("POST", f"{url}/abort"), ("GET", f"{url}/belief"),
-                             ("GET", f"{url}/log"), ("POST", f"{url}/steps")):
+                             ("GET", f"{url}/log"), ("POST", f"{url}/steps"),
+                             ("GET", f"{url}/steps/0/belief")):
             response = anonymous.request(method, path, json=step if "steps" in path else {})
             assert response.status_code == 401, (method, path)
             assert response.headers["www-authenticate"] == "Bearer"

@@ -246,3 +246,38 @@ def test_the_start_observation_supplies_a_start_the_mission_left_open(api):
     # From level 2 the drone cannot be at level 4 one step later: the start was taken.
     response = api.post(url, json={"seq": 1, "observation": {"z": 4}})
     assert response.status_code == 422 and error_of(response)["field"].startswith("observation")
+
+
+def test_a_logged_steps_belief_is_the_one_its_watchers_got(service, api):
+    from websockets.sync.client import connect
+
+    mission = create(api, mission_body({**FIELD, "p_target_move": 0.1}, start={"x": 2, "y": 2, "z": 3},
+                                       simulations=100, seed=4))
+    url = f"/api/v1/missions/{mission['id']}"
+    assert error_of(api.get(f"{url}/steps/0/belief"))["code"] == "no_step"  # no step yet
+    world = world_for(mission, seed=3, target=(5, 0))
+    with connect(f"{service.ws_url}{url}/events?token={service.token}", open_timeout=10) as watch:
+        assert json.loads(watch.recv(timeout=30))["type"] == "snapshot"
+        decisions = fly_rest(api, mission["id"], world)
+        live = {}
+        while len(live) < len(decisions):
+            frame = json.loads(watch.recv(timeout=30))
+            if frame["type"] == "step":
+                live[frame["seq"]] = frame["belief"]
+    assert any(d["action"] == "look" for d in decisions)  # beliefs that a look has changed
+    for seq, grid in live.items():
+        response = api.get(f"{url}/steps/{seq}/belief")
+        assert response.status_code == 200, response.text
+        assert response.json() == {"n": 6, "variant": "field", "seq": seq, "grid": grid}
+    assert len({json.dumps(g) for g in live.values()}) > 1  # not one belief served for all
+    last = len(decisions) - 1
+    assert api.get(f"{url}/belief").json()["grid"] == live[last]
+    for seq, status, code in ((last + 1, 404, "no_step"), (10**9, 404, "no_step"),
+                              (-1, 422, "invalid_input"), ("one", 422, "invalid_input"),
+                              (1.5, 422, "invalid_input")):
+        response = api.get(f"{url}/steps/{seq}/belief")
+        assert response.status_code == status, (seq, response.text)
+        assert error_of(response)["code"] == code and error_of(response)["field"] == "seq"
+    assert error_of(api.get("/api/v1/missions/no-such-mission/steps/0/belief"))["code"] == "not_found"
+    with service.client(token=mission["token"]) as drone:
+        assert drone.get(f"{url}/steps/0/belief").status_code == 403  # an operator read

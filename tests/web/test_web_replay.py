@@ -15,23 +15,29 @@ from planner.config import ModelConfig
 from planner.world import SearchWorld
 
 # The page's modules run in the browser over the service's own log: the beliefs the
-# replay draws must be the ones the planner had, step by step.
+# replay draws must be the ones the planner had, step by step, fetched once each.
 PAGE_BELIEFS = """async ([missionId, budget]) => {
   const { Api } = await import('./js/api.js');
   const { Timeline } = await import('./js/timeline.js');
   const api = new Api(location.href, sessionStorage.getItem('uav-search.operator-token'));
   const mission = await api.getMission(missionId);
-  const timeline = new Timeline(mission, budget ? { beliefBudget: budget } : {});
+  let fetched = 0;
+  const fetchBelief = (seq) => { fetched += 1; return api.getStepBelief(missionId, seq); };
+  const timeline = new Timeline(mission, { fetchBelief, ...(budget ? { beliefBudget: budget } : {}) });
   for (const row of await api.getLog(missionId)) if (row.type === 'step') timeline.ingest(row);
+  // Out of order first, as an operator drags the slider.
+  for (const k of [timeline.lastSeq, 1, Math.floor(timeline.lastSeq / 2)]) await timeline.ensureBelief(k);
   const out = [];
-  // Out of order, as an operator drags the slider: the recomputation between checkpoints
-  // must not depend on the order of the questions.
-  for (const k of [timeline.lastSeq, 1, Math.floor(timeline.lastSeq / 2)]) timeline.snapshot(k);
+  let held = 0;
   for (let k = 0; k <= timeline.lastSeq; k += 1) {
+    await timeline.ensureBelief(k);
     const snap = timeline.snapshot(k);
     out.push({ seq: snap.beliefSeq, source: snap.beliefSource, belief: Array.from(snap.belief) });
+    held = Math.max(held, timeline.beliefs.size);
   }
-  return { steps: out, stride: timeline.stride, entropy: timeline.series().entropy };
+  await timeline.fillEntropy();
+  return { steps: out, held, maxBeliefs: timeline.maxBeliefs, fetched,
+           entropy: timeline.series().entropy };
 }"""
 
 
@@ -74,9 +80,10 @@ def test_slider_replays_step_k_of_a_finished_mission(page: Page, service: Servic
         looks_so_far = sum(1 for d in flight.decisions[:k] if d["action"] == "look")
         expect(overlay).to_have_attribute("data-looks", str(looks_so_far))
         expect(overlay).to_have_attribute("data-target", "")
-        # The log has no beliefs: the page recomputed this one, and says so.
+        # The replay draws the service's logged belief of this step, and says so.
         expect(page.locator("#belief-layer")).to_have_attribute("data-belief-seq", str(k))
-        expect(page.locator("#legend-text")).to_contain_text("recomputed from the log")
+        expect(page.locator("#belief-layer")).to_have_attribute("data-belief-source", "log")
+        expect(page.locator("#legend-text")).to_contain_text("from the log")
     slider.fill(str(last))
     expect(overlay).to_have_attribute("data-target", "4,1")
     # The operator keeps the log: the service's JSON lines, every step of the mission.
@@ -107,19 +114,22 @@ def test_replayed_beliefs_are_the_planners(page: Page, service: Service, console
     flight = fly_to_the_end(service, model, planner, start, seed=5, target=target)
     open_mission(page, service, flight.mission_id)
     expect(page.locator("#mission-state")).to_have_text("found")
-    # The whole budget, and one so small that the page keeps a belief every few steps only.
-    for budget, min_stride in ((None, 1), (49 * 8, 5)):
+    # The whole budget, and one so small that the page holds a few beliefs only.
+    for budget in (None, 49 * 8):
         replayed = page.evaluate(PAGE_BELIEFS, [flight.mission_id, budget])
-        assert replayed["stride"] >= min_stride
         steps = replayed["steps"]
         assert len(steps) == len(flight.beliefs)
         for k, (mine, theirs) in enumerate(zip(steps, flight.beliefs, strict=True)):
-            assert mine["seq"] == k
+            assert (mine["seq"], mine["source"]) == (k, "log")
             flat = [p for row in theirs for p in row]
-            worst = max(abs(a - b) for a, b in zip(mine["belief"], flat, strict=True))
-            assert worst < 1e-9, f"step {k}: the page's belief differs from the planner's by {worst}"
+            assert mine["belief"] == flat, f"step {k}: the page's belief is not the planner's"
             expected_entropy = -sum(p * math.log2(p) for p in flat if p > 0)
             assert replayed["entropy"][k] == pytest.approx(expected_entropy, abs=1e-9)
+        assert replayed["held"] <= replayed["maxBeliefs"]
+        if budget is None:
+            assert replayed["fetched"] == len(steps)  # each once: the page keeps what it fetched
+        else:
+            assert replayed["maxBeliefs"] < len(steps) <= replayed["fetched"]
     # At least one look carried information, so the comparison was not of priors alone.
     assert any(d["action"] == "look" for d in flight.decisions)
     assert console_errors == []

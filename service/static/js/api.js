@@ -134,6 +134,11 @@ export class Api {
     return this.request("GET", `missions/${encodeURIComponent(id)}/belief`);
   }
 
+  /** The belief decision `seq` was planned from, as the service's log keeps it. */
+  getStepBelief(id, seq) {
+    return this.request("GET", `missions/${encodeURIComponent(id)}/steps/${seq}/belief`);
+  }
+
   /** The mission's log as read from the service's database: a list of records, JSON lines. */
   getLog(id) {
     return this.request("GET", `missions/${encodeURIComponent(id)}/log`, undefined, { lines: true });

@@ -297,6 +297,7 @@ async function selectMission(id) {
     stopFeed();
     page.selectedId = id;
     page.mission = null;
+    page.timeline?.close();
     page.timeline = null;
     page.telemetry = null;
     page.batteryFirst = null;
@@ -345,9 +346,10 @@ async function loadMission(id) {
 /** Take in a mission as GET /missions/{id} (or the feed's snapshot) gives it. */
 function applyMission(mission) {
   page.mission = mission;
-  if (!page.timeline) page.timeline = new Timeline(mission);
+  if (!page.timeline) page.timeline = newTimeline(mission);
   for (const record of mission.history ?? []) page.timeline.ingest(record);
   if (mission.belief) page.timeline.setBelief(mission.belief.seq ?? page.timeline.lastSeq, mission.belief);
+  page.timeline.fillEntropy(); // the chart's earlier steps (a page opened mid-mission)
   if (Array.isArray(mission.events) && page.droneEvents.length === 0) {
     // The log's latest events (a page opened mid-mission, or a finished one), newest first.
     page.droneEvents = mission.events.slice(-6).reverse().map(loggedEvent);
@@ -359,6 +361,24 @@ function applyMission(mission) {
     if (mission.telemetry.authority === "pilot") page.takenOver = true;
   }
   scheduleDraw();
+}
+
+/** The mission's timeline; the beliefs it lacks come from the service's log, step by step. */
+function newTimeline(mission) {
+  const id = mission.id;
+  const timeline = new Timeline(mission, {
+    fetchBelief: (seq) => page.api.getStepBelief(id, seq).catch((error) => {
+      if (error instanceof ApiError && error.status === 404) return null; // not logged
+      throw error;
+    }),
+    onBelief: () => {
+      if (page.timeline === timeline) scheduleDraw();
+    },
+    onBeliefError: (error) => {
+      if (page.timeline === timeline) reportApiError(error, "reading a step's belief");
+    },
+  });
+  return timeline;
 }
 
 /** An event of the log (`{id, at, source, event, data}`) as the drone's events list shows it. */
@@ -378,9 +398,9 @@ async function loadLog(id) {
     // Records: {"type": "mission"}, then {"type": "step", ...} for each step, then {"type": "end"}.
     for (const row of log) {
       if (row?.type === "step") page.timeline.ingest(row);
-      if (row?.belief && Number.isInteger(row.seq)) page.timeline.setBelief(row.seq, row.belief);
     }
     page.logLoadedFor = id;
+    page.timeline.fillEntropy();
     scheduleDraw();
   } catch (error) {
     if (reportApiError(error, "reading the log")) return;
@@ -813,7 +833,7 @@ function drawField(config, snapshot) {
     beliefCanvas.dataset.n = String(config.n);
     beliefCanvas.dataset.beliefSource = snapshot.beliefSource ?? "";
     $("legend-text").textContent = snapshot.belief
-      ? `0 … ${percentText(scaleMax / (total || 1))} and up · likeliest ${likeliestText(config, snapshot.belief)} ${percentText(max / (total || 1))}${snapshot.beliefSeq !== snapshot.seq ? ` · belief of step ${snapshot.beliefSeq}` : ""}${snapshot.beliefSource === "page" ? " · recomputed from the log" : ""}`
+      ? `0 … ${percentText(scaleMax / (total || 1))} and up · likeliest ${likeliestText(config, snapshot.belief)} ${percentText(max / (total || 1))}${snapshot.beliefSeq !== snapshot.seq ? ` · belief of step ${snapshot.beliefSeq}` : ""}${snapshot.beliefSource === "log" ? " · from the log" : ""}`
       : "belief not known yet";
   }
   const overlay = fitCanvas($("overlay-layer"));

@@ -4,12 +4,9 @@
 // the views draw at any step k: the drone's cell, its path, the looks and what they
 // saw, the target once found, and the entropy and latency series. Pure data: no DOM.
 //
-// Beliefs: the service sends its belief with every live step, but its log keeps only
-// observations and decisions; for the steps whose belief the page never received (a
-// replay, a page opened mid-mission) the page's own exact filter recomputes it from
-// the log, and the views say which one they show.
-
-import { SearchBeliefFilter } from "./belief_filter.js";
+// Beliefs are the service's own: it sends one with every live step and keeps each in its
+// log (GET .../steps/{seq}/belief), so the page fetches those it did not get live (a
+// replay, a page opened mid-mission) and holds a bounded number of them.
 
 export const ACTION_NAMES = ["north", "south", "east", "west", "up", "down", "look"];
 const DISPLACEMENT = {
@@ -140,29 +137,30 @@ export function normaliseStep(raw, n) {
   };
 }
 
-// Beliefs kept in memory at most, in numbers (8 bytes each): 32 MB, whatever n and
-// the mission's length. Past it, the page keeps a belief every `stride` steps and
-// recomputes the ones between on demand (a few filter steps).
+// Beliefs kept in memory at most, in numbers (8 bytes each): 32 MB, whatever n and the
+// mission's length. Past it the least recently used go; the service has them all.
 const BELIEF_BUDGET = 4_000_000;
-const RECENT_KEPT = 8;
 
 export class Timeline {
-  /** `beliefBudget`: numbers of belief kept in memory at most (tests make it small). */
-  constructor(mission, { beliefBudget = BELIEF_BUDGET } = {}) {
+  /**
+   * `fetchBelief(seq)`: a promise of the service's belief of step `seq` (null when it has
+   * none), for the steps whose belief the page did not get live; `onBelief(seq)` is told
+   * when one arrives, `onBeliefError(error)` when a fetch fails (that step is not asked
+   * again). `beliefBudget`: numbers of belief kept in memory at most.
+   */
+  constructor(mission, { beliefBudget = BELIEF_BUDGET, fetchBelief = null, onBelief = null, onBeliefError = null } = {}) {
     this.config = missionConfig(mission);
     this.records = []; // by seq; holes stay undefined until filled
-    this.filter = new SearchBeliefFilter(this.config);
-    const cells = this.n * this.n;
-    const maxSteps = Math.min(Number(this.config.model.max_steps ?? 1000) || 1000, 10_000_000);
-    this.maxServiceBeliefs = Math.max(16, Math.floor(beliefBudget / 2 / cells));
-    this.stride = Math.max(1, Math.ceil((maxSteps * cells) / (beliefBudget / 2)));
-    this.serviceBeliefs = new Map(); // seq -> the planner's own belief, as the service sent it
-    this.checkpoints = new Map(); // seq -> the page's belief, every `stride` steps
-    this.recent = new Map(); // seq -> recomputed beliefs between checkpoints, a few
-    this.entropy = []; // bits, by seq
-    this.beliefSource = []; // "service" | "page" | null, by seq
-    this.chainUpTo = -1; // beliefs are derived for seq <= chainUpTo
-    this.chainTail = null; // the belief at chainUpTo
+    this.maxBeliefs = Math.max(16, Math.floor(beliefBudget / (this.n * this.n)));
+    this.beliefs = new Map(); // seq -> the service's belief, least recently used first
+    this.entropy = []; // bits, by seq: kept for every belief seen (one number a step)
+    this.beliefSource = []; // "live" (sent with the step) | "log" (fetched), by seq
+    this.fetchBelief = fetchBelief;
+    this.onBelief = onBelief;
+    this.onBeliefError = onBeliefError;
+    this.fetching = new Map(); // seq -> the promise of its belief
+    this.missing = new Set(); // seqs whose belief the service does not have, or failed to send
+    this.closed = false;
     this.derived = null;
   }
 
@@ -175,23 +173,9 @@ export class Timeline {
     return this.records.length - 1;
   }
 
-  /** Forget what was derived from step `seq` on (a record or belief there changed). */
-  invalidateFrom(seq) {
-    this.derived = null;
-    if (seq > this.chainUpTo) return;
-    for (const map of [this.checkpoints, this.recent]) {
-      for (const key of [...map.keys()]) if (key >= seq) map.delete(key);
-    }
-    this.entropy.length = Math.min(this.entropy.length, seq);
-    this.beliefSource.length = Math.min(this.beliefSource.length, seq);
-    this.chainUpTo = seq - 1;
-    this.chainTail = undefined; // looked up (or recomputed) when the chain is extended
-    if (this.chainUpTo === -1) {
-      this.entropy.length = 0;
-      this.beliefSource.length = 0;
-      this.checkpoints.clear();
-      this.recent.clear();
-    }
+  /** No more fetches (the page shows another mission). */
+  close() {
+    this.closed = true;
   }
 
   /** Add or refresh a decision record; returns true when something changed. */
@@ -205,33 +189,90 @@ export class Timeline {
       || JSON.stringify(old.observation) !== JSON.stringify(record.observation);
     if (changed) {
       this.records[record.seq] = record;
-      this.invalidateFrom(record.seq);
+      this.derived = null;
     } else if (record.time !== null && old.time === null) {
       old.time = record.time;
     }
-    if (belief && !this.serviceBeliefs.has(record.seq)) {
-      this.storeServiceBelief(record.seq, belief);
+    if (belief && !this.beliefs.has(record.seq)) {
+      this.storeBelief(record.seq, belief, "live");
       changed = true;
     }
     return changed;
   }
 
-  setBelief(seq, raw) {
+  /** The service's belief of step `seq` (a live frame, GET .../belief); true if taken. */
+  setBelief(seq, raw, source = "live") {
     const belief = normaliseBelief(raw, this.n);
     if (!belief || !Number.isInteger(seq) || seq < 0) return false;
-    this.storeServiceBelief(seq, belief);
+    this.storeBelief(seq, belief, source);
     return true;
   }
 
-  storeServiceBelief(seq, belief) {
-    this.serviceBeliefs.set(seq, belief);
-    // Past the budget the oldest go: the page can recompute them from the log.
-    while (this.serviceBeliefs.size > this.maxServiceBeliefs) {
-      const oldest = this.serviceBeliefs.keys().next().value; // insertion order: by age
+  storeBelief(seq, belief, source) {
+    this.beliefs.delete(seq);
+    this.beliefs.set(seq, belief);
+    this.entropy[seq] = entropyBits(belief);
+    this.beliefSource[seq] = source;
+    this.missing.delete(seq);
+    while (this.beliefs.size > this.maxBeliefs) {
+      const oldest = this.beliefs.keys().next().value;
       if (oldest === seq) break;
-      this.serviceBeliefs.delete(oldest);
+      this.beliefs.delete(oldest);
     }
-    this.invalidateFrom(seq);
+  }
+
+  /** The belief of step `seq` if the page holds it; else null, and it is fetched. */
+  beliefAt(seq) {
+    if (seq < 0 || seq > this.lastSeq) return null;
+    const belief = this.beliefs.get(seq);
+    if (belief) {
+      this.beliefs.delete(seq); // the most recently used goes last
+      this.beliefs.set(seq, belief);
+      return belief;
+    }
+    this.fetch(seq);
+    return null;
+  }
+
+  /** A promise of the belief of step `seq`: the page's, else the service's (null if none). */
+  async ensureBelief(seq) {
+    return this.beliefAt(seq) ?? (await this.fetch(seq));
+  }
+
+  fetch(seq) {
+    if (!this.fetchBelief || this.closed || this.missing.has(seq)) return Promise.resolve(null);
+    if (this.fetching.has(seq)) return this.fetching.get(seq);
+    const promise = Promise.resolve()
+      .then(() => this.fetchBelief(seq))
+      .then((raw) => {
+        if (!raw || !this.setBelief(seq, raw, "log")) {
+          this.missing.add(seq);
+          return null;
+        }
+        if (this.onBelief) this.onBelief(seq);
+        return this.beliefs.get(seq) ?? null;
+      }, (error) => {
+        this.missing.add(seq); // not asked again on every redraw
+        if (this.onBeliefError) this.onBeliefError(error);
+        return null;
+      })
+      .finally(() => this.fetching.delete(seq));
+    this.fetching.set(seq, promise);
+    return promise;
+  }
+
+  /** Fetch, one after another, the beliefs of the steps whose entropy is not known yet. */
+  async fillEntropy() {
+    for (let seq = 0; seq <= this.lastSeq && !this.closed; seq += 1) {
+      if (this.entropy[seq] === undefined && !this.missing.has(seq)) await this.fetch(seq);
+    }
+  }
+
+  /** The held belief of the latest step before `seq` that has one, as [seq, belief]. */
+  heldBefore(seq) {
+    let best = -1;
+    for (const key of this.beliefs.keys()) if (key < seq && key > best) best = key;
+    return best >= 0 ? [best, this.beliefs.get(best)] : [null, null];
   }
 
   startPose() {
@@ -242,64 +283,6 @@ export class Timeline {
     const x = Number.isInteger(start.x) ? start.x : Math.floor(n / 2);
     const y = Number.isInteger(start.y) ? start.y : Math.floor(n / 2);
     return { x, y, z };
-  }
-
-  /** The belief decision `seq` was made on: the service's, else recomputed; null if unknown. */
-  beliefAt(seq) {
-    if (seq < 0 || seq > this.lastSeq) return null;
-    const known = this.serviceBeliefs.get(seq) ?? this.checkpoints.get(seq) ?? this.recent.get(seq);
-    if (known) return known;
-    if (seq > this.chainUpTo) return null;
-    // Between checkpoints: filter forward from the nearest belief before it.
-    let from = seq - 1;
-    while (from >= 0 && !this.serviceBeliefs.has(from) && !this.checkpoints.has(from) && !this.recent.has(from)) from -= 1;
-    let belief = from >= 0 ? this.serviceBeliefs.get(from) ?? this.checkpoints.get(from) ?? this.recent.get(from) : null;
-    const poses = this.derive().poses;
-    for (let k = from + 1; k <= seq; k += 1) {
-      belief = this.nextBelief(k, belief, poses);
-      if (!belief) return null;
-    }
-    this.recent.set(seq, belief);
-    while (this.recent.size > RECENT_KEPT) this.recent.delete(this.recent.keys().next().value);
-    return belief;
-  }
-
-  /** The page's belief at `seq` from the one at `seq - 1` (or the start). */
-  nextBelief(seq, previous, poses) {
-    if (!this.records[seq]) return null;
-    if (seq === 0) return this.filter.start(poses[0]);
-    if (!previous || !this.records[seq - 1]) return null;
-    return this.filter.update(previous, poses[seq - 1], this.records[seq - 1].action,
-      this.records[seq].observation, poses[seq]);
-  }
-
-  /** Extend the belief chain (entropy, sources, checkpoints) to the last step. */
-  extendChain(poses) {
-    if (this.chainUpTo >= 0 && this.chainTail === undefined) this.chainTail = this.beliefAt(this.chainUpTo);
-    if (this.chainUpTo >= 0 && !this.chainTail) {
-      // Cannot happen while the maps are consistent; start the chain over rather than stall.
-      this.chainUpTo = -1;
-      this.entropy.length = 0;
-      this.beliefSource.length = 0;
-      this.checkpoints.clear();
-      this.recent.clear();
-    }
-    for (let seq = this.chainUpTo + 1; seq <= this.lastSeq; seq += 1) {
-      let belief = this.serviceBeliefs.get(seq) ?? null;
-      let source = "service";
-      if (!belief) {
-        belief = this.nextBelief(seq, seq > 0 ? this.chainTail : null, poses);
-        source = "page";
-      }
-      if (!belief) break; // a hole in the log: the chain stops until it is filled
-      this.entropy[seq] = entropyBits(belief);
-      this.beliefSource[seq] = source;
-      if (source === "page" && (seq % this.stride === 0 || seq === this.lastSeq)) this.checkpoints.set(seq, belief);
-      // The previous tail is dropped unless it is a checkpoint: memory stays bounded.
-      if (this.chainUpTo >= 0 && this.chainUpTo % this.stride !== 0) this.checkpoints.delete(this.chainUpTo);
-      this.chainUpTo = seq;
-      this.chainTail = belief;
-    }
   }
 
   derive() {
@@ -340,10 +323,8 @@ export class Timeline {
       const elapsed = Number(this.records[seq]?.stats?.elapsed_ms);
       latency[seq] = this.records[seq] && Number.isFinite(elapsed) ? elapsed : null;
     }
-    const derived = { poses, looks, target, foundSeq, latency };
-    this.derived = derived; // before the chain: recomputing a belief reads the poses
-    this.extendChain(poses);
-    return derived;
+    this.derived = { poses, looks, target, foundSeq, latency };
+    return this.derived;
   }
 
   /** What the views draw at step k (clamped to the known steps). */
@@ -354,13 +335,11 @@ export class Timeline {
     }
     const seq = Math.max(0, Math.min(k, this.records.length - 1));
     const found = d.foundSeq !== null && d.foundSeq <= seq;
-    // The belief of this step, or of the last step before it that has one.
+    // The belief of this step (asked of the service if need be), or meanwhile that of the
+    // latest step before it that the page holds.
     let beliefSeq = seq;
-    let belief = null;
-    for (; beliefSeq >= 0; beliefSeq -= 1) {
-      belief = this.beliefAt(beliefSeq);
-      if (belief) break;
-    }
+    let belief = this.beliefAt(seq);
+    if (!belief) [beliefSeq, belief] = this.heldBefore(seq);
     return {
       seq,
       record: this.records[seq] ?? null,
@@ -369,7 +348,7 @@ export class Timeline {
       looks: d.looks.filter((look) => look.resolvedAt <= seq),
       belief,
       beliefSeq: belief ? beliefSeq : null,
-      beliefSource: belief ? (this.serviceBeliefs.has(beliefSeq) ? "service" : "page") : null,
+      beliefSource: belief ? this.beliefSource[beliefSeq] ?? null : null,
       target: found ? d.target : null,
     };
   }

@@ -271,3 +271,30 @@ def make_agent(
         config=fast_config(**config),
         journal=journal,
     )
+
+
+def spy_on(vehicle: SimulatedVehicle, command: str,
+           note: Callable[[Any], Any] = lambda argument: argument) -> list[Any]:
+    """Wrap one of the vehicle's one-argument commands (`set_setpoint`, `start_offboard`):
+    each call is noted, `note(argument)` as the vehicle is then, before the vehicle obeys.
+    The list of notes, growing as the flight goes."""
+    notes: list[Any] = []
+    original = getattr(vehicle, command)
+
+    async def spying(argument: Any) -> None:
+        notes.append(note(argument))
+        await original(argument)
+
+    setattr(vehicle, command, spying)
+    return notes
+
+
+async def fly_refusing(grid: GridMapping, command: str) -> tuple[Any, SimulatedVehicle]:
+    """A mission whose vehicle refuses `command` (arm, takeoff, ...), flown until the agent
+    gives up: its result, and the vehicle."""
+    async with FakeLink(homing((0, 0))) as link:
+        vehicle = make_vehicle(grid)
+        vehicle.refuse(command)
+        agent = make_agent(grid, link.url, vehicle=vehicle)
+        async with vehicle:
+            return await bounded(agent.run()), vehicle

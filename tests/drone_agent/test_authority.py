@@ -19,6 +19,7 @@ from agent_fakes import (
     make_agent,
     make_vehicle,
     scripted,
+    spy_on,
     wait_for,
 )
 
@@ -381,14 +382,7 @@ def test_offboard_starts_only_once_the_takeoff_has_reached_its_altitude(grid):
         async with FakeLink(scripted(["look"])) as link:
             vehicle = make_vehicle(grid, takeoff_speed_m_s=8.0)  # PX4 climbs slowly on takeoff
             agent = make_agent(grid, link.url, vehicle=vehicle)
-            at_start = []
-            original = vehicle.start_offboard
-
-            async def spy(point):
-                at_start.append(-vehicle.position.down_m)
-                await original(point)
-
-            vehicle.start_offboard = spy
+            at_start = spy_on(vehicle, "start_offboard", lambda _point: -vehicle.position.down_m)
             async with vehicle:
                 result = await bounded(agent.run())
             return result, at_start
@@ -425,14 +419,7 @@ def test_every_setpoint_is_fenced_the_climb_to_the_start_included(grid):
             vehicle = make_vehicle(grid)
             agent = make_agent(grid, link.url, vehicle=vehicle, start=Cell(4, 2, 3))
             agent.grid.fence = narrowed
-            sent = []
-            original = vehicle.set_setpoint
-
-            async def spy(point):
-                sent.append(point)
-                await original(point)
-
-            vehicle.set_setpoint = spy
+            sent = spy_on(vehicle, "set_setpoint")
             async with vehicle:
                 result = await bounded(agent.run())
             return result, sent

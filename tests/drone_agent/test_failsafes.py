@@ -10,10 +10,12 @@ from agent_fakes import (
     FakeLink,
     assert_steps_exact,
     bounded,
+    fly_refusing,
     homing,
     make_agent,
     make_vehicle,
     scripted,
+    spy_on,
     wait_for,
 )
 
@@ -94,14 +96,7 @@ def test_a_move_out_of_the_field_is_refused_reported_and_the_drone_stays(grid):
         async with FakeLink(scripted(["west", "up", "up", "up", "west"])) as link:
             vehicle = make_vehicle(grid)
             agent = make_agent(grid, link.url, vehicle=vehicle, start=Cell(0, 2, 4))
-            setpoints = []
-            original = vehicle.set_setpoint
-
-            async def spy(point):
-                setpoints.append(point)
-                await original(point)
-
-            vehicle.set_setpoint = spy
+            setpoints = spy_on(vehicle, "set_setpoint")
             async with vehicle:
                 result = await bounded(agent.run())
             return link, result, setpoints
@@ -242,15 +237,7 @@ def test_a_failing_detector_ends_the_flight_and_makes_nothing_up(grid):
 
 
 def test_vehicle_refusing_to_arm_flies_nothing(grid):
-    async def main():
-        async with FakeLink(homing((0, 0))) as link:
-            vehicle = make_vehicle(grid)
-            vehicle.refuse("arm")
-            agent = make_agent(grid, link.url, vehicle=vehicle)
-            async with vehicle:
-                return await bounded(agent.run()), vehicle
-
-    result, vehicle = asyncio.run(main())
+    result, vehicle = asyncio.run(fly_refusing(grid, "arm"))
     assert result.outcome == "not_started"
     assert "takeoff" not in vehicle.commands
 
@@ -303,14 +290,7 @@ def test_nothing_the_service_sends_flies_the_vehicle_out_of_the_field(grid):
         async with FakeLink(decide) as link:
             vehicle = make_vehicle(grid, p_move=0.8, seed=2)
             agent = make_agent(grid, link.url, vehicle=vehicle, start=Cell(1, 1, 4), max_steps=1000)
-            setpoints, positions = [], []
-            original = vehicle.set_setpoint
-
-            async def spy(point):
-                setpoints.append(point)
-                await original(point)
-
-            vehicle.set_setpoint = spy
+            setpoints, positions = spy_on(vehicle, "set_setpoint"), []
 
             async def watch():
                 while True:
@@ -351,15 +331,7 @@ def test_a_detector_that_never_answers_is_a_fault_not_a_hang(grid):
 
 
 def test_a_refused_takeoff_on_the_ground_disarms_by_landing(grid):
-    async def main():
-        async with FakeLink(homing((0, 0))) as link:
-            vehicle = make_vehicle(grid)
-            vehicle.refuse("takeoff")
-            agent = make_agent(grid, link.url, vehicle=vehicle)
-            async with vehicle:
-                return await bounded(agent.run()), vehicle
-
-    result, vehicle = asyncio.run(main())
+    result, vehicle = asyncio.run(fly_refusing(grid, "takeoff"))
     assert result.outcome == "not_started"
     assert result.end_action == "land"
     assert "return_to_launch" not in vehicle.commands

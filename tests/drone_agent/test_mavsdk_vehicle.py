@@ -8,10 +8,14 @@ seconds each: keep them few.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import socket
 import threading
 import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import Any
 
 import pytest
 from agent_fakes import FakeLink, fast_config, homing, scripted, wait_for
@@ -74,6 +78,32 @@ class PacedDetector(SimulatedDetector):
         return await super().detect(cell)
 
 
+@dataclass
+class LookingFlight:
+    px4: FakePx4
+    link: FakeLink
+    agent: Agent
+    task: asyncio.Task
+    px4_at_end: Any = None  # the PX4 fake once the link and MAVSDK closed, before it stops
+
+
+@contextlib.asynccontextmanager
+async def looking_flight(**px4_options) -> AsyncIterator[LookingFlight]:
+    """A mission of nothing but slow looks, flown through MAVSDK to a PX4 fake on a fresh port,
+    under way (three observations reported)."""
+    port = free_udp_port()
+    with FakePx4(port, speed_m_s=20.0, **px4_options) as px4:
+        async with FakeLink(scripted(["look"] * 100_000)) as link, \
+                MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
+            agent = mavsdk_agent(small_field(), link, vehicle, (0, 0))
+            agent.detector = PacedDetector((0, 0), obs_accuracy=1.0)
+            task = asyncio.create_task(agent.run())
+            await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
+            flight = LookingFlight(px4, link, agent, task)
+            yield flight
+        flight.px4_at_end = px4.snapshot()
+
+
 def test_a_short_mission_through_mavsdk_until_found_then_return_and_land():
     """Home 36 m from the estimator's origin, as on a real PX4: the target's position is
     the vehicle's own, and the return lands at home."""
@@ -108,28 +138,20 @@ def test_a_short_mission_through_mavsdk_until_found_then_return_and_land():
 
 
 def test_rc_takeover_through_mavsdk_stops_the_setpoints():
-    grid = small_field()
-    port = free_udp_port()
-
     async def main():
-        with FakePx4(port, speed_m_s=20.0) as px4:
-            async with FakeLink(scripted(["look"] * 1000)) as link, \
-                    MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
-                agent = mavsdk_agent(grid, link, vehicle, (0, 0))
-                agent.detector = PacedDetector((0, 0), obs_accuracy=1.0)
-                task = asyncio.create_task(agent.run())
-                await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
-                px4.rc_takeover()
-                await wait_for(lambda: link.events("takeover"), timeout_s=10)
-                # MAVSDK stops repeating the last setpoint about 3 s after offboard was left.
-                await asyncio.sleep(4.0)
-                first = px4.snapshot().setpoints_received
-                await asyncio.sleep(1.5)
-                second = px4.snapshot().setpoints_received
-                commands_before_abort = list(px4.snapshot().commands)
-                await link.abort()
-                result = await asyncio.wait_for(task, 30)
-            return result, px4.snapshot(), first, second, commands_before_abort
+        async with looking_flight() as flight:
+            px4, link, task = flight.px4, flight.link, flight.task
+            px4.rc_takeover()
+            await wait_for(lambda: link.events("takeover"), timeout_s=10)
+            # MAVSDK stops repeating the last setpoint about 3 s after offboard was left.
+            await asyncio.sleep(4.0)
+            first = px4.snapshot().setpoints_received
+            await asyncio.sleep(1.5)
+            second = px4.snapshot().setpoints_received
+            commands_before_abort = list(px4.snapshot().commands)
+            await link.abort()
+            result = await asyncio.wait_for(task, 30)
+        return result, flight.px4_at_end, first, second, commands_before_abort
 
     result, px4, first, second, commands_before_abort = asyncio.run(main())
     assert result.outcome == "aborted"
@@ -143,22 +165,14 @@ def test_rc_takeover_through_mavsdk_stops_the_setpoints():
 def test_px4_offboard_loss_mid_mission_ends_the_agents_setpoints():
     """The setpoints stop reaching PX4 (a failing companion link): PX4's offboard-loss
     failsafe holds after COM_OF_LOSS_T, and the agent, seeing offboard left, lets go."""
-    grid = small_field()
-    port = free_udp_port()
-
     async def main():
-        with FakePx4(port, speed_m_s=20.0, offboard_loss_mode="hold") as px4:
-            async with FakeLink(scripted(["look"] * 100_000)) as link, \
-                    MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
-                agent = mavsdk_agent(grid, link, vehicle, (0, 0))
-                agent.detector = PacedDetector((0, 0), obs_accuracy=1.0)
-                task = asyncio.create_task(agent.run())
-                await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
-                px4.drop_setpoints(True)
-                await wait_for(lambda: link.events("takeover"), timeout_s=15)
-                await link.abort()
-                result = await asyncio.wait_for(task, 30)
-            return result, px4.snapshot(), link
+        async with looking_flight(offboard_loss_mode="hold") as flight:
+            px4, link, task = flight.px4, flight.link, flight.task
+            px4.drop_setpoints(True)
+            await wait_for(lambda: link.events("takeover"), timeout_s=15)
+            await link.abort()
+            result = await asyncio.wait_for(task, 30)
+        return result, flight.px4_at_end, link
 
     result, px4, link = asyncio.run(main())
     assert result.outcome == "aborted"
@@ -259,31 +273,23 @@ def test_a_vehicle_silent_for_5_s_through_mavsdk_is_lost_then_held_off():
     """The autopilot goes silent (and deaf) for 5 s: MAVSDK's position stops, the agent reports
     vehicle_lost and tells the planner nothing; PX4's offboard-loss failsafe (its default,
     position mode) has acted meanwhile, so on its return the agent holds off as for a takeover."""
-    grid = small_field()
-    port = free_udp_port()
-
     async def main():
-        with FakePx4(port, speed_m_s=20.0) as px4:
-            async with FakeLink(scripted(["look"] * 100_000)) as link, \
-                    MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
-                agent = mavsdk_agent(grid, link, vehicle, (0, 0))
-                agent.detector = PacedDetector((0, 0), obs_accuracy=1.0)
-                task = asyncio.create_task(agent.run())
-                await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
-                px4.set_silent(True)
-                await wait_for(lambda: link.events("vehicle_lost"), timeout_s=5)
-                at_loss = len(link.reported())
-                commands_at_loss = len(px4.snapshot().commands)
-                await asyncio.sleep(5.0)
-                during = len(link.reported()) - at_loss
-                px4.set_silent(False)
-                await wait_for(lambda: agent.taken_over is not None, timeout_s=15)
-                await wait_for(lambda: link.events("vehicle_back"), timeout_s=5)
-                await asyncio.sleep(0.5)
-                commands = px4.snapshot().commands[commands_at_loss:]
-                await link.abort()
-                result = await asyncio.wait_for(task, 30)
-            return result, px4.snapshot(), during, commands, link
+        async with looking_flight() as flight:
+            px4, link, task = flight.px4, flight.link, flight.task
+            px4.set_silent(True)
+            await wait_for(lambda: link.events("vehicle_lost"), timeout_s=5)
+            at_loss = len(link.reported())
+            commands_at_loss = len(px4.snapshot().commands)
+            await asyncio.sleep(5.0)
+            during = len(link.reported()) - at_loss
+            px4.set_silent(False)
+            await wait_for(lambda: flight.agent.taken_over is not None, timeout_s=15)
+            await wait_for(lambda: link.events("vehicle_back"), timeout_s=5)
+            await asyncio.sleep(0.5)
+            commands = px4.snapshot().commands[commands_at_loss:]
+            await link.abort()
+            result = await asyncio.wait_for(task, 30)
+        return result, flight.px4_at_end, during, commands, link
 
     result, px4, during, commands, link = asyncio.run(main())
     assert during == 0
@@ -314,23 +320,16 @@ def test_gps_loss_through_mavsdk_stops_the_mission_and_leaves_the_landing_to_px4
     """GPS lost: no position (the vehicle is lost to the agent, which reports nothing more);
     PX4's position-loss failsafe lands, a mode the agent did not command: it yields, and the
     flight ends when PX4 has landed and disarmed."""
-    grid = small_field()
-    port = free_udp_port()
-
     async def main():
-        with FakePx4(port, speed_m_s=20.0) as px4:
-            async with FakeLink(scripted(["look"] * 100_000)) as link, \
-                    MavsdkVehicle(f"udpin://127.0.0.1:{port}") as vehicle:
-                agent = mavsdk_agent(grid, link, vehicle, (0, 0))
-                agent.detector = PacedDetector((0, 0), obs_accuracy=1.0)
-                task = asyncio.create_task(agent.run())
-                await wait_for(lambda: len(link.observations) >= 3, timeout_s=40)
-                px4.set_gps(False)
-                await wait_for(lambda: link.events("vehicle_lost"), timeout_s=5)
-                at_loss = len(link.reported())
-                commands_at_loss = len(px4.snapshot().commands)
-                result = await asyncio.wait_for(task, 40)
-            return result, px4.snapshot(), len(link.reported()) - at_loss, px4.snapshot().commands[commands_at_loss:]
+        async with looking_flight() as flight:
+            px4, link, task = flight.px4, flight.link, flight.task
+            px4.set_gps(False)
+            await wait_for(lambda: link.events("vehicle_lost"), timeout_s=5)
+            at_loss = len(link.reported())
+            commands_at_loss = len(px4.snapshot().commands)
+            result = await asyncio.wait_for(task, 40)
+        return (result, flight.px4_at_end, len(link.reported()) - at_loss,
+                flight.px4_at_end.commands[commands_at_loss:])
 
     result, px4, reported_after, commands = asyncio.run(main())
     assert reported_after == 0

@@ -6,14 +6,14 @@ import json
 from collections.abc import Iterator
 from typing import Annotated, Any
 
-import anyio.to_thread
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Path, Query
 from fastapi.responses import StreamingResponse
 
+from planner.config import ACTION_NAMES
 from service.deps import ManagerDep, OperatorDep, OperatorMissionDep, StrictQuery
 from service.errors import ApiError
-from service.manager import ACTION_NAMES
 from service.schemas import (
+    SEQ_MAX,
     Belief,
     CommandAccepted,
     CommandIn,
@@ -44,8 +44,7 @@ async def create_mission(body: MissionCreate, manager: ManagerDep,
 async def list_missions(manager: ManagerDep, _operator: OperatorDep,
                         state: MissionState | None = None) -> dict[str, Any]:
     """Every mission, oldest first; `state` filters."""
-    missions = [m for m in manager.missions.values() if state is None or m.state == state]
-    return {"missions": [summary(m) for m in missions]}
+    return {"missions": [summary(m) for m in manager.listing(state)]}
 
 
 @router.get("/{mission_id}", response_model=MissionPublic, responses=error_responses(404))
@@ -88,6 +87,23 @@ async def get_belief(mission: OperatorMissionDep) -> dict[str, Any]:
             "grid": mission.belief}
 
 
+@router.get("/{mission_id}/steps/{seq}/belief", response_model=Belief,
+            responses=error_responses(404))
+async def get_step_belief(mission: OperatorMissionDep, manager: ManagerDep,
+                          seq: Annotated[int, Path(ge=0, le=SEQ_MAX)]) -> dict[str, Any]:
+    """The belief decision `seq` was planned from, as the step's watchers got it; read from
+    the log, so a replay draws the planner's own beliefs."""
+    if seq >= mission.next_seq:
+        raise ApiError(404, "no_step", f"mission {mission.id} has no step {seq} (its steps are "
+                       f"0 to {mission.next_seq - 1})" if mission.next_seq else
+                       f"mission {mission.id} has no step {seq} (it has no steps yet)", "seq")
+    grid = await manager.step_belief(mission, seq)
+    if grid is None:
+        raise ApiError(404, "no_belief", f"mission {mission.id}: the log has no belief for "
+                       f"step {seq} (it was logged without one)", "seq")
+    return {"n": mission.model.n, "variant": mission.model.variant, "seq": seq, "grid": grid}
+
+
 @router.get("/{mission_id}/log", responses={
     **error_responses(404),
     200: {"content": {"application/x-ndjson": {}},
@@ -96,8 +112,7 @@ async def get_belief(mission: OperatorMissionDep) -> dict[str, Any]:
 })
 async def get_log(mission: OperatorMissionDep, manager: ManagerDep) -> StreamingResponse:
     """The mission's log as JSON lines, read from the database (the record that survives)."""
-    steps = await anyio.to_thread.run_sync(manager.store.steps, mission.id)
-    events = await anyio.to_thread.run_sync(manager.store.events, mission.id)
+    steps, events = await manager.logged(mission)
     header = {"type": "mission", "id": mission.id, "created_at": mission.created_at,
               "config": config(mission)}
     footer = None

@@ -8,7 +8,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
-from pydantic import SecretStr
+from pydantic import SecretStr, ValidationError
 from waits import WORK_TIMEOUT_S
 
 from service.auth import (
@@ -20,9 +20,10 @@ from service.auth import (
     tokens_equal,
 )
 from service.config import Settings
-from service.errors import ApiError, from_value_error
-from service.manager import MissionManager, json_safe
+from service.errors import ApiError, from_pydantic, from_value_error
+from service.manager import MissionManager
 from service.metrics import Histogram, ServiceMetrics
+from service.mission import json_safe
 from service.schemas import MissionCreate
 from service.store import MissionStore, StoredMission, StoredStep, StoreError, StoreInUse
 
@@ -125,6 +126,33 @@ def test_value_errors_become_422_naming_the_field(message, section, field, text)
     error = from_value_error(ValueError(message), section)
     assert (error.status, error.field, error.message) == (422, field, text)
     assert error.body() == {"error": {"code": "invalid_input", "message": text, "field": field}}
+
+
+@pytest.mark.parametrize(("body", "field", "message"), [
+    ({"model": {"variant": "paper", "n": 7}, "start": {"x": 1, "z": 3}}, "start.x",
+     "start.x: the paper variant starts from a level z only"),
+    ({"model": {"variant": "paper", "n": 7}, "start": {"z": 8}}, "start.z",
+     "start.z: 8 is outside [1, 7]"),
+    ({"model": {"variant": "field", "n": 6}, "start": {"x": 6, "y": 0, "z": 1}}, "start.x",
+     "start.x: 6 is outside [0, 5]"),
+    ({"model": {"variant": "field", "n": 5, "levels": 3}, "field": {"altitudes_m": [5, 10]}},
+     "field.altitudes_m", "field.altitudes_m: expected 3 altitudes (one per level), got 2"),
+    ({"model": {"variant": "field", "n": 5, "levels": 3},
+      "field": {"altitudes_m": [5, 20, 10]}},
+     "field.altitudes_m", "field.altitudes_m: altitudes must increase with the level"),
+])
+def test_the_schemas_cross_field_checks_name_the_field(body, field, message):
+    with pytest.raises(ValidationError) as refused:
+        MissionCreate.model_validate(body)
+    error = from_pydantic(refused.value)
+    assert (error.status, error.code, error.field, error.message) == (
+        422, "invalid_input", field, message)
+    # The grid's own bounds: the same start on a larger grid is taken.
+    if field.startswith("start"):
+        body = {**body, "model": {**body["model"], "n": 9}}
+        if body["model"]["variant"] == "paper":
+            body["start"] = {"z": 8}
+        assert MissionCreate.model_validate(body).start is not None
 
 
 def test_tokens_compare_in_constant_time_helpers():
@@ -249,7 +277,7 @@ def test_a_planner_crash_the_fallback_cannot_fly_fails_the_mission_and_is_logged
         mission.policy.act = crash
         # The fallback crashes as well (a planner crash alone hands over to it:
         # tests/service/test_service_abuse.py).
-        manager._fallback_policy = lambda _mission, failed: failed
+        manager.planning.fallback_policy = lambda _mission, failed: failed
         step = await manager.step(mission, 0, {"z": 4})
         assert step.action is None and step.state == "failed"
         assert "kernel exploded" in step.stats["end_reason"]
@@ -306,7 +334,7 @@ def test_a_mission_replaying_its_log_holds_its_steps_and_no_one_else(tmp_path):
         settings = _settings(tmp_path, rebuild_wait_s=0.0)
         second = MissionManager(MissionStore(settings.db), settings, ServiceMetrics())
         second.load()
-        second.ready, second.available_algorithms = True, {"pomcp"}
+        second.lifecycle.ready, second.planning.available_algorithms = True, {"pomcp"}
         loaded = second.missions[mission.id]
         assert loaded.state == "flying" and not loaded.rebuilt.is_set()
         assert (await second.step(loaded, 0, {"z": 4})).action == step0.action  # a retry
@@ -317,7 +345,7 @@ def test_a_mission_replaying_its_log_holds_its_steps_and_no_one_else(tmp_path):
         assert waiting.value.status == 503 and waiting.value.code == "rebuilding"
         other, _ = await second.create(_body())  # new missions do not wait
         assert (await second.step(other, 0, {"z": 4})).action == step0.action
-        await second._rebuild_guarded(loaded)
+        await second.lifecycle.rebuild_from_log(loaded)
         assert loaded.rebuilt.is_set()
         assert (await second.step(loaded, 1, observation)).seq == 1
 

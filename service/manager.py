@@ -44,6 +44,7 @@ from service.admission import refusal
 from service.auth import digest_matches, new_token, token_digest
 from service.errors import ApiError, from_value_error, invalid
 from service.events import EventHub, Link, Subscriber
+from service.geo_missions import area_mission_config
 from service.metrics import Gauge, ServiceMetrics
 from service.policies import PolicyLibrary, PolicyUnavailable
 from service.schemas import MissionCreate
@@ -638,7 +639,8 @@ class MissionManager:
         """A new mission, `ready`; or `preparing` when its offline vectors must be solved
         first (answered at once: the solve runs in the worker, the first step waits for it)."""
         self.require_ready()
-        config, model, planner = self._mission_config(body)
+        config, model, planner = (self._mission_config(body) if body.area is None
+                                  else area_mission_config(self, body))
         # Checked and reserved with no await in between: concurrent creations see each other.
         active = sum(not m.ended for m in self.missions.values()) + self.creating
         if active >= self.settings.max_active_missions:

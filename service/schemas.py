@@ -23,6 +23,7 @@ from planner.config import (
     MAX_N,
     POINT_BASED_MAX_N,
 )
+from service.geo_schemas import AreaIn
 
 # `preparing`: created, its offline vectors (POMCP's point-based leaf on a new model) being
 # solved in a worker process; a first step waits for it (bounded), else 503 `preparing`.
@@ -128,6 +129,8 @@ class MissionCreate(StrictInput):
     planner: PlannerIn = PlannerIn()
     start: StartIn | None = None
     field: FieldIn | None = None
+    area: AreaIn | None = Field(None, description="a search area on the map instead of "
+                                "`field` and model.n/levels/prior (docs/geo.md)")
 
 
 class ObservationIn(StrictInput):
@@ -207,6 +210,7 @@ class MissionConfig(BaseModel):
     start: dict[str, Any] | None
     field: dict[str, Any] | None
     policy: PolicyRecord | None = None
+    area: dict[str, Any] | None = None
 
 
 class MissionSummary(BaseModel):

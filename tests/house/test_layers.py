@@ -2,7 +2,11 @@
 
     planner  <-  policy_io  <-  research  <-  uav_search (the command line)
     planner  <-  policy_io  <-  service
+    planner  <-  geo (search areas on the map)  <-  service, uav_search
     drone_agent, service  <-  simulation (the demo drives both)
+
+The drone agent imports neither `geo` nor its libraries (pyproj, shapely, gpxpy, lxml), and
+the agent's extra does not install them: the Pi gets its NED mapping from the mission.
 
 Every import, at module level or inside a function, is read from the source with `ast`,
 so a lazy import that crosses a layer upward fails here as well.
@@ -11,26 +15,31 @@ so a lazy import that crosses a layer upward fails here as well.
 from __future__ import annotations
 
 import ast
+import tomllib
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("planner", "policy_io", "research", "service", "drone_agent", "simulation",
-            "uav_search")
+            "uav_search", "geo")
 # What each package may import of the project's own packages (besides itself).
 ALLOWED: dict[str, set[str]] = {
     "planner": set(),
     "policy_io": {"planner"},
     "research": {"planner", "policy_io"},
-    "service": {"planner", "policy_io"},
+    "service": {"planner", "policy_io", "geo"},
+    "geo": {"planner"},
     # The Pi has no numba and no planner: the agent imports nothing of the ground station's.
     "drone_agent": {"simulation"},  # only lazily, for `uav-search agent` on a simulated vehicle
     "simulation": {"drone_agent", "service"},
-    "uav_search": {"planner", "policy_io", "research", "service", "drone_agent", "simulation"},
+    "uav_search": {"planner", "policy_io", "research", "service", "drone_agent", "simulation",
+                   "geo"},
 }
 # Imports that must stay inside a function (never at module level).
 LAZY_ONLY = {("drone_agent", "simulation")}
+# The geo extra's libraries, which the Pi never installs.
+GEO_LIBRARIES = {"pyproj", "shapely", "gpxpy", "lxml", "fastkml"}
 
 
 def imports_of(path: Path) -> list[tuple[str, bool]]:
@@ -76,3 +85,27 @@ def test_the_contract_sees_an_upward_import(tmp_path, monkeypatch):
         "def f():\n    from uav_search.cli import main\n    return main\n")
     monkeypatch.setattr(__import__(__name__), "ROOT", fake_root)
     assert crossings("planner") == ["planner/leaky.py imports uav_search"]
+
+
+def test_the_drone_agent_needs_no_geo_library():
+    """Neither the agent's code nor the agent's extra brings in the map libraries."""
+    imported = {name for path in sorted((ROOT / "drone_agent").rglob("*.py"))
+                for name, _module_level in imports_of(path)}
+    assert imported & GEO_LIBRARIES == set()
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]
+
+    def requirements(extra: str) -> set[str]:
+        names = set()
+        for requirement in extras[extra]:
+            name = requirement.split(";")[0].split("[")[0].split(">")[0].split("=")[0].strip()
+            if name == "uav-search":  # a self-reference: the extras it names
+                inner = requirement.split("[", 1)[1].split("]", 1)[0]
+                for part in inner.split(","):
+                    names |= requirements(part.strip())
+            else:
+                names.add(name.lower())
+        return names
+
+    assert requirements("agent") & GEO_LIBRARIES == set()
+    assert GEO_LIBRARIES - {"fastkml"} <= requirements("service"), "the service needs them"

@@ -25,7 +25,6 @@ import shapely
 from pyproj import CRS, Transformer
 from shapely.geometry import LineString, MultiLineString, Polygon
 from shapely.geometry.polygon import orient
-from shapely.ops import transform
 from shapely.validation import explain_validity
 
 from planner.config import MAX_N
@@ -81,7 +80,7 @@ def checked_polygon(field: str, shell: list[tuple[float, float]],
     if not shell:
         raise GeoInputError(field, "the polygon is empty")
     polygon = Polygon(shell, [h for h in holes])
-    if polygon.is_empty or polygon.area <= 0.0:
+    if polygon.is_empty or polygon.exterior.convex_hull.area <= 0.0:
         raise GeoInputError(field, "the polygon is empty (it encloses no area)")
     if not polygon.is_valid:
         raise GeoInputError(field, f"not a simple polygon: {explain_validity(polygon)} "
@@ -257,7 +256,7 @@ class LocalFrame:
     def project(self, geometry: Any) -> Any:
         """A lon/lat shapely geometry in local metres, its edges densified first."""
         dense = shapely.segmentize(geometry, DENSIFY_DEG)
-        return transform(self._forward.transform, dense)
+        return shapely.transform(dense, self._forward.transform, interleaved=False)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,229 @@
+"""The search summary a search manager files: one self-contained HTML page, inline SVG.
+
+It shows the area and its prior, the path flown and its looks, the time flown, the
+probability of success (POS) over time and the cumulative probability of detection (POD)
+per segment (`geo.trace` says how they are counted). Nothing is loaded from elsewhere:
+the page opens offline and prints as it shows.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import UTC, datetime
+from html import escape
+from typing import Any
+
+import numpy as np
+
+from geo.trace import MissionTrace, iso
+
+MAP_PX = 560
+CHART_W, CHART_H = 560, 220
+
+
+def _nice_length(metres: float) -> float:
+    """A round length near `metres` (1, 2 or 5 times a power of ten)."""
+    if metres <= 0:
+        return 1.0
+    power = 10 ** math.floor(math.log10(metres))
+    return max(m * power for m in (1, 2, 5) if m * power <= metres)
+
+
+def _map_svg(trace: MissionTrace) -> str:
+    grid, frame = trace.grid, trace.grid.frame
+    n, cell = grid.n, grid.cell_m
+    corners_u = np.array([0, n, n, 0]) * cell
+    corners_v = np.array([0, 0, n, n]) * cell
+    east, north = grid.grid_to_local(corners_u, corners_v)
+    local = frame.project(trace.polygon)
+    pe, pn = np.asarray(local.exterior.coords).T
+    all_e, all_n = np.concatenate([east, pe]), np.concatenate([north, pn])
+    margin = 0.05 * max(np.ptp(all_e), np.ptp(all_n))
+    e0, e1 = all_e.min() - margin, all_e.max() + margin
+    n0, n1 = all_n.min() - margin, all_n.max() + margin
+    scale = MAP_PX / max(e1 - e0, n1 - n0)
+    width, height = (e1 - e0) * scale, (n1 - n0) * scale + 40
+
+    def xy(e: float, nn: float) -> str:
+        return f"{(e - e0) * scale:.1f},{(n1 - nn) * scale:.1f}"
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width:.0f}" '
+             f'height="{height:.0f}" viewBox="0 0 {width:.0f} {height:.0f}" role="img" '
+             'aria-label="map of the search area">',
+             f'<rect width="{width:.0f}" height="{height:.0f}" fill="#f7f7f2"/>']
+    peak = float(trace.prior.max()) or 1.0
+    for y in range(n):
+        for x in range(n):
+            if not trace.mask[y, x]:
+                continue
+            ce, cn = grid.grid_to_local(np.array([x, x + 1, x + 1, x]) * cell,
+                                        np.array([y, y, y + 1, y + 1]) * cell)
+            points = " ".join(xy(a, b) for a, b in zip(ce, cn, strict=True))
+            opacity = 0.08 + 0.8 * trace.prior[y, x] / peak
+            parts.append(f'<polygon points="{points}" fill="#d94801" '
+                         f'fill-opacity="{opacity:.3f}" stroke="none"/>')
+    outline = " ".join(xy(a, b) for a, b in zip(pe, pn, strict=True))
+    parts.append(f'<polygon points="{outline}" fill="none" stroke="#08306b" stroke-width="2"/>')
+    area = trace.area
+    if area.get("lkp"):
+        le, ln = frame.to_local(area["lkp"]["lon"], area["lkp"]["lat"])
+        for radius in area.get("rings_m") or ():
+            parts.append(f'<circle cx="{(le - e0) * scale:.1f}" cy="{(n1 - ln) * scale:.1f}" '
+                         f'r="{radius * scale:.1f}" fill="none" stroke="#555" '
+                         'stroke-dasharray="4 3"/>')
+        px, py = (le - e0) * scale, (n1 - ln) * scale
+        parts.append(f'<path d="M{px - 6:.1f},{py - 6:.1f} L{px + 6:.1f},{py + 6:.1f} '
+                     f'M{px - 6:.1f},{py + 6:.1f} L{px + 6:.1f},{py - 6:.1f}" stroke="#000" '
+                     'stroke-width="3"><title>last known point</title></path>')
+    if len(trace.path) >= 2:
+        centres = []
+        for p in trace.path:
+            ce, cn = grid.grid_to_local((p.x + 0.5) * cell, (p.y + 0.5) * cell)
+            centres.append(xy(float(ce), float(cn)))
+        parts.append(f'<polyline points="{" ".join(centres)}" fill="none" stroke="#2171b5" '
+                     'stroke-width="1.5" stroke-opacity="0.8"/>')
+    for look in trace.looks:
+        ce, cn = grid.grid_to_local((look.x + 0.5) * cell, (look.y + 0.5) * cell)
+        x, y = xy(float(ce), float(cn)).split(",")
+        colour = "#cb181d" if look.detection else "#ffffff"
+        parts.append(f'<circle cx="{x}" cy="{y}" r="3" fill="{colour}" stroke="#2171b5">'
+                     f'<title>look {look.seq}: level {look.z}</title></circle>')
+    x, y = xy(0.0, 0.0).split(",")
+    parts.append(f'<rect x="{float(x) - 5:.1f}" y="{float(y) - 5:.1f}" width="10" height="10" '
+                 'fill="#41ab5d" stroke="#000"><title>home</title></rect>')
+    if trace.found is not None:
+        ce, cn = grid.grid_to_local((trace.found.x + 0.5) * cell, (trace.found.y + 0.5) * cell)
+        x, y = xy(float(ce), float(cn)).split(",")
+        parts.append(f'<circle cx="{x}" cy="{y}" r="8" fill="none" stroke="#cb181d" '
+                     'stroke-width="3"><title>found</title></circle>')
+    # Scale bar (bottom left) and north arrow (top right): the local frame's y is north.
+    bar_m = _nice_length((e1 - e0) / 4)
+    base = height - 15
+    parts.append(f'<path d="M10,{base} h{bar_m * scale:.1f}" stroke="#000" stroke-width="3"/>'
+                 f'<text x="10" y="{base - 6}" font-size="12">{bar_m:g} m</text>')
+    parts.append(f'<path d="M{width - 20:.0f},40 l-7,14 h14 z" fill="#000"/>'
+                 f'<text x="{width - 24:.0f}" y="34" font-size="13" font-weight="bold">N</text>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def _pos_svg(trace: MissionTrace) -> str:
+    series = trace.pos_over_time()
+    span = max(1.0, max(t for _s, t, _p in series))
+    left, bottom, inner_w, inner_h = 48, CHART_H - 30, CHART_W - 90, CHART_H - 50
+
+    def xy(t: float, p: float) -> str:
+        return f"{left + t / span * inner_w:.1f},{bottom - p * inner_h:.1f}"
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{CHART_W}" height="{CHART_H}" '
+             'role="img" aria-label="probability of success over time">']
+    for tick in (0.0, 0.25, 0.5, 0.75, 1.0):
+        y = bottom - tick * inner_h
+        parts.append(f'<path d="M{left},{y:.1f} h{inner_w}" stroke="#ddd"/>'
+                     f'<text x="{left - 6}" y="{y + 4:.1f}" font-size="11" '
+                     f'text-anchor="end">{tick:.2f}</text>')
+    for i in range(5):
+        t = span * i / 4
+        parts.append(f'<text x="{left + i / 4 * inner_w:.1f}" y="{bottom + 16}" '
+                     f'font-size="11" text-anchor="middle">{t / 60:.1f} min</text>')
+    steps = [xy(series[0][1], series[0][2])]
+    for (_s, t, p), (_s0, _t0, p0) in zip(series[1:], series, strict=False):
+        steps.append(xy(t, p0))
+        steps.append(xy(t, p))
+    parts.append(f'<polyline points="{" ".join(steps)}" fill="none" stroke="#2171b5" '
+                 'stroke-width="2"/>')
+    parts.append(f'<path d="M{left},{bottom} h{inner_w} M{left},{bottom} v-{inner_h}" '
+                 'stroke="#000"/></svg>')
+    return "".join(parts)
+
+
+def _segments_svg(segments: list[dict[str, Any]]) -> str:
+    if not segments:
+        return ""
+    bar = 22
+    height = 20 + bar * len(segments)
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{CHART_W}" height="{height}" '
+             'role="img" aria-label="cumulative POD per segment">']
+    for i, segment in enumerate(segments):
+        y = 10 + i * bar
+        length = (CHART_W - 140) * segment["pod"]
+        parts.append(f'<text x="40" y="{y + 15}" font-size="12" text-anchor="end">'
+                     f'{escape(segment["segment"])}</text>'
+                     f'<rect x="48" y="{y + 3}" width="{length:.1f}" height="{bar - 6}" '
+                     f'fill="#6baed6"/><text x="{52 + length:.1f}" y="{y + 15}" '
+                     f'font-size="11">{segment["pod"]:.2f}</text>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def _duration(seconds: float) -> str:
+    minutes, secs = divmod(int(round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours} h {minutes:02d} min {secs:02d} s" if hours else f"{minutes} min {secs:02d} s"
+
+
+def render_report(trace: MissionTrace) -> str:
+    """The whole page."""
+    area, grid = trace.area, trace.grid
+    series = trace.pos_over_time()
+    segments = trace.segments()
+    found = trace.found
+    rows = [
+        ("mission", trace.mission_id),
+        ("state", trace.state),
+        ("created", iso(trace.created_at) or "-"),
+        ("ended", iso(trace.ended_at) or "-"),
+        ("area", f"{area['area_m2'] / 1e6:.3f} km² ({area['cells_in_area']} cells of "
+                 f"{grid.cell_m:g} m, grid {grid.n} x {grid.n} at {grid.heading_deg:g}°)"),
+        ("home", f"{area['home']['lat']:.6f}, {area['home']['lon']:.6f}"),
+        ("last known point", "-" if not area.get("lkp") else
+         f"{area['lkp']['lat']:.6f}, {area['lkp']['lon']:.6f}"),
+        ("subject category", area.get("category") or "- (uniform prior)"),
+        ("rings (25/50/75/95%)", "-" if not area.get("rings_m") else
+         ", ".join(f"{r:g} m" for r in area["rings_m"])),
+        ("corridor", "-" if not area.get("corridor") else
+         f"×{area['corridor']['factor']:g} within {area['corridor']['halfwidth_m']:g} m"),
+        ("searched before", f"{len(area.get('searched') or ())} region(s)"),
+        ("steps", str(len(trace.steps))),
+        ("looks", str(len(trace.looks))),
+        ("time flown", _duration(trace.time_flown_s())),
+        ("probability of success", f"{series[-1][2]:.3f}"),
+        ("found", "-" if found is None else
+         "{:.6f}, {:.6f} (cell {}, {}; step {})".format(
+             *reversed(trace.cell_lonlat(found.x, found.y)), found.x, found.y, found.seq)),
+    ]
+    table = "".join(f"<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>" for k, v in rows)
+    segment_rows = "".join(
+        f"<tr><td>{escape(s['segment'])}</td><td>{s['cells']}</td><td>{s['poa']:.3f}</td>"
+        f"<td>{s['pod']:.3f}</td><td>{s['pos']:.3f}</td></tr>" for s in segments)
+    generated = datetime.now(UTC).isoformat(timespec="seconds")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<title>Search summary: mission {escape(trace.mission_id)}</title>
+<style>
+body {{ font-family: sans-serif; margin: 2em; color: #222; max-width: 60em; }}
+table {{ border-collapse: collapse; margin: 1em 0; }}
+th, td {{ border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: left; }}
+th {{ background: #f0f0f0; }}
+figure {{ margin: 1em 0; }} figcaption {{ font-size: 0.9em; color: #555; }}
+@media print {{ body {{ margin: 0; }} }}
+</style></head><body>
+<h1>Search summary</h1>
+<p>Mission {escape(trace.mission_id)}, generated {escape(generated)} by uav-search.</p>
+<table class="summary">{table}</table>
+<h2>Area, prior and path</h2>
+<figure>{_map_svg(trace)}<figcaption>The search area (outline), its prior (darker:
+likelier), the rings of the subject category around the last known point (cross), home
+(green square), the path flown (blue) and its looks (circles; red: the detector said
+seen), the find (red ring).</figcaption></figure>
+<h2>Probability of success over time</h2>
+<figure>{_pos_svg(trace)}<figcaption>POS = sum over cells of prior × cumulative POD,
+after each look; a look from level z detects with probability O_A^(z-1).</figcaption>
+</figure>
+<h2>Cumulative probability of detection per segment</h2>
+<figure>{_segments_svg(segments)}<figcaption>Segments are square blocks of cells, lettered
+west to east and numbered south to north along the grid's axes.</figcaption></figure>
+<table class="segments"><tr><th>segment</th><th>cells</th><th>POA</th><th>POD</th>
+<th>POS</th></tr>{segment_rows}</table>
+</body></html>
+"""

@@ -1,0 +1,199 @@
+"""What a mission flew, on its grid: the path, the looks, the cumulative probability of
+detection per cell, the probability of success over time, and the find.
+
+Built from plain data (the mission's config with its `area` record, its steps as the log
+keeps them, its current belief), so that the service and the command line share it.
+
+Probability of detection (POD). The model's detector, looking from level z, says "seen"
+with probability a(z) = (1 + O_A^(z-1)) / 2 when the subject is in its (2z-1) x (2z-1)
+footprint and with probability 1 - a(z) when not (`docs/model.md`). That is the same as a
+detector that truly detects with probability d(z) = 2a(z) - 1 = O_A^(z-1) and otherwise
+answers by a coin flip: so d(z) is the look's POD, 1 at level 1 and falling towards 0 as
+the answer becomes a coin flip. A cell's cumulative POD after several looks is
+1 - prod(1 - d) over the looks that covered it; the probability of success (POS) is the
+sum over cells of prior x cumulative POD, as search managers add it up.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from geo.plan import grid_from_record
+
+
+@dataclass(frozen=True)
+class Position:
+    """The drone at one step: its cell, level, altitude and when it was reported."""
+
+    seq: int
+    x: int
+    y: int
+    z: int
+    altitude_m: float
+    at: float | None
+
+
+@dataclass(frozen=True)
+class Look:
+    seq: int
+    x: int
+    y: int
+    z: int
+    altitude_m: float
+    detection: bool
+    pod: float
+    at: float | None
+
+
+def iso(at: float | None) -> str | None:
+    return None if at is None else datetime.fromtimestamp(at, UTC).isoformat()
+
+
+class MissionTrace:
+    """A mission's flight laid on its area's grid (`config["area"]` must be set)."""
+
+    def __init__(self, mission_id: str, state: str, config: Mapping[str, Any],
+                 steps: Sequence[Mapping[str, Any]],
+                 belief: Sequence[Sequence[float]] | None = None,
+                 created_at: float | None = None, ended_at: float | None = None) -> None:
+        area = config.get("area")
+        if not area:
+            raise ValueError("mission: it was not created from an area, so it has no place "
+                             "on the map")
+        self.mission_id = mission_id
+        self.state = state
+        self.area: Mapping[str, Any] = area
+        self.created_at = created_at
+        self.ended_at = ended_at
+        self.grid, self.mask, self.polygon = grid_from_record(area)
+        n = self.grid.n
+        model = config["model"]
+        self.obs_accuracy = float(model.get("obs_accuracy", 0.88))
+        field = config.get("field") or {}
+        self.altitudes_m = tuple(field.get("altitudes_m") or ())
+        prior = model.get("prior")
+        self.prior = (np.asarray(prior, dtype=float).reshape(n, n) if prior is not None
+                      else np.where(self.mask, 1.0 / max(1, int(self.mask.sum())), 0.0))
+        self.belief = None if belief is None else np.asarray(belief, dtype=float)
+        self.steps = [dict(s) for s in steps]
+        self.path = self._path(config.get("start") or {})
+        self.looks = self._looks()
+        self.pod = self._pod()
+        self.found = self._found()
+
+    # -- derived -----------------------------------------------------------------------
+
+    def altitude(self, z: int) -> float:
+        return float(self.altitudes_m[z - 1]) if 0 < z <= len(self.altitudes_m) else math.nan
+
+    def look_pod(self, z: int) -> float:
+        return self.obs_accuracy ** (z - 1)
+
+    def _path(self, start: Mapping[str, Any]) -> list[Position]:
+        path: list[Position] = []
+        if {"x", "y", "z"} <= set(start):
+            first = self.steps[0]["received_at"] if self.steps else None
+            path.append(Position(0, start["x"], start["y"], start["z"],
+                                 self.altitude(start["z"]), first))
+        for step in self.steps:
+            obs = step.get("observation") or {}
+            if all(isinstance(obs.get(k), int) for k in ("x", "y", "z")):
+                position = Position(step["seq"], obs["x"], obs["y"], obs["z"],
+                                    self.altitude(obs["z"]), step.get("received_at"))
+                if path and path[-1].seq == 0 and position.seq == 0:
+                    path[-1] = position  # the drone's own report of where it starts
+                    continue
+                path.append(position)
+        return path
+
+    def _looks(self) -> list[Look]:
+        looks = []
+        for step in self.steps:
+            obs = step.get("observation") or {}
+            if obs.get("detection") is None or step["seq"] == 0:
+                continue
+            if not all(isinstance(obs.get(k), int) for k in ("x", "y", "z")):
+                continue
+            looks.append(Look(step["seq"], obs["x"], obs["y"], obs["z"], self.altitude(obs["z"]),
+                              bool(obs["detection"]), self.look_pod(obs["z"]),
+                              step.get("received_at")))
+        return looks
+
+    def _cover(self, look: Look) -> tuple[slice, slice]:
+        reach = look.z - 1
+        n = self.grid.n
+        return (slice(max(0, look.y - reach), min(n, look.y + reach + 1)),
+                slice(max(0, look.x - reach), min(n, look.x + reach + 1)))
+
+    def _pod(self) -> np.ndarray:
+        miss = np.ones((self.grid.n, self.grid.n))
+        for look in self.looks:
+            miss[self._cover(look)] *= 1.0 - look.pod
+        return 1.0 - miss
+
+    def looks_per_cell(self) -> np.ndarray:
+        count = np.zeros((self.grid.n, self.grid.n), dtype=int)
+        for look in self.looks:
+            count[self._cover(look)] += 1
+        return count
+
+    def _found(self) -> Position | None:
+        if self.state != "found":
+            return None
+        for step in reversed(self.steps):
+            obs = step.get("observation") or {}
+            if all(isinstance(obs.get(k), int) for k in ("x", "y")):
+                return Position(step["seq"], obs["x"], obs["y"], obs.get("z") or 1,
+                                self.altitude(obs.get("z") or 1), step.get("received_at"))
+        return self.path[-1] if self.path else None
+
+    def pos_over_time(self) -> list[tuple[int, float, float]]:
+        """(seq, seconds since the first step, POS) after every look, from (0, 0, 0)."""
+        miss = np.ones((self.grid.n, self.grid.n))
+        t0 = self.steps[0]["received_at"] if self.steps else 0.0
+        out = [(0, 0.0, 0.0)]
+        for look in self.looks:
+            miss[self._cover(look)] *= 1.0 - look.pod
+            elapsed = (look.at - t0) if look.at is not None else 0.0
+            out.append((look.seq, elapsed, float((self.prior * (1.0 - miss)).sum())))
+        return out
+
+    def time_flown_s(self) -> float:
+        if not self.steps:
+            return 0.0
+        return float(self.steps[-1].get("decided_at", self.steps[-1]["received_at"])
+                     - self.steps[0]["received_at"])
+
+    def segments(self, per_side: int = 4) -> list[dict[str, Any]]:
+        """The area in square segments (about `per_side` a side), each with its cells, its
+        prior mass (POA), its prior-weighted cumulative POD and its POS = POA x POD.
+        Labels: a letter per column west to east (grid +x), a number per row south to north
+        (grid +y), as on a map."""
+        n = self.grid.n
+        block = max(1, math.ceil(n / per_side))
+        out = []
+        for by in range(0, n, block):
+            for bx in range(0, n, block):
+                rows, cols = slice(by, by + block), slice(bx, bx + block)
+                inside = self.mask[rows, cols]
+                if not inside.any():
+                    continue
+                poa = float(self.prior[rows, cols][inside].sum())
+                cells_pod = self.pod[rows, cols][inside]
+                weights = self.prior[rows, cols][inside]
+                pod = float((weights * cells_pod).sum() / poa) if poa > 0 else \
+                    float(cells_pod.mean())
+                out.append({"segment": f"{chr(ord('A') + bx // block)}{by // block + 1}",
+                            "cells": int(inside.sum()), "poa": poa, "pod": pod,
+                            "pos": poa * pod, "x": [bx, min(n, bx + block) - 1],
+                            "y": [by, min(n, by + block) - 1]})
+        return out
+
+    def cell_lonlat(self, x: int, y: int) -> tuple[float, float]:
+        return self.grid.centre_lonlat(x, y)

@@ -1,0 +1,174 @@
+"""The exports of a scripted flight, read back with independent libraries: GeoJSON against
+a schema written from RFC 7946 (jsonschema) and by shapely, KML by fastkml, GPX by gpxpy;
+and the report's page by lxml's HTML parser."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gpxpy
+import jsonschema
+import numpy as np
+import pytest
+from fastkml import kml
+from geo_areas import L_SHAPE, area_block
+from geojson_schema import GEOJSON_SCHEMA, closed_rings
+from lxml import html
+from shapely.geometry import LinearRing, Polygon, shape
+from shapely.ops import unary_union
+
+from geo.export import export, to_geojson
+from geo.plan import plan_area
+from geo.report import render_report
+from geo.trace import MissionTrace
+from planner.config import ModelConfig
+from planner.world import SearchWorld
+
+OBS_ACCURACY = 0.88
+
+
+def scripted_flight(found: bool = True):
+    """Fly from home's cell to the last known point's cell, looking every other step, then
+    down onto the subject (p_move = 1: every move goes as commanded)."""
+    plan = plan_area(area_block())
+    model = {"variant": "field", "n": plan.grid.n, "levels": plan.levels,
+             "prior": list(plan.prior), "p_move": 1.0, "obs_accuracy": OBS_ACCURACY}
+    config = {"model": model, "planner": {}, "start": plan.start, "field": plan.field,
+              "area": plan.record}
+    target = tuple(plan.record["lkp_cell"])
+    world = SearchWorld(ModelConfig.from_dict(model), seed=1, start=plan.start, target=target)
+    actions = []
+    x, y = plan.start["x"], plan.start["y"]
+    while (x, y) != target:
+        actions.append("look")
+        if x != target[0]:
+            actions.append("east" if target[0] > x else "west")
+            x += 1 if target[0] > x else -1
+        else:
+            actions.append("north" if target[1] > y else "south")
+            y += 1 if target[1] > y else -1
+    actions += ["look", "down"] if found else ["look"]
+    steps, observation, at = [], world.start_observation(), 1_000_000.0
+    for seq, action in enumerate(actions):
+        steps.append({"seq": seq, "observation": observation, "action": action,
+                      "received_at": at, "decided_at": at + 0.2})
+        observation, _reward, _done = world.step(action)
+        at += 4.0
+    steps.append({"seq": len(actions), "observation": observation, "action": None,
+                  "received_at": at, "decided_at": at + 0.2})
+    belief = np.asarray(plan.prior).reshape(plan.grid.n, plan.grid.n).tolist()
+    trace = MissionTrace("m1", "found" if found else "flying", config, steps, belief)
+    return plan, trace, target
+
+
+def test_geojson_is_valid_rfc7946_and_holds_every_part():
+    plan, trace, target = scripted_flight()
+    collection = json.loads(export(trace, "geojson"))
+    jsonschema.Draft202012Validator(GEOJSON_SCHEMA).validate(collection)
+    assert closed_rings(collection)
+    kinds = [f["properties"]["kind"] for f in collection["features"]]
+    assert {"area", "home", "lkp", "ring", "path", "look", "searched", "belief",
+            "found"} <= set(kinds)
+    for feature in collection["features"]:
+        geometry = shape(feature["geometry"])
+        assert geometry.is_valid, feature["properties"]
+        if feature["geometry"]["type"] == "Polygon":  # RFC 7946: exterior rings CCW
+            assert LinearRing(feature["geometry"]["coordinates"][0]).is_ccw
+    belief = [f["properties"] for f in collection["features"]
+              if f["properties"]["kind"] == "belief"]
+    assert sum(b["probability"] for b in belief) == pytest.approx(1.0)
+    assert sum(b["in_area"] for b in belief) == int(plan.mask.sum())
+    found = next(f for f in collection["features"] if f["properties"]["kind"] == "found")
+    assert (found["properties"]["x"], found["properties"]["y"]) == target
+    assert found["geometry"]["coordinates"] == pytest.approx(list(plan.grid.centre_lonlat(*target)))
+
+
+def test_searched_cells_carry_the_cumulative_pod_of_the_looks_over_them():
+    plan, trace, _target = scripted_flight()
+    collection = to_geojson(trace)
+    looks = [f["properties"] for f in collection["features"] if f["properties"]["kind"] == "look"]
+    assert looks and all(look["level"] == plan.levels for look in looks)
+    miss = np.ones((plan.grid.n, plan.grid.n))
+    reach = plan.levels - 1
+    for look in looks:  # by hand: the footprint is (2z-1)^2 cells, POD O_A^(z-1)
+        pod = OBS_ACCURACY ** (look["level"] - 1)
+        assert look["pod"] == pytest.approx(pod)
+        for y in range(look["y"] - reach, look["y"] + reach + 1):
+            for x in range(look["x"] - reach, look["x"] + reach + 1):
+                if 0 <= x < plan.grid.n and 0 <= y < plan.grid.n:
+                    miss[y, x] *= 1.0 - pod
+    searched = {(f["properties"]["x"], f["properties"]["y"]): f["properties"]["pod"]
+                for f in collection["features"] if f["properties"]["kind"] == "searched"}
+    expected = {(x, y): 1.0 - miss[y, x] for y in range(plan.grid.n)
+                for x in range(plan.grid.n) if miss[y, x] < 1.0}
+    assert searched.keys() == expected.keys()
+    for cell, pod in searched.items():
+        assert pod == pytest.approx(expected[cell])
+
+
+def test_the_exported_cells_give_back_the_area_outline_within_one_cell():
+    plan, trace, _target = scripted_flight(found=False)
+    collection = to_geojson(trace)
+    cells = unary_union([shape(f["geometry"]) for f in collection["features"]
+                         if f["properties"]["kind"] == "belief" and f["properties"]["in_area"]])
+    frame = plan.grid.frame
+    to_local = lambda g: __import__("shapely").transform(g, frame.to_local, interleaved=False)  # noqa: E731
+    distance = to_local(cells).hausdorff_distance(to_local(Polygon(L_SHAPE)))
+    assert distance <= plan.grid.cell_m * math.sqrt(2)
+
+
+def test_kml_reads_back_with_fastkml():
+    plan, trace, _target = scripted_flight()
+    document = kml.KML.from_string(export(trace, "kml")).features[0]
+    folders = {folder.name: folder.features for folder in document.features}
+    assert len(folders["belief"]) == int(plan.mask.sum())
+    assert len(folders["look"]) == len(trace.looks)
+    area = folders["area"][0].geometry
+    assert np.allclose(np.asarray(area.exterior.coords)[:, :2],
+                       np.asarray(plan.record["polygon"]["coordinates"][0]), atol=1e-7)
+    path = folders["path"][0].geometry
+    # pygeoif reads a line without repeated vertices (a look repeats the drone's place).
+    flown = [(p.x, p.y, p.z) for i, p in enumerate(trace.path)
+             if i == 0 or (p.x, p.y, p.z) != (trace.path[i - 1].x, trace.path[i - 1].y,
+                                              trace.path[i - 1].z)]
+    assert len(path.coords) == len(flown)
+    assert [c[2] for c in path.coords] == pytest.approx([trace.altitude(z) for *_, z in flown],
+                                                        abs=0.05)
+    values = {d.name: d.value for d in folders["belief"][0].extended_data.elements}
+    assert 0.0 <= float(values["probability"]) <= 1.0
+    assert {d.name: d.value for d in folders["found"][0].extended_data.elements}["kind"] == \
+        "found"
+
+
+def test_gpx_reads_back_with_gpxpy():
+    _plan, trace, _target = scripted_flight()
+    gpx = gpxpy.parse(export(trace, "gpx").decode())
+    kinds = [w.type for w in gpx.waypoints]
+    assert kinds.count("look") == len(trace.looks)
+    assert {"home", "lkp", "found"} <= set(kinds)
+    path = next(t for t in gpx.tracks if t.name == "flown path")
+    points = path.segments[0].points
+    assert len(points) == len(trace.path)
+    times = [p.time for p in points]
+    assert times == sorted(times) and times[0] is not None
+    outline = next(t for t in gpx.tracks if t.name == "search area")
+    assert np.allclose([(p.longitude, p.latitude) for p in outline.segments[0].points],
+                       L_SHAPE, atol=1e-9)
+
+
+def test_the_report_is_one_page_with_its_charts_and_nothing_from_elsewhere():
+    _plan, trace, _target = scripted_flight()
+    page = render_report(trace)
+    tree = html.fromstring(page)
+    assert len(tree.xpath("//svg")) == 3  # the map, POS over time, POD per segment
+    assert not tree.xpath("//script|//link|//img|//iframe")
+    assert "http" not in page.replace('xmlns="http://www.w3.org/2000/svg"', "")
+    rows = {r.xpath("string(th)"): r.xpath("string(td)")
+            for r in tree.xpath("//table[@class='summary']//tr")}
+    final_pos = trace.pos_over_time()[-1][2]
+    assert rows["probability of success"] == f"{final_pos:.3f}" and final_pos > 0.0
+    assert rows["state"] == "found" and rows["looks"] == str(len(trace.looks))
+    segments = tree.xpath("//table[@class='segments']//tr")[1:]
+    poa = sum(float(r.xpath("string(td[3])")) for r in segments)
+    assert poa == pytest.approx(1.0, abs=0.01)

@@ -1,0 +1,209 @@
+"""Missions from a search area on the map, against a real uvicorn: created from GeoJSON, KML
+or GPX, flown, exported (GeoJSON, KML, GPX) and summarised; bad input refused by name."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gpxpy
+import jsonschema
+import numpy as np
+import pytest
+from fastkml import kml
+from geo_areas import BOW_TIE, L_SHAPE, area_block, gpx_of, kml_of
+from geojson_schema import GEOJSON_SCHEMA, closed_rings
+from lxml import html
+from pyproj import CRS, Transformer
+from service_helpers import FIELD, create, error_of, fly_rest, mission_body, world_for
+from shapely.geometry import Polygon, shape
+from shapely.ops import unary_union
+
+from geo.plan import plan_area
+from planner.config import MAX_N
+
+PLANNER = {"algorithm": "pomcp", "simulations": 300, "seed": 7}
+
+
+def area_mission(**changes) -> dict:
+    return {"model": {"variant": "field"}, "planner": PLANNER, "area": area_block(**changes)}
+
+
+def count(api) -> int:
+    return len(api.get("/api/v1/missions").json()["missions"])
+
+
+def test_a_mission_from_an_area_gets_the_areas_grid_prior_field_and_start(api):
+    mission = create(api, area_mission())
+    plan = plan_area(area_block())
+    config = mission["config"]
+    assert mission["variant"] == "field" and mission["state"] == "ready"
+    assert config["model"]["n"] == plan.grid.n and config["model"]["levels"] == plan.levels
+    prior = np.asarray(config["model"]["prior"]).reshape(plan.grid.n, plan.grid.n)
+    assert prior[~plan.mask].sum() == 0.0 and prior.sum() == pytest.approx(1.0)
+    assert config["field"]["origin_ned_m"] == pytest.approx(plan.field["origin_ned_m"])
+    assert config["field"]["altitudes_m"] == pytest.approx(list(plan.altitudes_m))
+    assert config["start"] == plan.start  # home's cell, top level
+    assert config["area"]["lkp_cell"] == plan.record["lkp_cell"]
+    stored = api.get(f"/api/v1/missions/{mission['id']}").json()["config"]
+    assert stored["area"] == config["area"]
+    belief = api.get(f"/api/v1/missions/{mission['id']}/belief").json()["grid"]
+    assert np.allclose(belief, prior)
+
+
+@pytest.mark.parametrize("source", ["kml", "gpx"])
+def test_kml_and_gpx_areas_make_the_same_mission(api, source):
+    text = kml_of(L_SHAPE) if source == "kml" else gpx_of(L_SHAPE)
+    mission = create(api, area_mission(polygon=None, **{source: text}))
+    plan = plan_area(area_block())
+    assert mission["config"]["model"]["prior"] == pytest.approx(list(plan.prior))
+
+
+def test_the_old_way_is_unchanged_and_has_no_place_on_the_map(api):
+    mission = create(api, mission_body(FIELD, start={"x": 1, "y": 1, "z": 3}))
+    assert mission["config"]["area"] is None
+    response = api.get(f"/api/v1/missions/{mission['id']}/export")
+    assert response.status_code == 409 and error_of(response)["code"] == "no_area"
+    assert api.get(f"/api/v1/missions/{mission['id']}/report").status_code == 409
+
+
+TOO_LARGE_CELL = 5
+
+
+@pytest.mark.parametrize(("body", "field", "words"), [
+    (area_mission(polygon=BOW_TIE), "area.polygon", "Self-intersection"),
+    (area_mission(polygon={"type": "Polygon", "coordinates": []}), "area.polygon.coordinates",
+     "empty"),
+    (area_mission(cell_m=TOO_LARGE_CELL), "area.cell_m", f"limit of {MAX_N} cells a side"),
+    (area_mission(lkp={"lat": 45.9255, "lon": 6.8690}), "area.lkp", "outside the search area"),
+    (area_mission(category="astronaut"), "area.category", "hiker"),
+    (area_mission(polygon=None, kml="<kml><Polygon>"), "area.kml", "well-formed"),
+    (area_mission(polygon=None, gpx="not a gpx file"), "area.gpx", "well-formed"),
+    (area_mission(levels=9), "area.levels", "ceiling"),
+    (area_mission(searched=[{"polygon": BOW_TIE, "pod": 0.5}]), "area.searched[0].polygon",
+     "Self-intersection"),
+    (area_mission(searched=[{"polygon": BOW_TIE, "pod": 1.5}]), "area.searched[0].pod", ""),
+    ({**area_mission(), "field": {"cell_m": 10}}, "field", "either area or field"),
+    ({**area_mission(), "model": {"variant": "field", "n": 9}}, "model.n", "from the area"),
+    ({**area_mission(), "model": {"variant": "paper"}}, "model.variant", "field variant"),
+    ({**area_mission(), "start": {"x": 40, "y": 0, "z": 1}}, "start.x", ""),
+])
+def test_bad_areas_are_refused_by_name_and_create_nothing(api, body, field, words):
+    before = count(api)
+    response = api.post("/api/v1/missions", json=body)
+    assert response.status_code == 422, response.text
+    error = error_of(response)
+    assert error["field"] == field, error
+    assert words in error["message"]
+    assert count(api) == before
+
+
+@pytest.fixture(scope="module")
+def flown(service):
+    """One area mission flown until found over REST, with its exports."""
+    with service.client() as api:
+        mission = create(api, area_mission())
+        target = tuple(mission["config"]["area"]["lkp_cell"])
+        world = world_for(mission, seed=5, target=target)
+        decisions = fly_rest(api, mission["id"], world, max_steps=1000)
+        exports = {fmt: api.get(f"/api/v1/missions/{mission['id']}/export",
+                                params={"format": fmt}) for fmt in ("geojson", "kml", "gpx")}
+        report = api.get(f"/api/v1/missions/{mission['id']}/report")
+    return mission, decisions, exports, report, target
+
+
+def test_the_flown_mission_exports_valid_geojson_with_every_part(flown):
+    mission, decisions, exports, _report, target = flown
+    response = exports["geojson"]
+    assert response.status_code == 200
+    assert response.headers["content-type"].startswith("application/geo+json")
+    collection = response.json()
+    jsonschema.Draft202012Validator(GEOJSON_SCHEMA).validate(collection)
+    assert closed_rings(collection)
+    by_kind: dict[str, list] = {}
+    for feature in collection["features"]:
+        by_kind.setdefault(feature["properties"]["kind"], []).append(feature)
+    assert decisions[-1]["state"] == "found"
+    found = by_kind["found"][0]["properties"]
+    assert (found["x"], found["y"]) == target
+    looks = by_kind["look"]
+    assert len(looks) == sum(1 for d in decisions if d["action"] == "look")
+    assert all(0.0 < f["properties"]["pod"] <= 1.0 for f in by_kind["searched"])
+    probabilities = [f["properties"]["probability"] for f in by_kind["belief"]]
+    assert sum(probabilities) == pytest.approx(1.0, abs=1e-6)
+    path = by_kind["path"][0]
+    assert len(path["geometry"]["coordinates"]) == len(decisions)
+
+
+def test_the_export_gives_back_the_outline_within_one_cell(flown):
+    mission, _decisions, exports, _report, _target = flown
+    collection = exports["geojson"].json()
+    cells = unary_union([shape(f["geometry"]) for f in collection["features"]
+                         if f["properties"]["kind"] == "belief" and f["properties"]["in_area"]])
+    outline = shape(next(f["geometry"] for f in collection["features"]
+                         if f["properties"]["kind"] == "area"))
+    # Measured in UTM 32N, a projection the service does not use.
+    to_utm = Transformer.from_crs(CRS.from_epsg(4326), CRS.from_epsg(32632),
+                                  always_xy=True).transform
+    import shapely
+
+    def metres(geometry):
+        return shapely.transform(geometry, to_utm, interleaved=False)
+
+    cell_m = mission["config"]["area"]["cell_m"]
+    assert metres(cells).hausdorff_distance(metres(Polygon(L_SHAPE))) <= cell_m * math.sqrt(2)
+    assert metres(outline).hausdorff_distance(metres(Polygon(L_SHAPE))) < 0.01
+
+
+def test_the_kml_export_reads_back_with_fastkml(flown):
+    mission, decisions, exports, _report, _target = flown
+    response = exports["kml"]
+    assert response.status_code == 200
+    assert "kml" in response.headers["content-type"]
+    document = kml.KML.from_string(response.content).features[0]
+    folders = {folder.name: folder.features for folder in document.features}
+    assert len(folders["belief"]) >= mission["config"]["area"]["cells_in_area"]
+    assert len(folders["look"]) == sum(1 for d in decisions if d["action"] == "look")
+    assert folders["found"][0].geometry.geom_type == "Point"
+
+
+def test_the_gpx_export_reads_back_with_gpxpy(flown):
+    _mission, decisions, exports, _report, _target = flown
+    response = exports["gpx"]
+    assert response.status_code == 200
+    gpx = gpxpy.parse(response.text)
+    path = next(t for t in gpx.tracks if t.name == "flown path")
+    assert len(path.segments[0].points) == len(decisions)
+    assert [w.type for w in gpx.waypoints].count("found") == 1
+
+
+def test_the_report_is_a_self_contained_page(flown):
+    mission, decisions, _exports, report, _target = flown
+    assert report.status_code == 200 and report.headers["content-type"].startswith("text/html")
+    tree = html.fromstring(report.text)
+    assert len(tree.xpath("//svg")) == 3
+    assert not tree.xpath("//script|//link|//img|//iframe")
+    rows = {r.xpath("string(th)"): r.xpath("string(td)")
+            for r in tree.xpath("//table[@class='summary']//tr")}
+    assert rows["mission"] == mission["id"] and rows["state"] == "found"
+    assert rows["steps"] == str(len(decisions))
+
+
+def test_an_unknown_export_format_is_refused_by_name(api, flown):
+    mission = flown[0]
+    response = api.get(f"/api/v1/missions/{mission['id']}/export", params={"format": "shp"})
+    assert response.status_code == 422 and error_of(response)["field"] == "format"
+
+
+def test_an_area_mission_survives_a_restart_with_its_map(make_service):
+    first = make_service().start()
+    with first.client() as api:
+        mission = create(api, area_mission())
+        before = api.get(f"/api/v1/missions/{mission['id']}/export").json()
+    first.kill()
+    second = make_service().start()
+    with second.client() as api:
+        after = api.get(f"/api/v1/missions/{mission['id']}/export")
+        assert after.status_code == 200, after.text
+        assert json.dumps(after.json(), sort_keys=True) == json.dumps(before, sort_keys=True)
+    second.stop()

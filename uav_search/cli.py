@@ -10,7 +10,7 @@ from collections.abc import Sequence
 # Each module has `register(subparsers)`; it adds subcommands whose handler is
 # stored as `func` in the parsed namespace and returns an exit code.
 COMMAND_MODULES = ("uav_search.commands", "service.commands", "drone_agent.commands",
-                   "simulation.commands", "uav_search.research_commands")
+                   "simulation.commands", "uav_search.research_commands", "geo.commands")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -207,3 +207,30 @@ def test_an_area_mission_survives_a_restart_with_its_map(make_service):
         assert after.status_code == 200, after.text
         assert json.dumps(after.json(), sort_keys=True) == json.dumps(before, sort_keys=True)
     second.stop()
+
+
+def test_the_command_line_makes_the_report_and_exports_from_the_log(api, flown, tmp_path,
+                                                                     capsys):
+    from uav_search.cli import main
+
+    mission = flown[0]
+    log = tmp_path / "mission.jsonl"
+    log.write_bytes(api.get(f"/api/v1/missions/{mission['id']}/log").content)
+    page = tmp_path / "report.html"
+    assert main(["search-report", str(log), "-o", str(page)]) == 0
+    tree = html.fromstring(page.read_text())
+    rows = {r.xpath("string(th)"): r.xpath("string(td)")
+            for r in tree.xpath("//table[@class='summary']//tr")}
+    served = html.fromstring(flown[3].text)
+    served_rows = {r.xpath("string(th)"): r.xpath("string(td)")
+                   for r in served.xpath("//table[@class='summary']//tr")}
+    for key in ("mission", "state", "steps", "looks", "probability of success", "found"):
+        assert rows[key] == served_rows[key], key
+    assert main(["search-report", str(log), "--format", "gpx", "-o",
+                 str(tmp_path / "m.gpx")]) == 0
+    assert len(gpxpy.parse((tmp_path / "m.gpx").read_text()).waypoints) >= 3
+    capsys.readouterr()
+    broken = tmp_path / "broken.jsonl"
+    broken.write_text('{"type": "step"}\nnot json\n')
+    assert main(["search-report", str(broken)]) == 2
+    assert "broken.jsonl:2: not JSON" in capsys.readouterr().err

@@ -32,6 +32,8 @@ from planner.config import MAX_N
 # Polygons are densified before projection so that an edge follows its projected curve.
 DENSIFY_DEG = 0.0005  # about 50 m
 MAX_POSITIONS = 100_000
+# The largest grid (MAX_N cells of 1000 m) is about this wide; farther is not one search.
+MAX_REACH_M = 150_000.0
 
 
 class GeoInputError(ValueError):
@@ -155,9 +157,16 @@ def _xml_root(field: str, text: str, kind: str) -> Any:
     parser = etree.XMLParser(resolve_entities=False, no_network=True, huge_tree=False,
                              load_dtd=False)
     try:
-        return etree.fromstring(text.encode("utf-8"), parser)
+        root = etree.fromstring(text.encode("utf-8"), parser)
+    except UnicodeEncodeError:
+        raise GeoInputError(field, f"not a {kind} document: it holds characters that are "
+                            "not Unicode text") from None
     except etree.XMLSyntaxError as error:
         raise GeoInputError(field, f"not a well-formed {kind} document: {error}") from None
+    if root.getroottree().docinfo.doctype:
+        # Neither format needs one, and a DTD is how entities would reach the file system.
+        raise GeoInputError(field, f"a {kind} document with a <!DOCTYPE> is not accepted")
+    return root
 
 
 def _kml_coordinates(field: str, element: Any) -> list[tuple[float, float]]:
@@ -197,7 +206,8 @@ def _gpx(field: str, text: str) -> Any:
     _xml_root(field, text, "GPX")  # the same safe XML check first
     try:
         return gpxpy.parse(text)
-    except (gpxpy.gpx.GPXException, ValueError) as error:
+    except (gpxpy.gpx.GPXException, ValueError, TypeError, AttributeError, KeyError,
+            IndexError) as error:
         raise GeoInputError(field, f"not a readable GPX document: {error}") from None
 
 
@@ -333,6 +343,12 @@ def lay_grid(polygon_lonlat: Polygon, frame: LocalFrame, cell_m: float,
     if not (math.isfinite(cell_m) and cell_m > 0.0):
         raise GeoInputError("area.cell_m", f"{cell_m!r} is not a positive number of metres")
     local = frame.project(polygon_lonlat)
+    coords = np.asarray(local.exterior.coords)
+    reach = float(np.hypot(coords[:, 0], coords[:, 1]).max()) if np.isfinite(coords).all() \
+        else math.inf
+    if reach > MAX_REACH_M:
+        raise GeoInputError("area.home", f"the area reaches {reach / 1000:.0f} km from home; "
+                            f"the drone flies from home: keep it within {MAX_REACH_M / 1000:g} km")
     heading = math.radians(heading_deg)
     cos_h, sin_h = math.cos(heading), math.sin(heading)
     east, north = np.asarray(local.exterior.coords).T

@@ -57,7 +57,8 @@ async def export_mission(
         "Content-Disposition": f'attachment; filename="mission-{mission.id}.{format}"'})
 
 
-@router.get("/{mission_id}/report", response_class=HTMLResponse,
+# Not `response_class=HTMLResponse`: the errors stay documented as JSON, as they are.
+@router.get("/{mission_id}/report",
             responses={**NO_AREA, 200: {"content": {"text/html": {}},
                                         "description": "a self-contained HTML page"}})
 async def report_mission(mission: OperatorMissionDep, manager: ManagerDep) -> HTMLResponse:

@@ -136,7 +136,11 @@ ENTITY_KML = ('<?xml version="1.0"?><!DOCTYPE kml [<!ENTITY coords SYSTEM "file:
     ({"polygon": None, "kml": "<kml><Polygon>"}, "area.kml", "well-formed"),
     ({"polygon": None, "kml": "<kml xmlns='http://www.opengis.net/kml/2.2'/>"}, "area.kml",
      "exactly one <Polygon>"),
-    ({"polygon": None, "kml": ENTITY_KML}, "area.kml", ""),
+    ({"polygon": None, "kml": ENTITY_KML}, "area.kml", "DOCTYPE"),
+    ({"polygon": None, "kml": "\ud800"}, "area.kml", "Unicode"),
+    ({"polygon": {"type": "Polygon", "coordinates": [[[-100, 45.92], [-100.01, 45.92],
+                                                      [-100.01, 45.93], [-100, 45.92]]]}},
+     "area.home", "km from home"),
     ({"polygon": None, "gpx": "<gpx><trk>"}, "area.gpx", "well-formed"),
     ({"polygon": None, "gpx": gpx_of(L_SHAPE).replace("</trk>", "</trk><trk><trkseg><trkpt "
                                                       'lat="45.92" lon="6.86"/></trkseg></trk>')},
@@ -156,8 +160,11 @@ def test_bad_input_names_the_field(changes, field, words):
 
 def test_an_external_entity_in_a_kml_file_is_never_read():
     """The KML reader does not resolve entities: the file's text stays out of the area."""
-    error = error_of(polygon=None, kml=ENTITY_KML)
-    assert "distinct positions" in str(error) or "coordinates" in str(error)
+    for key in ("kml", "gpx"):
+        text = ENTITY_KML if key == "kml" else \
+            gpx_of(L_SHAPE).replace("?>", '?><!DOCTYPE gpx [<!ENTITY x SYSTEM "file:///etc/hostname">]>', 1)
+        error = error_of(polygon=None, **{key: text})
+        assert error.field == f"area.{key}" and "DOCTYPE" in str(error)
 
 
 def test_the_size_limit_says_the_smallest_cell_that_fits():

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -319,16 +320,22 @@ class SearchGrid:
     def cell_of_lonlat(self, lon: float, lat: float) -> tuple[int, int] | None:
         return self.cell_of_local(*self.frame.to_local(lon, lat))
 
-    def cell_ring_lonlat(self, x: int, y: int) -> list[list[float]]:
-        """The cell's outline, counter-clockwise (east, north, then back), closed, [lon, lat]."""
-        corners = [(x, y), (x + 1, y), (x + 1, y + 1), (x, y + 1)]
-        u = np.array([c[0] for c in corners], dtype=float) * self.cell_m
-        v = np.array([c[1] for c in corners], dtype=float) * self.cell_m
-        east, north = self.grid_to_local(u, v)
+    @cached_property
+    def _corners_lonlat(self) -> np.ndarray:
+        """[lon, lat] of every cell corner, (n + 1) x (n + 1) x 2, indexed [y][x]."""
+        ys, xs = np.mgrid[0:self.n + 1, 0:self.n + 1]
+        east, north = self.grid_to_local(xs * self.cell_m, ys * self.cell_m)
         lon, lat = self.frame.to_lonlat(east, north)
-        ring = [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]
-        polygon = orient(Polygon(ring), 1.0)  # +x is clockwise of +y: make the ring CCW
-        return [[float(a), float(b)] for a, b in polygon.exterior.coords]
+        return np.stack([lon, lat], axis=-1)
+
+    def cell_ring_lonlat(self, x: int, y: int) -> list[list[float]]:
+        """The cell's outline, closed, [lon, lat]. Counter-clockwise: (x, y), (x + 1, y),
+        (x + 1, y + 1), (x, y + 1) turns left in the grid, the grid is the local frame
+        turned (not mirrored), and the projection keeps orientation."""
+        table = self._corners_lonlat
+        corners = [table[y, x], table[y, x + 1], table[y + 1, x + 1], table[y + 1, x],
+                   table[y, x]]
+        return [[float(c[0]), float(c[1])] for c in corners]
 
     def field_block(self) -> dict[str, Any]:
         """The mapping as the API's `field` block gives it (without the levels)."""

@@ -21,6 +21,7 @@ import shapely
 from shapely.geometry import Point, mapping
 from shapely.geometry.polygon import orient
 
+from geo.plan import AreaPlan
 from geo.trace import MissionTrace, iso
 
 FORMATS = ("geojson", "kml", "gpx")
@@ -283,3 +284,25 @@ def export(trace: MissionTrace, fmt: str) -> bytes:
     if fmt == "gpx":
         return to_gpx(trace).encode()
     raise ValueError(f"format: {fmt!r} is not one of {FORMATS}")
+
+
+def preview_geojson(plan: AreaPlan) -> dict[str, Any]:
+    """An area laid out, before any mission: the area, home, the last known point and its
+    rings, the layers, and every cell of the area with its `prior`; the grid and its levels
+    in the collection's properties."""
+    config = {"model": {"n": plan.grid.n, "levels": plan.levels, "prior": list(plan.prior)},
+              "field": plan.field, "start": plan.start, "area": plan.record}
+    trace = MissionTrace("preview", "preview", config, [])
+    out = features(trace)
+    prior = trace.prior
+    for y in range(plan.grid.n):
+        for x in range(plan.grid.n):
+            if plan.mask[y, x]:
+                out.append({"type": "Feature", "properties": {
+                    "kind": "prior", "x": x, "y": y, "prior": float(prior[y, x])},
+                    "geometry": {"type": "Polygon",
+                                 "coordinates": [plan.grid.cell_ring_lonlat(x, y)]}})
+    return {"type": "FeatureCollection", "features": out, "properties": {
+        "n": plan.grid.n, "levels": plan.levels, "altitudes_m": list(plan.altitudes_m),
+        "field": plan.field, "start": plan.start, "cells_in_area": plan.record["cells_in_area"],
+        "area_m2": plan.record["area_m2"], "rings_m": plan.record["rings_m"]}}

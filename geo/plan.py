@@ -161,14 +161,19 @@ def plan_area(spec: Mapping[str, Any], start: Mapping[str, Any] | None = None,
         line = (line_from_geojson(corridor["line"], "area.corridor.line") if lines[0] == "line"
                 else line_from_gpx(corridor["gpx"], "area.corridor.gpx"))
         corridor_local = frame.project(line)
-        corridor_record = {"line": mapping(line), "halfwidth_m": float(corridor["halfwidth_m"]),
-                           "factor": float(corridor["factor"])}
+        corridor_record = {"line": mapping(line),
+                           "halfwidth_m": float(corridor.get("halfwidth_m", 50.0)),
+                           "factor": float(corridor.get("factor", 3.0))}
     searched_local = []
     searched_record = []
     for index, item in enumerate(spec.get("searched") or ()):
         region = polygon_from_geojson(item.get("polygon"), f"area.searched[{index}].polygon")
-        searched_local.append((frame.project(region), float(item["pod"])))
-        searched_record.append({"polygon": mapping(region), "pod": float(item["pod"])})
+        pod = item.get("pod")
+        if isinstance(pod, bool) or not isinstance(pod, int | float) or not 0.0 <= pod <= 1.0:
+            raise GeoInputError(f"area.searched[{index}].pod", f"{pod!r:.40} is not a "
+                                "probability of detection in [0, 1]")
+        searched_local.append((frame.project(region), float(pod)))
+        searched_record.append({"polygon": mapping(region), "pod": float(pod)})
     floor = float(spec.get("floor") or 0.0)
     prior = area_prior(grid, mask, lkp_cell=lkp_cell, category=category,
                        corridor_local=corridor_local,

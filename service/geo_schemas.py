@@ -91,3 +91,9 @@ class AreaIn(_Strict):
                          description="share of the prior spread evenly over the area")
     corridor: CorridorIn | None = None
     searched: list[SearchedIn] = Field(default_factory=list, max_length=MAX_SEARCHED)
+
+
+class AreaPreviewIn(_Strict):
+    """An area block to lay out without creating a mission."""
+
+    area: AreaIn

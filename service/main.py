@@ -27,7 +27,7 @@ from service.errors import install_error_handlers
 from service.manager import MissionManager
 from service.metrics import ServiceMetrics
 from service.middleware import BodySizeLimit, OptionsAnswer
-from service.routers import export, health, missions, policies, steps, websockets
+from service.routers import areas, export, health, missions, policies, steps, websockets
 from service.store import MissionStore, StoreError
 
 logger = logging.getLogger(__name__)
@@ -140,6 +140,7 @@ def create_app(settings: Settings | None = None,
     app.include_router(health.router)
     app.include_router(missions.router)
     app.include_router(export.router)
+    app.include_router(areas.router)
     app.include_router(steps.router)
     app.include_router(policies.router)
     app.include_router(websockets.router)

@@ -234,3 +234,32 @@ def test_the_command_line_makes_the_report_and_exports_from_the_log(api, flown, 
     broken.write_text('{"type": "step"}\nnot json\n')
     assert main(["search-report", str(broken)]) == 2
     assert "broken.jsonl:2: not JSON" in capsys.readouterr().err
+
+
+def test_an_area_preview_shows_the_prior_and_creates_nothing(api):
+    before = count(api)
+    response = api.post("/api/v1/areas/preview", json={"area": area_block()})
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"].startswith("application/geo+json")
+    collection = response.json()
+    jsonschema.Draft202012Validator(GEOJSON_SCHEMA).validate(collection)
+    cells = {(f["properties"]["x"], f["properties"]["y"]): f["properties"]["prior"]
+             for f in collection["features"] if f["properties"]["kind"] == "prior"}
+    kinds = {f["properties"]["kind"] for f in collection["features"]}
+    assert {"area", "home", "lkp", "ring", "prior"} <= kinds
+    assert sum(cells.values()) == pytest.approx(1.0)
+    assert count(api) == before
+    mission = create(api, area_mission())
+    n = mission["config"]["model"]["n"]
+    prior = mission["config"]["model"]["prior"]
+    assert collection["properties"]["n"] == n
+    assert collection["properties"]["field"] == mission["config"]["field"]
+    for (x, y), value in cells.items():
+        assert prior[y * n + x] == pytest.approx(value)
+    assert sum(prior) - sum(cells.values()) == pytest.approx(0.0, abs=1e-12)
+    for changes, field in (({"polygon": BOW_TIE}, "area.polygon"),
+                           ({"category": "astronaut"}, "area.category")):
+        bad = api.post("/api/v1/areas/preview", json={"area": area_block(**changes)})
+        assert bad.status_code == 422 and error_of(bad)["field"] == field
+    assert api.post("/api/v1/areas/preview", json={"area": area_block()},
+                    headers={"Authorization": "Bearer wrong"}).status_code == 401

@@ -182,6 +182,14 @@ def plan_area(spec: Mapping[str, Any], start: Mapping[str, Any] | None = None,
                        corridor_factor=corridor_record["factor"] if corridor_record else 1.0,
                        searched_local=searched_local, floor=floor)
 
+    def in_cells(east: Any, north: Any) -> list[list[float]]:
+        # Grid units (cells from the corner of cell (0, 0)), for drawing over the grid.
+        u, v = grid.local_to_grid(east, north)
+        return [[round(float(a) / grid.cell_m, 4), round(float(b) / grid.cell_m, 4)]
+                for a, b in zip(np.atleast_1d(u), np.atleast_1d(v), strict=True)]
+
+    rings_local = [local_polygon.exterior, *local_polygon.interiors]
+    outline_cells = [in_cells(*np.asarray(ring.coords).T) for ring in rings_local]
     home_cell = grid.cell_of_local(0.0, 0.0)
     assert home_cell is not None  # the grid is laid around home
     start_cell = {"x": home_cell[0], "y": home_cell[1], "z": len(altitudes), **(start or {})}
@@ -198,6 +206,9 @@ def plan_area(spec: Mapping[str, Any], start: Mapping[str, Any] | None = None,
         "cells_in_area": int(mask.sum()), "area_m2": float(local_polygon.area),
         "lkp": None if lkp is None else {"lat": float(lkp["lat"]), "lon": float(lkp["lon"])},
         "lkp_cell": None if lkp_cell is None else list(lkp_cell),
+        "outline_cells": outline_cells, "home_cells": in_cells(0.0, 0.0)[0],
+        "lkp_cells": None if lkp is None else in_cells(*frame.to_local(lkp["lon"],
+                                                                        lkp["lat"]))[0],
         "category": category,
         "rings_m": list(ring_radii_m(category)) if category is not None else None,
         "floor": floor, "corridor": corridor_record, "searched": searched_record,

@@ -15,8 +15,8 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 from planner.config import MAX_N
 from planner.priors import CATEGORIES
 
-# A KML or GPX file inline in the JSON body; the body's own cap (1 MiB) bounds it too.
-MAX_FILE_CHARS = 1_000_000
+# A KML or GPX file comes inline in the JSON body, as text: the body's cap (MAX_BODY_BYTES,
+# 1 MiB) is its bound, so that a file too large is the body's 413, not a second limit.
 MAX_SEARCHED = 100
 
 Category = Literal[tuple(CATEGORIES)]  # type: ignore[valid-type]
@@ -46,7 +46,7 @@ class CorridorIn(_Strict):
 
     line: dict[str, Any] | None = Field(
         None, description="GeoJSON LineString or MultiLineString (or a Feature of one)")
-    gpx: str | None = Field(None, min_length=1, max_length=MAX_FILE_CHARS,
+    gpx: str | None = Field(None, min_length=1,
                             description="a GPX file's text: its tracks and routes")
     halfwidth_m: float = Field(50.0, gt=0.0, le=10_000.0)
     factor: float = Field(3.0, ge=0.0, le=1000.0)
@@ -66,9 +66,9 @@ class AreaIn(_Strict):
     polygon: dict[str, Any] | None = Field(
         None, description="the search area: GeoJSON Polygon, or a Feature or "
         "FeatureCollection holding one; [lon, lat] in WGS 84")
-    kml: str | None = Field(None, min_length=1, max_length=MAX_FILE_CHARS,
+    kml: str | None = Field(None, min_length=1,
                             description="or a KML document's text with one <Polygon>")
-    gpx: str | None = Field(None, min_length=1, max_length=MAX_FILE_CHARS,
+    gpx: str | None = Field(None, min_length=1,
                             description="or a GPX document's text with one track or route "
                             "outlining the area")
     cell_m: float = Field(ge=0.5, le=1000.0, description="a cell's side, metres")

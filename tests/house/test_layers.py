@@ -87,6 +87,21 @@ def test_the_contract_sees_an_upward_import(tmp_path, monkeypatch):
     assert crossings("planner") == ["planner/leaky.py imports uav_search"]
 
 
+def extra_requirements(extras: dict[str, list[str]], extra: str) -> set[str]:
+    """The distributions an extra installs, following `uav-search[...]` self-references."""
+    names = set()
+    for requirement in extras[extra]:
+        name = requirement.split(";")[0].split("[")[0]
+        name = name.split(">")[0].split("=")[0].split("<")[0].strip().lower()
+        if name == "uav-search":
+            inner = requirement.split("[", 1)[1].split("]", 1)[0]
+            for part in inner.split(","):
+                names |= extra_requirements(extras, part.strip())
+        else:
+            names.add(name)
+    return names
+
+
 def test_the_drone_agent_needs_no_geo_library():
     """Neither the agent's code nor the agent's extra brings in the map libraries."""
     imported = {name for path in sorted((ROOT / "drone_agent").rglob("*.py"))
@@ -94,18 +109,10 @@ def test_the_drone_agent_needs_no_geo_library():
     assert imported & GEO_LIBRARIES == set()
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
         "optional-dependencies"]
+    assert extra_requirements(extras, "agent") & GEO_LIBRARIES == set()
+    assert GEO_LIBRARIES - {"fastkml"} <= extra_requirements(extras, "service")
 
-    def requirements(extra: str) -> set[str]:
-        names = set()
-        for requirement in extras[extra]:
-            name = requirement.split(";")[0].split("[")[0].split(">")[0].split("=")[0].strip()
-            if name == "uav-search":  # a self-reference: the extras it names
-                inner = requirement.split("[", 1)[1].split("]", 1)[0]
-                for part in inner.split(","):
-                    names |= requirements(part.strip())
-            else:
-                names.add(name.lower())
-        return names
 
-    assert requirements("agent") & GEO_LIBRARIES == set()
-    assert GEO_LIBRARIES - {"fastkml"} <= requirements("service"), "the service needs them"
+def test_the_extras_check_sees_a_geo_library_brought_in_through_another_extra():
+    extras = {"geo": ["shapely>=2.1,<3"], "agent": ["mavsdk==4.1.0", "uav-search[geo]"]}
+    assert extra_requirements(extras, "agent") & GEO_LIBRARIES == {"shapely"}

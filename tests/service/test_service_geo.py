@@ -19,6 +19,7 @@ from service_helpers import FIELD, create, error_of, fly_rest, mission_body, wor
 from shapely.geometry import Polygon, shape
 from shapely.ops import unary_union
 
+from drone_agent.runner import MissionSpec
 from geo.plan import plan_area
 from planner.config import MAX_N
 
@@ -49,6 +50,10 @@ def test_a_mission_from_an_area_gets_the_areas_grid_prior_field_and_start(api):
     assert stored["area"] == config["area"]
     belief = api.get(f"/api/v1/missions/{mission['id']}/belief").json()["grid"]
     assert np.allclose(belief, prior)
+    # The drone agent reads the config as it reads any field mission's, and launches at home.
+    spec = MissionSpec.from_config(stored)
+    assert spec.grid.fence.contains_horizontal(0.0, 0.0)
+    assert spec.start.to_dict() == plan.start
 
 
 @pytest.mark.parametrize("source", ["kml", "gpx"])

@@ -639,8 +639,8 @@ class MissionManager:
         """A new mission, `ready`; or `preparing` when its offline vectors must be solved
         first (answered at once: the solve runs in the worker, the first step waits for it)."""
         self.require_ready()
-        config, model, planner = (self._mission_config(body) if body.area is None
-                                  else area_mission_config(self, body))
+        config, model, planner = (self._mission_config(body) if body.area is None else
+                                  await anyio.to_thread.run_sync(area_mission_config, self, body))
         # Checked and reserved with no await in between: concurrent creations see each other.
         active = sum(not m.ended for m in self.missions.values()) + self.creating
         if active >= self.settings.max_active_missions:

@@ -19,6 +19,7 @@ from service.auth import new_token, token_digest
 from service.errors import ApiError, from_value_error
 from service.events import EventHub
 from service.mission import Mission, belief_grid
+from service.geo_missions import area_mission_config
 from service.mission_config import mission_config
 from service.planning import Planning
 from service.policies import PolicyUnavailable
@@ -200,7 +201,12 @@ class Lifecycle:
         """A new mission, `ready`; or `preparing` when its offline vectors must be solved
         first (answered at once: the solve runs in the worker, the first step waits for it)."""
         self.require_ready()
-        config, model, planner = self.mission_config(body)
+        if body.area is None:
+            config, model, planner = self.mission_config(body)
+        else:
+            # Laying out an area projects and clips every cell: off the event loop.
+            config, model, planner = await anyio.to_thread.run_sync(
+                area_mission_config, self.mission_config, body)
         with self.registry.reserve_active(self.settings.max_active_missions):
             return await self._create(config, model, planner)
 

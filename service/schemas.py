@@ -24,6 +24,7 @@ from planner.config import (
     POINT_BASED_MAX_N,
     ModelConfig,
 )
+from service.geo_schemas import AreaIn
 
 # `preparing`: created, its offline vectors (POMCP's point-based leaf on a new model) being
 # solved in a worker process; a first step waits for it (bounded), else 503 `preparing`.
@@ -162,6 +163,8 @@ class MissionCreate(StrictInput):
     planner: PlannerIn = PlannerIn()
     start: StartIn | None = None
     field: FieldIn | None = None
+    area: AreaIn | None = Field(None, description="a search area on the map instead of "
+                                "`field` and model.n/levels/prior (docs/geo.md)")
 
     @field_validator("start")
     @classmethod
@@ -259,6 +262,7 @@ class MissionConfig(BaseModel):
     start: dict[str, Any] | None
     field: dict[str, Any] | None
     policy: PolicyRecord | None = None
+    area: dict[str, Any] | None = None
 
 
 class MissionSummary(BaseModel):

@@ -18,8 +18,8 @@ from planner.config import ModelConfig, PlannerConfig
 from service.auth import new_token, token_digest
 from service.errors import ApiError, from_value_error
 from service.events import EventHub
-from service.mission import Mission, belief_grid
 from service.geo_missions import area_mission_config
+from service.mission import Mission, belief_grid
 from service.mission_config import mission_config
 from service.planning import Planning
 from service.policies import PolicyUnavailable

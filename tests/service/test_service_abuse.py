@@ -239,8 +239,10 @@ def test_a_planner_fault_mid_flight_hands_over_to_the_named_fallback(tmp_path):
     def broken_act():
         raise RuntimeError("kernel fault (test)")
 
+    # A cold numba cache compiles inside the first decision: with the default ceiling
+    # (max_decision_s) a slow machine truncates it, and the replay, warm, would differ.
     async def scenario():
-        manager = _manager(tmp_path)
+        manager = _manager(tmp_path, max_decision_s=WORK_TIMEOUT_S)
         await manager.start()
         mission, _ = await manager.create(body)
         first = await manager.step(mission, 0, start)
@@ -262,7 +264,7 @@ def test_a_planner_fault_mid_flight_hands_over_to_the_named_fallback(tmp_path):
     mission_id = asyncio.run(scenario())
 
     async def restarted():
-        manager = _manager(tmp_path)
+        manager = _manager(tmp_path, max_decision_s=WORK_TIMEOUT_S)
         manager.load()
         await manager.start()
         try:

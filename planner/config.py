@@ -281,6 +281,14 @@ class Observation:
         return {k: v for k, v in asdict(self).items() if v is not None or k == "detection"}
 
 
+def default_start(model: ModelConfig) -> Observation:
+    """Where a search starts when neither the mission nor the drone says: paper, the middle
+    level; field, the field's centre at the top level (docs/model.md)."""
+    if model.variant == "paper":
+        return Observation(z=(model.n + 1) // 2)
+    return Observation(x=model.n // 2, y=model.n // 2, z=model.n_levels)
+
+
 @dataclass(frozen=True)
 class Decision:
     """One decision: the action's index (see `ACTION_NAMES`) and how it was reached.

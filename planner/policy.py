@@ -29,6 +29,7 @@ from planner.config import (
     Observation,
     PlannerConfig,
     action_index,
+    default_start,
 )
 from planner.models import DET_FOUND, DET_POSITIVE
 from planner.point_based import solve_key
@@ -104,10 +105,7 @@ class SearchPolicy:
 
     def default_start(self) -> Observation:
         """paper: the middle level; field: the field's centre at the top level (docs/model.md)."""
-        if self.model.variant == "paper":
-            return Observation(z=(self.model.n + 1) // 2)
-        n = self.model.n
-        return Observation(x=n // 2, y=n // 2, z=self.model.n_levels)
+        return default_start(self.model)
 
     def reset(self, start: Mapping[str, Any] | Observation | None = None) -> None:
         """Start a new episode from the drone's start (its level, or its cell in `field`)."""

@@ -17,6 +17,7 @@ import anyio
 import anyio.to_thread
 
 from planner.config import Observation
+from service.effort import effort_through
 from service.errors import ApiError, from_value_error
 from service.events import EventHub
 from service.lifecycle import Lifecycle
@@ -197,6 +198,11 @@ class Decisions:
                                "simulations", mission.id, seq, stats.get("simulations"))
         if reason is not None:
             stats = {**stats, "end_reason": reason}
+        effort = effort_through(mission.model, mission.start, mission.effort, mission.steps,
+                                seq, observation.to_dict())
+        if effort is not None:
+            stats = {**stats, **effort.summary()}
+        mission.effort = effort
         belief = belief_grid(policy.belief())
         step = StoredStep(seq=seq, observation=observation.to_dict(), action=action, state=state,
                           stats=stats, received_at=received_at, decided_at=time.time())

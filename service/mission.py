@@ -47,6 +47,8 @@ class Mission:
     policy: Any = None
     belief: list[list[float]] | None = None
     belief_seq: int | None = None
+    # planner.search_effort.SearchEffort of a field mission, through `belief_seq`.
+    effort: Any = None
     telemetry: dict[str, Any] | None = None
     # True when the policy may be ahead of the log (a failed write): rebuild before the next step.
     policy_stale: bool = False

@@ -281,3 +281,39 @@ def test_a_logged_steps_belief_is_the_one_its_watchers_got(service, api):
     assert error_of(api.get("/api/v1/missions/no-such-mission/steps/0/belief"))["code"] == "not_found"
     with service.client(token=mission["token"]) as drone:
         assert drone.get(f"{url}/steps/0/belief").status_code == 403  # an operator read
+
+
+def test_field_steps_report_the_probability_of_success_and_of_the_searched_area(api):
+    """Each field step's stats carry both figures of `planner.search_effort`, as a filter fed
+    the same reports computes them; the paper variant has neither."""
+    from planner.config import ModelConfig
+    from planner.search_effort import SearchEffort
+
+    model = {**FIELD, "n": 7, "levels": 3, "p_target_move": 0.1,
+             "prior": [1.0 + (i % 7) for i in range(49)]}
+    mission = create(api, mission_body(model, start={"x": 1, "y": 1, "z": 3},
+                                       algorithm="heuristic"))
+    world = world_for(mission, seed=3, target=(6, 6))
+    decisions = fly_rest(api, mission["id"], world)
+    reference = SearchEffort(ModelConfig.from_dict(mission["config"]["model"]))
+    history = api.get(f"/api/v1/missions/{mission['id']}/log").text.splitlines()
+    steps = [json.loads(line) for line in history if json.loads(line).get("type") == "step"]
+    assert len(steps) == len(decisions) > 5
+    previous_action, previous = None, 0.0
+    for step, decision in zip(steps, decisions, strict=True):
+        cell = step["observation"]
+        if step["seq"] == 0:
+            cell = {**cell, "x": 1, "y": 1, "z": 3}
+        if "x" in cell:
+            reference.record(cell["x"], cell["y"], cell["z"], previous_action == "look")
+        stats = decision["stats"]
+        assert stats["p_success"] == pytest.approx(reference.p_success, abs=1e-12)
+        assert stats["p_in_searched_area"] == pytest.approx(reference.p_in_searched_area, abs=1e-12)
+        assert stats["p_success"] >= previous - 1e-12
+        previous, previous_action = stats["p_success"], decision["action"]
+    assert 0.0 < decisions[-2]["stats"]["p_success"] <= 1.0
+
+    paper = create(api, mission_body(PAPER, start={"z": 4}, algorithm="heuristic"))
+    first = api.post(f"/api/v1/missions/{paper['id']}/steps",
+                     json={"seq": 0, "observation": {"z": 4}}).json()
+    assert "p_success" not in first["stats"]

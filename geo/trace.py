@@ -4,14 +4,12 @@ detection per cell, the probability of success over time, and the find.
 Built from plain data (the mission's config with its `area` record, its steps as the log
 keeps them, its current belief), so that the service and the command line share it.
 
-Probability of detection (POD). The model's detector, looking from level z, says "seen"
-with probability a(z) = (1 + O_A^(z-1)) / 2 when the subject is in its (2z-1) x (2z-1)
-footprint and with probability 1 - a(z) when not (`docs/model.md`). That is the same as a
-detector that truly detects with probability d(z) = 2a(z) - 1 = O_A^(z-1) and otherwise
-answers by a coin flip: so d(z) is the look's POD, 1 at level 1 and falling towards 0 as
-the answer becomes a coin flip. A cell's cumulative POD after several looks is
-1 - prod(1 - d) over the looks that covered it; the probability of success (POS) is the
-sum over cells of prior x cumulative POD, as search managers add it up.
+Probability of detection (POD) and of success (POS) are those of the service's step stats
+(`planner.search_effort`), so the report, the exports and the live page agree: a look at
+level z detects with the POD of the miss-only detector that a negative look equals,
+(2a(z) - 1) / a(z) with a(z) = (1 + O_A^(z-1)) / 2 (`docs/model.md`), 1 at level 1; a pass
+at level 1 searches its cell with POD 1. A cell's cumulative POD is 1 - prod(1 - POD) over
+what covered it; the POS over time follows the target's motion as the planner's belief does.
 """
 
 from __future__ import annotations
@@ -25,6 +23,8 @@ from typing import Any
 import numpy as np
 
 from geo.plan import grid_from_record
+from planner.config import ModelConfig
+from planner.search_effort import SearchEffort, look_detection_probability
 
 
 @dataclass(frozen=True)
@@ -74,6 +74,7 @@ class MissionTrace:
         self.grid, self.mask, self.polygon = grid_from_record(area)
         n = self.grid.n
         model = config["model"]
+        self.model_fields = dict(model)
         self.obs_accuracy = float(model.get("obs_accuracy", 0.88))
         field = config.get("field") or {}
         self.altitudes_m = tuple(field.get("altitudes_m") or ())
@@ -93,7 +94,7 @@ class MissionTrace:
         return float(self.altitudes_m[z - 1]) if 0 < z <= len(self.altitudes_m) else math.nan
 
     def look_pod(self, z: int) -> float:
-        return self.obs_accuracy ** (z - 1)
+        return look_detection_probability(self.obs_accuracy, z)
 
     def _path(self, start: Mapping[str, Any]) -> list[Position]:
         path: list[Position] = []
@@ -135,6 +136,9 @@ class MissionTrace:
         miss = np.ones((self.grid.n, self.grid.n))
         for look in self.looks:
             miss[self._cover(look)] *= 1.0 - look.pod
+        for position in self.path:
+            if position.z == 1:
+                miss[position.y, position.x] = 0.0
         return 1.0 - miss
 
     def looks_per_cell(self) -> np.ndarray:
@@ -154,15 +158,16 @@ class MissionTrace:
         return self.path[-1] if self.path else None
 
     def pos_over_time(self) -> list[tuple[int, float, float]]:
-        """(seq, seconds since the first step, POS) after every look, from (0, 0, 0)."""
-        miss = np.ones((self.grid.n, self.grid.n))
+        """(seq, seconds since the first step, POS so far) after the start and every step."""
+        effort = SearchEffort(ModelConfig.from_dict({**self.model_fields, "variant": "field"}))
+        looked = {look.seq for look in self.looks}
         t0 = self.steps[0]["received_at"] if self.steps else 0.0
-        out = [(0, 0.0, 0.0)]
-        for look in self.looks:
-            miss[self._cover(look)] *= 1.0 - look.pod
-            elapsed = (look.at - t0) if look.at is not None else 0.0
-            out.append((look.seq, elapsed, float((self.prior * (1.0 - miss)).sum())))
-        return out
+        out = []
+        for position in self.path:
+            effort.record(position.x, position.y, position.z, position.seq in looked)
+            elapsed = (position.at - t0) if position.at is not None else 0.0
+            out.append((position.seq, elapsed, effort.p_success))
+        return out or [(0, 0.0, 0.0)]
 
     def time_flown_s(self) -> float:
         if not self.steps:

@@ -91,13 +91,17 @@ def test_searched_cells_carry_the_cumulative_pod_of_the_looks_over_them():
     assert looks and all(look["level"] == plan.levels for look in looks)
     miss = np.ones((plan.grid.n, plan.grid.n))
     reach = plan.levels - 1
-    for look in looks:  # by hand: the footprint is (2z-1)^2 cells, POD O_A^(z-1)
-        pod = OBS_ACCURACY ** (look["level"] - 1)
+    for look in looks:  # by hand: the footprint is (2z-1)^2 cells, POD (2a - 1) / a
+        accuracy = (1.0 + OBS_ACCURACY ** (look["level"] - 1)) / 2.0
+        pod = (2.0 * accuracy - 1.0) / accuracy
         assert look["pod"] == pytest.approx(pod)
         for y in range(look["y"] - reach, look["y"] + reach + 1):
             for x in range(look["x"] - reach, look["x"] + reach + 1):
                 if 0 <= x < plan.grid.n and 0 <= y < plan.grid.n:
                     miss[y, x] *= 1.0 - pod
+    for position in trace.path:  # a pass at level 1 searches its cell with POD 1
+        if position.z == 1:
+            miss[position.y, position.x] = 0.0
     searched = {(f["properties"]["x"], f["properties"]["y"]): f["properties"]["pod"]
                 for f in collection["features"] if f["properties"]["kind"] == "searched"}
     expected = {(x, y): 1.0 - miss[y, x] for y in range(plan.grid.n)

@@ -1,24 +1,38 @@
-// The mission over time: belief entropy (bits) above, decision latency (ms) below,
-// one point per decision, with a cursor at the step shown. Takes a 2D context and the
-// size to draw in; no document.
+// The mission over time, one point per decision, with a cursor at the step shown: belief
+// entropy (bits), then, for a field mission, the probability of success so far with the
+// probability that the target is inside the searched area (dashed), then decision latency
+// (ms). Takes a 2D context and the size to draw in; no document.
 
 const INK = "#111418";
 const GRID = "rgba(17, 20, 24, 0.18)";
 const ENTROPY = "#7a1fa2";
 const LATENCY = "#0b4f9c";
 const CURSOR = "#d4001c";
+const SUCCESS = "#0a7a3d";
 
-/** `data`: {entropy: (number|null)[], latency: (number|null)[], cursor: seq|null, maxEntropy}. */
+/** `data`: {entropy, latency, success?, searched?: (number|null)[], cursor: seq|null, maxEntropy}. */
 export function drawChart(ctx, width, height, data) {
   ctx.clearRect(0, 0, width, height);
   const gap = 14;
-  const panelHeight = (height - gap) / 2;
+  const effort = (data.success ?? []).some(Number.isFinite);
+  const panels = effort ? 3 : 2;
+  const panelHeight = (height - gap * (panels - 1)) / panels;
   const count = Math.max(data.entropy.length, data.latency.length);
-  drawPanel(ctx, { x: 0, y: 0, width, height: panelHeight }, {
+  let y = 0;
+  drawPanel(ctx, { x: 0, y, width, height: panelHeight }, {
     values: data.entropy, count, colour: ENTROPY, title: "belief entropy (bits)",
     max: Math.max(data.maxEntropy ?? 0, ...data.entropy.filter(Number.isFinite), 0.5), cursor: data.cursor, digits: 2,
   });
-  drawPanel(ctx, { x: 0, y: panelHeight + gap, width, height: panelHeight }, {
+  y += panelHeight + gap;
+  if (effort) {
+    drawPanel(ctx, { x: 0, y, width, height: panelHeight }, {
+      values: data.success, count, colour: SUCCESS, max: 1, cursor: data.cursor, digits: 3,
+      title: "P(success so far) · dashed: P(target in searched area)",
+      dashed: data.searched ?? [],
+    });
+    y += panelHeight + gap;
+  }
+  drawPanel(ctx, { x: 0, y, width, height: panelHeight }, {
     values: data.latency, count, colour: LATENCY, title: "decision time (ms)",
     max: Math.max(...data.latency.filter(Number.isFinite), 1), cursor: data.cursor, digits: 1, bars: true,
   });
@@ -87,18 +101,26 @@ function drawPanel(ctx, box, options) {
   } else {
     ctx.strokeStyle = options.colour;
     ctx.lineWidth = 2;
-    ctx.beginPath();
-    let drawing = false;
-    values.forEach((v, i) => {
-      if (!Number.isFinite(v)) {
-        drawing = false;
-        return;
-      }
-      if (drawing) ctx.lineTo(xAt(i), yAt(v));
-      else ctx.moveTo(xAt(i), yAt(v));
-      drawing = true;
-    });
-    ctx.stroke();
+    const line = (series) => {
+      ctx.beginPath();
+      let drawing = false;
+      series.forEach((v, i) => {
+        if (!Number.isFinite(v)) {
+          drawing = false;
+          return;
+        }
+        if (drawing) ctx.lineTo(xAt(i), yAt(v));
+        else ctx.moveTo(xAt(i), yAt(v));
+        drawing = true;
+      });
+      ctx.stroke();
+    };
+    line(values);
+    if (options.dashed) {
+      ctx.setLineDash([5, 4]);
+      line(options.dashed);
+      ctx.setLineDash([]);
+    }
     ctx.fillStyle = options.colour;
     values.forEach((v, i) => {
       if (Number.isFinite(v) && count <= 80) {

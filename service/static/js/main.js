@@ -908,10 +908,13 @@ function drawSide(config, snapshot) {
 
 function drawSeries(timeline, seq) {
   const { ctx, width, height } = fitCanvas($("chart-canvas"));
-  const { entropy, latency } = timeline.series();
+  const { entropy, latency, success, searched } = timeline.series();
   // Both variants' beliefs are over n*n cells: log2 of that is the entropy of a flat one.
   const cells = timeline.n * timeline.n;
-  drawChart(ctx, width, height, { entropy, latency, cursor: timeline.lastSeq >= 0 ? seq : null, maxEntropy: Math.log2(cells) });
+  drawChart(ctx, width, height, {
+    entropy, latency, success, searched, cursor: timeline.lastSeq >= 0 ? seq : null, maxEntropy: Math.log2(cells),
+  });
+  $("chart-canvas").dataset.effort = success.some(Number.isFinite) ? "drawn" : "none";
 }
 
 // ---------------------------------------------------------------- start

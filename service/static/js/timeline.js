@@ -319,11 +319,19 @@ export class Timeline {
       previous = pose;
     }
     const latency = [];
+    // The field's search effort (the service's step stats): success so far, searched area.
+    const success = [];
+    const searched = [];
+    const stat = (seq, key) => {
+      const value = this.records[seq]?.stats?.[key];
+      return typeof value === "number" && Number.isFinite(value) ? value : null;
+    };
     for (let seq = 0; seq < this.records.length; seq += 1) {
-      const elapsed = Number(this.records[seq]?.stats?.elapsed_ms);
-      latency[seq] = this.records[seq] && Number.isFinite(elapsed) ? elapsed : null;
+      latency[seq] = stat(seq, "elapsed_ms");
+      success[seq] = stat(seq, "p_success");
+      searched[seq] = stat(seq, "p_in_searched_area");
     }
-    this.derived = { poses, looks, target, foundSeq, latency };
+    this.derived = { poses, looks, target, foundSeq, latency, success, searched };
     return this.derived;
   }
 
@@ -357,6 +365,6 @@ export class Timeline {
     const d = this.derive();
     const entropy = [];
     for (let seq = 0; seq < this.records.length; seq += 1) entropy[seq] = this.entropy[seq] ?? null;
-    return { entropy, latency: d.latency };
+    return { entropy, latency: d.latency, success: d.success, searched: d.searched };
   }
 }

@@ -281,6 +281,15 @@ class Observation:
         return {k: v for k, v in asdict(self).items() if v is not None or k == "detection"}
 
 
+def steps_in_budget(battery_minutes: float, step_seconds: float) -> int:
+    """The steps a battery of `battery_minutes` flies at `step_seconds` a step (at least 0):
+    a mission's flight budget, its `max_steps`."""
+    _check_real("battery_minutes", battery_minutes, 0.0, 1e4, low_open=True)
+    _check_real("step_seconds", step_seconds, 0.0, 1e4, low_open=True)
+    # A hair of slack so that 25 min at 5 s is 300 steps, not 299 by rounding.
+    return int(60.0 * battery_minutes / step_seconds + 1e-9)
+
+
 def default_start(model: ModelConfig) -> Observation:
     """Where a search starts when neither the mission nor the drone says: paper, the middle
     level; field, the field's centre at the top level (docs/model.md)."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Set
 from typing import TYPE_CHECKING, Any
 
-from planner.config import ModelConfig, PlannerConfig
+from planner.config import ModelConfig, PlannerConfig, steps_in_budget
 from service.admission import refusal
 from service.errors import from_value_error, invalid
 from service.policies import PolicyLibrary
@@ -21,6 +21,19 @@ def mission_config(body: MissionCreate, settings: Settings, available_algorithms
     """The config to log with the mission, and its model and planner; a 422 naming the field
     for what the schema alone cannot refuse."""
     model_data = body.model.model_dump(exclude_none=True)
+    budget = body.budget.model_dump() if body.budget is not None else None
+    if budget is not None:
+        flyable = steps_in_budget(budget["battery_minutes"], budget["step_seconds"])
+        flight = (f"a {budget['battery_minutes']:g}-minute battery at {budget['step_seconds']:g} s "
+                  f"a step flies {flyable} steps")
+        if flyable < 1:
+            raise invalid(f"budget.battery_minutes: {flight}: not one", "budget.battery_minutes")
+        given = model_data.get("max_steps")
+        if given is None:
+            model_data["max_steps"] = flyable
+        elif given > flyable:
+            raise invalid(f"model.max_steps: {given} steps cannot be flown: {flight}",
+                          "model.max_steps")
     try:
         model = ModelConfig.from_dict(model_data)
     except ValueError as error:
@@ -66,4 +79,6 @@ def mission_config(body: MissionCreate, settings: Settings, available_algorithms
     field_block = body.field.model_dump() if body.field is not None else None
     config = {"model": model.to_dict(), "planner": planner.to_dict(), "start": start or None,
               "field": field_block}
+    if budget is not None:
+        config["budget"] = budget
     return config, model, planner

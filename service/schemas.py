@@ -113,6 +113,15 @@ class StartIn(StrictInput):
     z: json_int(1, MAX_N) | None = Field(None)
 
 
+class BudgetIn(StrictInput):
+    """The flight budget: a battery's minutes at a step's seconds. It sets `model.max_steps`
+    (floor(60 x minutes / seconds)), or bounds a `max_steps` given: more steps than the
+    battery flies is refused."""
+
+    battery_minutes: float = Field(gt=0.0, le=10_000.0, description="flight time on a charge")
+    step_seconds: float = Field(gt=0.0, le=10_000.0, description="seconds one step takes")
+
+
 class FieldIn(StrictInput):
     """How the grid lies in the vehicle's local NED frame (used by the drone agent)."""
 
@@ -163,6 +172,8 @@ class MissionCreate(StrictInput):
     planner: PlannerIn = PlannerIn()
     start: StartIn | None = None
     field: FieldIn | None = None
+    budget: BudgetIn | None = Field(None, description="the flight budget: it sets or bounds "
+                                    "model.max_steps")
     area: AreaIn | None = Field(None, description="a search area on the map instead of "
                                 "`field` and model.n/levels/prior (docs/geo.md)")
 
@@ -261,6 +272,7 @@ class MissionConfig(BaseModel):
     planner: dict[str, Any]
     start: dict[str, Any] | None
     field: dict[str, Any] | None
+    budget: dict[str, Any] | None = None
     policy: PolicyRecord | None = None
     area: dict[str, Any] | None = None
 

@@ -29,7 +29,7 @@ def summary(mission: Mission) -> dict[str, Any]:
 
 
 def config(mission: Mission) -> dict[str, Any]:
-    return {key: mission.config.get(key) for key in ("model", "planner", "start", "field", "policy", "area")}
+    return {key: mission.config.get(key) for key in ("model", "planner", "start", "field", "policy", "area", "budget")}
 
 
 def belief(mission: Mission) -> dict[str, Any] | None:

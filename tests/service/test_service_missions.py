@@ -317,3 +317,18 @@ def test_field_steps_report_the_probability_of_success_and_of_the_searched_area(
     first = api.post(f"/api/v1/missions/{paper['id']}/steps",
                      json={"seq": 0, "observation": {"z": 4}}).json()
     assert "p_success" not in first["stats"]
+
+
+def test_a_flight_budget_sets_max_steps_and_a_flyable_one_is_kept(api):
+    budget = {"battery_minutes": 25, "step_seconds": 5}
+    set_by_budget = create(api, {**mission_body(FIELD, algorithm="heuristic"), "budget": budget})
+    assert set_by_budget["config"]["model"]["max_steps"] == 300
+    assert set_by_budget["config"]["budget"] == budget
+    within = create(api, {**mission_body({**FIELD, "max_steps": 120}, algorithm="heuristic"),
+                          "budget": budget})
+    assert within["config"]["model"]["max_steps"] == 120
+    refused = api.post("/api/v1/missions", json={
+        **mission_body({**FIELD, "max_steps": 301}, algorithm="heuristic"), "budget": budget})
+    assert refused.status_code == 422
+    assert "cannot be flown: a 25-minute battery at 5 s a step flies 300 steps" in \
+        error_of(refused)["message"]

@@ -7,6 +7,7 @@
 // units (cells from the corner of cell (0, 0)): no geodesy happens here. It follows the
 // selected mission through the address's `#mission=` and redraws when the view resizes.
 
+import { fitCanvas } from "./canvas.js";
 import { gridLayout } from "./field_view.js";
 import { loadToken } from "./token.js";
 
@@ -138,15 +139,7 @@ function missionIdFromHash() {
 function redraw() {
   const canvas = document.getElementById("area-layer");
   if (!canvas) return;
-  const ratio = window.devicePixelRatio || 1;
-  const width = Math.max(1, Math.round(canvas.clientWidth));
-  const height = Math.max(1, Math.round(canvas.clientHeight));
-  if (canvas.width !== Math.round(width * ratio) || canvas.height !== Math.round(height * ratio)) {
-    canvas.width = Math.round(width * ratio);
-    canvas.height = Math.round(height * ratio);
-  }
-  const ctx = canvas.getContext("2d");
-  ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+  const { ctx, width, height } = fitCanvas(canvas);
   canvas.dataset.area = state.area ? "drawn" : "none";
   if (!state.area) {
     ctx.clearRect(0, 0, width, height);

@@ -4,6 +4,7 @@
 // modules only get canvas contexts.
 
 import { Api, ApiError } from "./api.js";
+import { fitCanvas } from "./canvas.js";
 import { drawChart } from "./chart.js";
 import { drawLegend } from "./colormap.js";
 import { EventFeed } from "./events.js";
@@ -724,20 +725,6 @@ function scheduleDraw() {
     page.drawScheduled = false;
     draw();
   });
-}
-
-/** Size a canvas's backing store to its box at the screen's pixel ratio; CSS pixels out. */
-function fitCanvas(canvas) {
-  const ratio = window.devicePixelRatio || 1;
-  const width = Math.max(1, Math.round(canvas.clientWidth));
-  const height = Math.max(1, Math.round(canvas.clientHeight));
-  if (canvas.width !== Math.round(width * ratio) || canvas.height !== Math.round(height * ratio)) {
-    canvas.width = Math.round(width * ratio);
-    canvas.height = Math.round(height * ratio);
-  }
-  const ctx = canvas.getContext("2d");
-  ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
-  return { ctx, width, height };
 }
 
 function draw() {

@@ -37,6 +37,9 @@ ALGORITHMS = ("pomcp", "heuristic", "random", "alpha-vectors", *FIELD_PLANNERS,
               *FIELD_BASELINES)
 # Algorithms that fly the field variant only (a paper model refuses them).
 FIELD_ONLY_ALGORITHMS = (*FIELD_PLANNERS, *FIELD_BASELINES)
+# What a mission flies when it names no algorithm: on the field, the planner that wins the
+# field benchmark (docs/field-results.md), where POMCP gets too few simulations to search.
+DEFAULT_ALGORITHMS = {"paper": "pomcp", "field": "field-search"}
 LEAF_VALUES = ("belief", "belief-tour", "mdp", "point-based", "rollout", "rollout-policy")
 BELIEFS = ("exact", "particle")
 

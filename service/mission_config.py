@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Set
 from typing import TYPE_CHECKING, Any
 
-from planner.config import ModelConfig, PlannerConfig, steps_in_budget
+from planner.config import DEFAULT_ALGORITHMS, ModelConfig, PlannerConfig, steps_in_budget
 from service.admission import refusal
 from service.errors import from_value_error, invalid
 from service.policies import PolicyLibrary
@@ -41,6 +41,7 @@ def mission_config(body: MissionCreate, settings: Settings, available_algorithms
     planner_data = body.planner.model_dump(exclude_unset=True)
     nullable = ("time_ms", "simulations", "exploration")
     planner_data = {k: v for k, v in planner_data.items() if v is not None or k in nullable}
+    planner_data.setdefault("algorithm", DEFAULT_ALGORITHMS[model.variant])
     if "simulations" in planner_data and "time_ms" not in planner_data:
         planner_data["time_ms"] = None  # a simulations budget alone is deterministic
     try:

@@ -18,6 +18,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationIn
 from planner.config import (
     ACTION_NAMES,
     ALGORITHMS,
+    DEFAULT_ALGORITHMS,
     DEFAULT_GUARD,
     LEAF_VALUES,
     MAX_N,
@@ -78,7 +79,10 @@ class ModelIn(StrictInput):
 class PlannerIn(StrictInput):
     """How decisions are made. A budget: `time_ms`, `simulations`, or both (first to end)."""
 
-    algorithm: Algorithm = "pomcp"
+    algorithm: Algorithm | None = Field(
+        None, description="default: " + ", ".join(f"{algorithm} on the {variant} variant"
+                                                  for variant, algorithm in DEFAULT_ALGORITHMS.items()),
+        json_schema_extra={"x-default-by-variant": dict(DEFAULT_ALGORITHMS)})
     time_ms: float | None = Field(
         None, gt=0.0, le=3_600_000.0,
         description="ms per decision; default 100 unless `simulations` alone is given")

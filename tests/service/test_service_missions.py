@@ -332,3 +332,14 @@ def test_a_flight_budget_sets_max_steps_and_a_flyable_one_is_kept(api):
     assert refused.status_code == 422
     assert "cannot be flown: a 25-minute battery at 5 s a step flies 300 steps" in \
         error_of(refused)["message"]
+
+
+def test_a_mission_naming_no_algorithm_flies_its_variants_default(api):
+    from planner.config import DEFAULT_ALGORITHMS
+
+    field = create(api, {"model": FIELD})
+    paper = create(api, {"model": PAPER})
+    assert field["config"]["planner"]["algorithm"] == DEFAULT_ALGORITHMS["field"] == "field-search"
+    assert paper["config"]["planner"]["algorithm"] == DEFAULT_ALGORITHMS["paper"] == "pomcp"
+    named = create(api, {"model": FIELD, "planner": {"algorithm": "pomcp", "simulations": 20}})
+    assert named["config"]["planner"]["algorithm"] == "pomcp"

@@ -6,7 +6,7 @@ from playwright.sync_api import Page, expect
 from waits import WORK_TIMEOUT_S
 from web_helpers import Flight, Service
 
-from planner.config import ModelConfig, PlannerConfig
+from planner.config import DEFAULT_ALGORITHMS, ModelConfig, PlannerConfig
 from planner.world import SearchWorld
 
 # Every parameter of the contract (docs/api.md) and of the planner's config, as form controls.
@@ -35,7 +35,9 @@ def test_form_offers_every_parameter_with_the_models_defaults(page: Page, servic
     model, planner = ModelConfig(), PlannerConfig()
     for name in ("n", "p_move", "obs_accuracy", "r_found", "r_out", "discount", "max_steps"):
         assert float(page.input_value(f"#f-model-{name}")) == getattr(model, name), name
-    assert page.input_value("#f-planner-algorithm") == planner.algorithm
+    # The algorithm is the service's default for the form's variant (field, then paper).
+    assert page.input_value("#f-model-variant") == "field"
+    assert page.input_value("#f-planner-algorithm") == DEFAULT_ALGORITHMS["field"]
     assert float(page.input_value("#f-planner-time_ms")) == planner.time_ms
     assert int(page.input_value("#f-planner-seed")) == planner.seed
     assert page.input_value("#f-field-cell_m") == "10"
@@ -47,6 +49,11 @@ def test_form_offers_every_parameter_with_the_models_defaults(page: Page, servic
     expect(page.locator("#f-field-cell_m")).to_be_hidden()
     expect(page.locator("#f-start-x")).to_be_hidden()
     expect(page.locator("#f-start-z")).to_be_visible()
+    assert page.input_value("#f-planner-algorithm") == DEFAULT_ALGORITHMS["paper"] == planner.algorithm
+    # An algorithm the operator chose stays through a change of variant.
+    page.select_option("#f-planner-algorithm", "heuristic")
+    page.select_option("#f-model-variant", "field")
+    assert page.input_value("#f-planner-algorithm") == "heuristic"
     assert console_errors == []
 
 

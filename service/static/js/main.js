@@ -21,7 +21,7 @@ import {
   setSuggestions,
 } from "./form_view.js";
 import { Beeper, alertFor, enduranceLeftS, hideAlert, renderStrip, showAlert } from "./flight_strip.js";
-import { applyPlannerChoices, buildMissionRequest, controlId, defaultValues } from "./mission_form.js";
+import { DEFAULT_ALGORITHMS, applyPlannerChoices, buildMissionRequest, controlId, defaultValues } from "./mission_form.js";
 import { renderMind, renderTelemetry } from "./panels.js";
 import { drawSideView } from "./side_view.js";
 import { FINAL_STATES, Timeline, cellCentreNed, levelAltitude, nedToCellPoint } from "./timeline.js";
@@ -271,6 +271,20 @@ async function refreshPolicies() {
 
 function onCreateFormToggle() {
   if ($("create-details").open) refreshPolicies();
+}
+
+// The variant the form showed last: a change of variant moves the algorithm from that
+// variant's default to the new one's, and leaves an algorithm the operator chose.
+let formVariant = null;
+
+function onVariantChange() {
+  const variant = $(controlId("model", "variant")).value;
+  const algorithm = $(controlId("planner", "algorithm"));
+  if (formVariant !== null && algorithm.value === DEFAULT_ALGORITHMS[formVariant]) {
+    algorithm.value = DEFAULT_ALGORITHMS[variant];
+  }
+  formVariant = variant;
+  applyVisibility();
 }
 
 function onAlgorithmChange() {
@@ -925,6 +939,7 @@ async function start() {
   if (cleanedHref !== null) history.replaceState(null, "", cleanedHref);
   await loadPlannerChoices();
   renderCreateForm();
+  formVariant = $(controlId("model", "variant")).value;
   const legend = $("legend-canvas");
   drawLegend(legend.getContext("2d"), legend.width, legend.height);
 
@@ -940,8 +955,11 @@ async function start() {
   $("missions-body").addEventListener("keydown", onMissionRowActivated);
   $("refresh-missions").addEventListener("click", refreshMissions);
   $("create-form").addEventListener("submit", onCreateSubmit);
-  $("create-reset").addEventListener("click", () => fillForm(defaultValues()));
-  $(controlId("model", "variant")).addEventListener("change", applyVisibility);
+  $("create-reset").addEventListener("click", () => {
+    fillForm(defaultValues());
+    formVariant = $(controlId("model", "variant")).value;
+  });
+  $(controlId("model", "variant")).addEventListener("change", onVariantChange);
   $(controlId("planner", "algorithm")).addEventListener("change", onAlgorithmChange);
   $("create-details").addEventListener("toggle", onCreateFormToggle);
   $("abort-button").addEventListener("click", onAbortClick);

@@ -10,6 +10,10 @@
 // document, which the planner's config builds): these are only what the page shows when it
 // cannot read them.
 export const ONLINE_ALGORITHMS = ["pomcp", "heuristic", "random"];
+// What a mission flies when it names no algorithm, per variant: the service's (its OpenAPI
+// document's `x-default-by-variant`, read by applyPlannerChoices); the page's own lists,
+// without that document, know pomcp only.
+export const DEFAULT_ALGORITHMS = { paper: "pomcp", field: "pomcp" };
 
 // kind: int | float | select | bool | list | text. `optional`: blank means "not sent"
 // (the service's default applies). `variants`: shown only for those model variants;
@@ -114,6 +118,11 @@ export function fieldVisible(group, field, variant, algorithm) {
   const variants = field.variants ?? group.variants;
   const algorithms = field.algorithms ?? group.algorithms;
   return (!variants || variants.includes(variant)) && (!algorithms || algorithms.includes(algorithm));
+}
+
+/** The form's default model variant. */
+export function variantDefault() {
+  return FIELD_GROUPS.find((g) => g.key === "model").fields.find((f) => f.name === "variant").default;
 }
 
 export function defaultValues() {
@@ -228,6 +237,10 @@ export function applyPlannerChoices(openapi) {
   if (!algorithms || !algorithms.length) return false;
   // Every algorithm but the offline policy decides in flight within a budget.
   ONLINE_ALGORITHMS.splice(0, ONLINE_ALGORITHMS.length, ...algorithms.filter((a) => a !== "alpha-vectors"));
+  const byVariant = planner.algorithm?.["x-default-by-variant"] ?? {};
+  for (const [variant, algorithm] of Object.entries(byVariant)) {
+    if (variant in DEFAULT_ALGORITHMS && algorithms.includes(algorithm)) DEFAULT_ALGORITHMS[variant] = algorithm;
+  }
   const lists = { algorithm: algorithms, leaf: enumOf(planner.leaf), belief: enumOf(planner.belief) };
   for (const group of FIELD_GROUPS) {
     if (group.key !== "planner") continue;
@@ -235,6 +248,7 @@ export function applyPlannerChoices(openapi) {
       const values = lists[field.name];
       if (field.kind !== "select" || !values || !values.length) continue;
       field.options = field.optional ? ["", ...values] : [...values];
+      if (field.name === "algorithm") field.default = DEFAULT_ALGORITHMS[variantDefault()];
     }
   }
   return true;

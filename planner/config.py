@@ -37,6 +37,12 @@ ALGORITHMS = ("pomcp", "heuristic", "random", "alpha-vectors", *FIELD_PLANNERS,
               *FIELD_BASELINES)
 # Algorithms that fly the field variant only (a paper model refuses them).
 FIELD_ONLY_ALGORITHMS = (*FIELD_PLANNERS, *FIELD_BASELINES)
+# A team search (planner.team, planner.team_search): k drones over one belief. Its planners
+# fly the field variant only, and are not single-drone policies (not in ALGORITHMS).
+MAX_DRONES = 4
+TEAM_ALGORITHMS = ("team-search", "sector-lawnmower")
+# How a drone planned after others takes their intentions (planner.team_search).
+TEAM_COORDINATIONS = ("macro", "next", "sector", "none")
 LEAF_VALUES = ("belief", "belief-tour", "mdp", "point-based", "rollout", "rollout-policy")
 BELIEFS = ("exact", "particle")
 

@@ -717,3 +717,160 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     field.add_argument("--no-progress", action="store_true", help="no progress bar")
     field.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
     field.set_defaults(func=_field_bench)
+    register_team(subparsers)
+
+
+# --- team-bench ----------------------------------------------------------------------------
+
+TEAM_POLICIES = "team-search,sector-lawnmower"
+
+
+def _team_bench(args: argparse.Namespace) -> int:
+    import os
+    import shlex
+    import time
+
+    from research import field_bench as bench
+    from research import team_bench as team
+    from research.field_report import markdown_table, plot_success, write_csv
+    from research.reproduce import ResultStore
+
+    began = time.perf_counter()
+    try:
+        only = [n.strip() for n in args.only.split(",") if n.strip()]
+        scenarios = bench.load_scenarios(args.scenarios, only or None)
+        policies = [team.parse_team_policy(p) for p in args.policies.split(",") if p.strip()]
+        if not policies:
+            raise ValueError("--policies: no policy given")
+        drones = []
+        for text in args.drones.split(","):
+            try:
+                k = int(text)
+            except ValueError:
+                raise ValueError(f"--drones: {text!r} is not an integer") from None
+            from planner.team import check_drones
+
+            try:
+                drones.append(check_drones(k))
+            except ValueError as error:
+                raise ValueError(f"--{error}") from None
+        if args.episodes < 1:
+            raise ValueError("--episodes: must be at least 1")
+        time_ms = None if args.time_ms in ("none", None) else _floats(args.time_ms, "--time-ms")[0]
+        settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed)
+                    for s in scenarios for p in policies for k in drones]
+    except ValueError as error:
+        return _fail(str(error))
+    out = Path(args.out)
+    store = ResultStore(out)
+    argv = sys.argv[1:]
+    if "team-bench" in argv:
+        argv = argv[argv.index("team-bench") + 1:]
+    command = args.command_line or "uav-search team-bench " + " ".join(shlex.quote(a) for a in argv)
+    try:
+        for setting in settings:
+            store.load(setting)
+        lock = store.lock()
+    except (OSError, ValueError) as error:
+        return _fail(f"--out: {error}")
+    try:
+        if not args.report_only:
+            def progress(setting: Any, index: int, record: dict) -> None:
+                if not args.no_progress:
+                    print(f"{setting.label} episode {index}: {record['steps']} rounds, "
+                          f"found {record['found']}", file=sys.stderr, flush=True)
+
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            try:
+                ran = team.run_settings(store, settings, {s.name: s for s in scenarios},
+                                        args.episodes, progress)
+            except team.DeconflictionError as error:
+                print(f"uav-search: error: the team's rule was broken: {error}", file=sys.stderr)
+                return 1
+            if ran:
+                store.log_run(command, time.perf_counter() - began, ran,
+                              "in this process", load)
+        summaries = []
+        curves: dict[str, dict] = {}
+        extra = []
+        for setting in settings:
+            records = bench.stored_records(store, setting, args.episodes)
+            if not records:
+                continue
+            scenario, label = setting.label.split("/", 1)
+            max_steps = int(setting.model["max_steps"])
+            summaries.append(bench.summarise_field(scenario, label, records, max_steps,
+                                                   seed=args.seed))
+            curves.setdefault(scenario, {})[label] = bench.success_curve(records, max_steps)
+            extra.append((scenario, label, sum(r["refused"] for r in records),
+                          sum(r["held"] for r in records), sum(r["steps"] for r in records)))
+        report = Path(args.report) if args.report else out / "team-results.md"
+        figures = report.parent / report.stem
+        lines = [f"# Team benchmark\n\nCommand: `{command}`\n",
+                 "Steps are decision rounds (every drone one action). A search not found within "
+                 "the budget counts as max_steps (≥). Latency is a whole round's planning, all "
+                 "drones. Medians' and p90s' intervals are seeded percentile bootstraps.\n",
+                 "## Results\n", markdown_table(summaries), "\n## Against one drone and the "
+                 "baseline\n", *team.ratio_rows(summaries),
+                 "\n## Deconfliction\n",
+                 "| scenario | policy | rounds | actions replaced | moves held by the rule |",
+                 "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {s} | {p} | {r} | {a} | {h} |" for s, p, a, h, r in extra]
+        lines.append("\n## Probability of success\n")
+        for name, by_label in curves.items():
+            png = plot_success(name, by_label, figures / f"{name}.png", "team benchmark")
+            lines.append(f"![{name}]({png.relative_to(report.parent).as_posix()})\n")
+        write_csv(summaries, out / "team-results.csv")
+        report.parent.mkdir(parents=True, exist_ok=True)
+        report.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        print(markdown_table(summaries))
+        print("\n".join(team.ratio_rows(summaries)))
+        print(f"\nreport {report}")
+        return 0
+    finally:
+        lock.close()
+
+
+def register_team(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "team-bench",
+        help="the team benchmark: k drones over one belief against fixed-sector coverage",
+        description="Fly teams of drones (one belief, planned drone by drone) and the "
+                    "fixed-sector lawnmower on the field benchmark's scenarios, in this "
+                    "process, and write a Markdown report (mean, median, p90 rounds with 95% "
+                    "CIs, share found, latency per round, the ratios to one drone and to the "
+                    "baseline). Every round of every episode is checked: two drones in one "
+                    "cell and level stops the run with an error. Results are kept in "
+                    "OUT/episodes: a rerun runs only missing episodes.")
+    parser.add_argument("--scenarios", default=str(DEFAULT_SCENARIOS), metavar="FILE",
+                        help="the scenario file (default research/scenarios/field.toml)")
+    parser.add_argument("--only", default=",".join(_team_default_only()), metavar="NAMES",
+                        help="comma-separated scenario names (default "
+                             f"{','.join(_team_default_only())})")
+    parser.add_argument("--policies", default=TEAM_POLICIES, metavar="LIST",
+                        help=f"comma-separated: team-search (or team-search:COORDINATION, one "
+                             f"of macro, next, sector, none) and sector-lawnmower (default "
+                             f"{TEAM_POLICIES})")
+    parser.add_argument("--drones", default="1,2,4", metavar="LIST",
+                        help="team sizes, each 1 to 4 (default 1,2,4)")
+    parser.add_argument("--episodes", "-e", type=int, default=30,
+                        help="episodes per scenario, policy and team size (default 30)")
+    parser.add_argument("--time-ms", default="100",
+                        help="the planning budget of a whole round, all drones, in ms (default "
+                             "100; 'none': no limit)")
+    parser.add_argument("--seed", type=int, default=1,
+                        help="episode i uses world seed (seed, i) for every team (default 1)")
+    parser.add_argument("--out", "-o", default="team-results", help="output folder")
+    parser.add_argument("--report", default=None,
+                        help="the Markdown report (default OUT/team-results.md; its figures go "
+                             "in a folder of its name beside it)")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: rebuild the report from stored episodes")
+    parser.add_argument("--no-progress", action="store_true", help="no line per episode")
+    parser.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
+    parser.set_defaults(func=_team_bench)
+
+
+def _team_default_only() -> tuple[str, ...]:
+    # Literal here: the command line imports no research module to build its help.
+    return ("41x41-dementia-static-centre", "41x41-dementia-walking-edge")

@@ -282,6 +282,9 @@ def _resolved() -> dict[tuple[str, str], Callable[[str, Callable[..., int]], Non
         ("field-bench", "--chunk"): _in_handler("4 with a search", "args.chunk or (4 if searched"),
         ("field-bench", "--report"): _in_handler("OUT/field-results.md",
                                                  'out / "field-results.md"'),
+        ("team-bench", "--scenarios"): _field_scenarios,
+        ("team-bench", "--report"): _in_handler("OUT/team-results.md",
+                                                'out / "team-results.md"'),
     }
     for command in ("export-pomdp", "solve-policy", "exact-optimum"):
         defaults = EXACT_MODEL_DEFAULTS if command == "exact-optimum" else None

@@ -1,0 +1,333 @@
+"""The team search: k drones planned one after another over the one belief.
+
+A joint plan over 7^k actions per step does not scale; this one is sequential. In drone
+order, each drone plans with `planner.field_search.FieldSearch` (the single-drone
+planner, unchanged) on the team's belief conditioned on the *expected misses* of the
+drones planned before it in the round: for the case where they find nothing, which is
+the only case in which its own plan matters. Conditioning on a miss is a multiply and a
+renormalise: a look from (c, z) that does not see the target multiplies its footprint's
+cells by 1 - a(z) and the rest by a(z); a pass at level 1 empties a cell.
+
+What a planned drone leaves as expected misses (`coordination`):
+
+- `macro` (the default): its next step's look or level-1 cell, plus what it is flying
+  to: the footprint of the look its macro-action aims at, or, on a level-1 tour, the
+  cells of a greedy tour from its next cell (mass discounted by travel, as the planner's
+  own tour; `greedy_tour`) that it reaches within `tour_horizon` steps. The drones after it plan around
+  where it is going, not only where it is.
+- `next`: its next step's look or level-1 cell only.
+- `sector`: no conditioning; each drone plans on the belief restricted to its strip of
+  columns (the field cut into k strips, drones assigned left to right by their x at
+  the first decision), the whole belief if its strip holds no mass.
+- `none`: no conditioning: every drone plans on the team's belief alone.
+
+The choice among them was measured (`docs/team-search.md`).
+
+Deconfliction (`planner.team`'s rule): each drone's action is checked against the cells
+the team holds and the reservations of the drones planned before it; a refused action is
+replaced by the legal move whose reserved cell is nearest (steps in x, y and z) to where
+the drone was going (its macro's look cell, or the refused cell), ties broken by the
+planner's seeded generator; a look (hovering, always legal) only when no move is. So
+the plan never breaks the rule, which the world enforces.
+
+Budget: `time_ms` is the round's, for all k drones: each drone gets what is left of it
+divided by the drones still to plan.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner._numba import jit
+from planner.config import LOOK, TEAM_COORDINATIONS
+from planner.field_search import FieldSearch, FieldSearchSettings
+from planner.models import (
+    FP_OBS_ACCURACY,
+    FP_P_MOVE,
+    IP_LEVELS,
+    IP_N,
+    KIND_FIELD,
+    detector_accuracy,
+)
+from planner.team import Cell, cell_of, check_drones, conflict, intended_cell, where_of
+
+
+@dataclass(frozen=True)
+class TeamSearchSettings:
+    """Knobs of the team search.
+
+    coordination: what a drone planned earlier in the round leaves to the later ones
+        (module docstring): `macro`, `next`, `sector` or `none`.
+    tour_horizon: steps of a touring drone's projected tour whose cells are taken as misses
+        (`macro`): the cells it reaches within that many expected steps.
+    field: the single-drone planner's settings.
+    """
+
+    coordination: str = "macro"
+    tour_horizon: int = 8
+    field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
+
+    def __post_init__(self) -> None:
+        if self.coordination not in TEAM_COORDINATIONS:
+            raise ValueError(f"coordination: {self.coordination!r} is not one of "
+                             f"{TEAM_COORDINATIONS}")
+        if isinstance(self.tour_horizon, bool) or not isinstance(self.tour_horizon, int) \
+                or not 0 <= self.tour_horizon <= 256:
+            raise ValueError(f"tour_horizon: {self.tour_horizon!r} is outside [0, 256]")
+
+
+# --- kernels ---------------------------------------------------------------------------------
+
+@jit
+def condition_look_miss(belief: np.ndarray, n: int, cx: int, cy: int, z: int,
+                        accuracy: float) -> bool:
+    """belief <- belief given that a look from (cx, cy, z) does not see the target (in place,
+    normalised); False, and the belief unchanged, when that cannot happen."""
+    miss_in = 1.0 - accuracy
+    miss_out = accuracy
+    total = 0.0
+    for t in range(n * n):
+        inside = abs(t % n - cx) <= z - 1 and abs(t // n - cy) <= z - 1
+        total += belief[t] * (miss_in if inside else miss_out)
+    if total <= 0.0:
+        return False
+    inverse = 1.0 / total
+    for t in range(n * n):
+        inside = abs(t % n - cx) <= z - 1 and abs(t // n - cy) <= z - 1
+        belief[t] *= (miss_in if inside else miss_out) * inverse
+    return True
+
+
+@jit
+def condition_pass_miss(belief: np.ndarray, cells: np.ndarray, count: int) -> bool:
+    """belief <- belief given that passes over `cells[:count]` at level 1 find nothing (in
+    place, normalised); False, and the belief unchanged, when that cannot happen."""
+    kept = np.empty(count)
+    for j in range(count):
+        kept[j] = belief[cells[j]]
+        belief[cells[j]] = 0.0
+    rest = 0.0
+    for t in range(belief.shape[0]):
+        rest += belief[t]
+    if rest <= 0.0:
+        for j in range(count - 1, -1, -1):
+            belief[cells[j]] = kept[j]
+        return False
+    inverse = 1.0 / rest
+    for t in range(belief.shape[0]):
+        belief[t] *= inverse
+    return True
+
+
+@jit
+def greedy_tour(belief: np.ndarray, n: int, x: int, y: int, z: int, horizon: float,
+                log_gamma: float, move_cost: float, out: np.ndarray) -> int:
+    """The cells (into `out`, at most its size) of a greedy level-1 tour from (x, y, z) that it
+    reaches within `horizon` expected steps: each next cell the unvisited one of most mass
+    discounted by travel, b(c) gamma^(move_cost d), d the moves from the previous cell (the
+    descent first); ties to the lower cell. Returns how many."""
+    m = n * n
+    taken = np.zeros(m, dtype=np.bool_)
+    cx, cy, descent = x, y, z - 1
+    chosen = 0
+    elapsed = 0.0
+    while chosen < out.shape[0]:
+        best = -1
+        best_score = 0.0
+        best_d = 0
+        for c in range(m):
+            w = belief[c]
+            if w <= 0.0 or taken[c]:
+                continue
+            d = abs(c % n - cx) + abs(c // n - cy) + descent
+            score = w * math.exp(log_gamma * move_cost * d)
+            if score > best_score:
+                best_score = score
+                best = c
+                best_d = d
+        if best < 0:
+            break
+        elapsed += move_cost * best_d
+        if elapsed > horizon:
+            break
+        taken[best] = True
+        out[chosen] = best
+        chosen += 1
+        cx, cy, descent = best % n, best // n, 0
+    return chosen
+
+
+@jit
+def restrict_to_columns(belief: np.ndarray, n: int, x_lo: int, x_hi: int,
+                        out: np.ndarray) -> float:
+    """out <- belief on the columns x_lo..x_hi, zero elsewhere, normalised; returns the mass
+    kept (0: out is all zero)."""
+    total = 0.0
+    for t in range(n * n):
+        x = t % n
+        out[t] = belief[t] if x_lo <= x <= x_hi else 0.0
+        total += out[t]
+    if total > 0.0:
+        inverse = 1.0 / total
+        for t in range(n * n):
+            out[t] *= inverse
+    return total
+
+
+def strips(n: int, k: int) -> list[tuple[int, int]]:
+    """The field's columns cut into k strips as even as can be: (x_lo, x_hi), west to east."""
+    return [(i * n // k, (i + 1) * n // k - 1) for i in range(k)]
+
+
+def strip_order(cells: Sequence[Cell]) -> list[int]:
+    """strip_order[i]: the strip of drone i, drones taken west to east by x (ties: index)."""
+    ranked = sorted(range(len(cells)), key=lambda i: (cells[i][0], i))
+    order = [0] * len(cells)
+    for strip, i in enumerate(ranked):
+        order[i] = strip
+    return order
+
+
+def legal_action(n: int, levels: int, cells: Sequence[Cell], reserved: Sequence[Cell | None],
+                 i: int, proposed: int, goal: Cell, rng: np.random.Generator) -> tuple[int, bool]:
+    """Drone i's action under the rule: `proposed` if legal, else the legal move whose reserved
+    cell is nearest `goal` (ties: `rng`), else a look. Returns (action, whether replaced)."""
+    if conflict(cells, reserved, i, intended_cell(n, levels, cells[i], proposed)) is None:
+        return proposed, False
+    options = []
+    for a in range(LOOK):
+        wanted = intended_cell(n, levels, cells[i], a)
+        if wanted == cells[i] or conflict(cells, reserved, i, wanted) is not None:
+            continue
+        distance = sum(abs(p - q) for p, q in zip(wanted, goal, strict=True))
+        options.append((distance, a))
+    if not options:
+        return LOOK, True
+    nearest = min(d for d, _ in options)
+    ties = [a for d, a in options if d == nearest]
+    return int(ties[int(rng.integers(len(ties)))] if len(ties) > 1 else ties[0]), True
+
+
+class TeamSearch:
+    """The sequential team planner of a field problem for `drones` drones (module docstring).
+
+    `plan(belief, wheres, steps_left, time_ms, simulations)` returns the round's actions in
+    drone order and its stats. It owns one `FieldSearch` per drone (each keeps the macro its
+    drone is flying), the conditioned belief and its scratch (n*n floats each), and the
+    seeded generator that breaks the ties of a replaced action; `reset()` starts an episode
+    and re-seeds it.
+    """
+
+    def __init__(self, problem, drones: int, settings: TeamSearchSettings | None = None,  # noqa: ANN001
+                 seed: int = 0) -> None:
+        if problem.kind != KIND_FIELD:
+            raise ValueError("variant: the team search plans the field variant only")
+        self.problem = problem
+        self.drones = check_drones(drones)
+        self.settings = settings or TeamSearchSettings()
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"seed: {seed!r} is not a non-negative integer")
+        self.seed = seed
+        self.n = int(problem.ip[IP_N])
+        self.levels = int(problem.ip[IP_LEVELS])
+        self.accuracies = [1.0] + [detector_accuracy(float(problem.fp[FP_OBS_ACCURACY]), z)
+                                   for z in range(1, self.levels + 1)]
+        p = float(problem.fp[FP_P_MOVE])
+        self.move_cost = 1.0 + 2.0 * (1.0 - p) / p
+        gamma = self.settings.field.planning_discount or float(problem.discount)
+        self.log_gamma = math.log(gamma)
+        self.searches = [FieldSearch(problem, self.settings.field) for _ in range(self.drones)]
+        m = self.n * self.n
+        self._work = np.empty(m)
+        self._sector = np.empty(m)
+        self._tour = np.empty(max(self.settings.tour_horizon, 1), dtype=np.int64)  # a cell a step
+        self.reset()
+
+    def reset(self) -> None:
+        for search in self.searches:
+            search.reset()
+        self.rng = np.random.default_rng(self.seed)
+        self._strips: list[int] | None = None
+
+    def _leave_misses(self, cell: Cell, action: int, macro: tuple[int, int, int] | None) -> None:
+        """Condition the working belief on drone's expected misses (see `coordination`)."""
+        n = self.n
+        work = self._work
+        x, y, z = cell
+        if action == LOOK:
+            condition_look_miss(work, n, x, y, z, self.accuracies[z])
+        nx, ny, nz = intended_cell(n, self.levels, cell, action)
+        if nz == 1:
+            condition_pass_miss(work, np.array([ny * n + nx], dtype=np.int64), 1)
+        if self.settings.coordination != "macro":
+            return
+        if macro is not None and macro[2] >= 2:
+            if action != LOOK or macro != cell:
+                condition_look_miss(work, n, macro[0], macro[1], macro[2],
+                                    self.accuracies[macro[2]])
+        elif self.settings.tour_horizon > 0:
+            count = greedy_tour(work, n, nx, ny, nz, float(self.settings.tour_horizon),
+                                self.log_gamma, self.move_cost, self._tour)
+            condition_pass_miss(work, self._tour, count)
+
+    def plan(self, belief: np.ndarray, wheres: Sequence[int], steps_left: int,
+             time_ms: float | None = 100.0,
+             simulations: int | None = None) -> tuple[list[int], dict]:
+        """The round's actions, drone by drone, from the team's belief (n*n) and the drones'
+        cells (encoded as the model's `where`)."""
+        began = time.perf_counter_ns()
+        n, k = self.n, self.drones
+        m = n * n
+        if belief.shape != (m,) or not np.isfinite(belief).all() or belief.min() < 0.0:
+            raise ValueError(f"belief: expected {m} finite non-negative weights")
+        total = float(belief.sum())
+        if not total > 0.0:
+            raise ValueError("belief: all zero, nothing to plan from")
+        if len(wheres) != k:
+            raise ValueError(f"wheres: expected {k} drone cells")
+        cells = [cell_of(n, int(w)) for w in wheres]
+        if len(set(cells)) != k or any(not 0 <= int(w) < m * self.levels for w in wheres):
+            raise ValueError("wheres: drone cells must be in the field and pairwise distinct")
+        np.divide(belief, total, out=self._work)
+        coordination = self.settings.coordination
+        if coordination == "sector" and self._strips is None:
+            self._strips = strip_order(cells)
+        bounds = strips(n, k)
+        reserved: list[Cell | None] = [None] * k
+        actions: list[int] = []
+        macros: list[str] = []
+        leaves = 0
+        refused = 0
+        for i in range(k):
+            share = None
+            if time_ms is not None:
+                spent = (time.perf_counter_ns() - began) / 1e6
+                share = max(time_ms - spent, 0.0) / (k - i)
+            view = self._work
+            if coordination == "sector":
+                x_lo, x_hi = bounds[self._strips[i]]  # type: ignore[index]
+                if restrict_to_columns(self._work, n, x_lo, x_hi, self._sector) > 0.0:
+                    view = self._sector
+            search = self.searches[i]
+            proposed, stats = search.plan(view, where_of(n, cells[i]), steps_left, simulations,
+                                          share)
+            leaves += int(stats["simulations"])
+            macro = search.macro
+            goal = macro if macro is not None else intended_cell(n, self.levels, cells[i],
+                                                                 proposed)
+            action, replaced = legal_action(n, self.levels, cells, reserved, i, proposed, goal,
+                                            self.rng)
+            refused += replaced
+            reserved[i] = intended_cell(n, self.levels, cells[i], action)
+            actions.append(action)
+            macros.append(str(stats.get("macro")))
+            if coordination in ("macro", "next") and i + 1 < k:
+                self._leave_misses(cells[i], action, macro)
+        elapsed_ms = (time.perf_counter_ns() - began) / 1e6
+        return actions, {"simulations": leaves, "elapsed_ms": elapsed_ms, "refused": refused,
+                         "macros": macros}

@@ -1,0 +1,205 @@
+"""The team benchmark: k drones over one belief on the field benchmark's scenarios.
+
+Scenarios, statistics and the report's tables and figures are the field benchmark's
+(`research.field_bench`, `research.field_report`); this module adds the team's episode
+and its checks. A team launches side by side from the scenario's launch cell, at its
+level: drone i at x + 0, +1, -1, +2 (cells off the field skipped). Episode i of every
+team size and policy uses world seed (seed, i) as the single-drone episodes do, so a team
+of one meets the same targets as `uav-search field-bench`, and a team-search of one
+flies exactly field-search's episode.
+
+Every round of every episode is checked for the team's rule, independently of the world
+that enforces it: two drones in one cell and level is a `DeconflictionError`, which ends
+the run. Steps are rounds (every drone one action); an episode not found within the
+scenario's max_steps rounds counts as max_steps.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from research.field_bench import Scenario
+from research.reproduce import ResultStore, Setting
+
+# Part of every stored result's key: raised whenever a change alters the team's decisions
+# on given settings, so that episodes of older code are never counted as this code's.
+TEAM_BENCH_VERSION = 1
+
+
+class DeconflictionError(RuntimeError):
+    """Two drones held one cell and level: the rule was broken, the run stops."""
+
+
+def team_starts(scenario: Scenario, drones: int) -> list[tuple[int, int, int]]:
+    """The team's start cells: side by side along x from the launch (module docstring)."""
+    from planner.team import check_drones
+
+    check_drones(drones)
+    n = scenario.model.n
+    x, y, z = scenario.start["x"], scenario.start["y"], scenario.start["z"]
+    cells = []
+    for offset in (0, 1, -1, 2, -2, 3, -3):
+        if 0 <= x + offset < n:
+            cells.append((x + offset, y, z))
+        if len(cells) == drones:
+            return cells
+    raise ValueError(f"drones: {drones} drones do not fit side by side on a {n}-cell field")
+
+
+@dataclass(frozen=True)
+class TeamPolicy:
+    """A team policy: `team-search` with its coordination, or `sector-lawnmower`."""
+
+    algorithm: str
+    coordination: str | None = None
+
+    @property
+    def label(self) -> str:
+        return self.algorithm + (f"[{self.coordination}]" if self.coordination else "")
+
+
+def parse_team_policy(text: str) -> TeamPolicy:
+    """`sector-lawnmower`, `team-search` (its default coordination) or `team-search:NAME`."""
+    from planner.config import TEAM_ALGORITHMS, TEAM_COORDINATIONS
+    from planner.team_search import TeamSearchSettings
+
+    name, _, coordination = text.strip().partition(":")
+    if name not in TEAM_ALGORITHMS:
+        raise ValueError(f"--policies: {name!r} is not one of {TEAM_ALGORITHMS}")
+    if name == "sector-lawnmower":
+        if coordination:
+            raise ValueError("--policies: sector-lawnmower takes no coordination")
+        return TeamPolicy(name)
+    coordination = coordination or TeamSearchSettings().coordination
+    if coordination not in TEAM_COORDINATIONS:
+        raise ValueError(f"--policies: team-search:{coordination}: the coordination is not one "
+                         f"of {TEAM_COORDINATIONS}")
+    return TeamPolicy(name, coordination)
+
+
+def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
+                 seed: int) -> Setting:
+    """The stored setting of one scenario, policy and team size (its key holds the code's
+    versions and the planner's settings)."""
+    from planner.field_search import FIELD_SEARCH_VERSION
+    from planner.team_search import TeamSearchSettings
+
+    planner: dict[str, Any] = {"algorithm": policy.algorithm, "drones": drones, "seed": seed}
+    key: dict[str, Any] = {"scenario": scenario.name, "bench": "team",
+                           "starts": [list(c) for c in team_starts(scenario, drones)],
+                           "version": TEAM_BENCH_VERSION}
+    if policy.algorithm == "team-search":
+        settings = TeamSearchSettings(coordination=policy.coordination or "macro")
+        planner["time_ms"] = time_ms
+        planner["coordination"] = settings.coordination
+        key["search"] = {"settings": asdict(settings), "field_search_version": FIELD_SEARCH_VERSION}
+    label = f"{scenario.name}/{policy.label}/k{drones}"
+    return Setting(label, scenario.model.to_dict(), planner, key)
+
+
+def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int) -> dict[str, Any]:
+    """Play episode `index` of one setting's planner dict; the record of `field_bench`'s
+    statistics (steps = rounds) plus the team's: who found it, refusals, held moves."""
+    from planner.models import LOOK_ACTION
+    from planner.problem import SearchProblem
+    from planner.team import TeamBelief, TeamWorld
+    from planner.team_baselines import SectorLawnmower
+    from planner.team_search import TeamSearch, TeamSearchSettings
+    from research.episodes import WORLD_STREAM
+
+    model = scenario.model
+    drones = int(planner["drones"])
+    seed = int(planner["seed"])
+    starts = team_starts(scenario, drones)
+    world = TeamWorld(model, starts, seed=seed, stream=WORLD_STREAM + index)
+    belief = TeamBelief(model, starts)
+    if planner["algorithm"] == "team-search":
+        settings = TeamSearchSettings(coordination=str(planner["coordination"]))
+        team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
+    else:
+        team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)
+        team.reset(starts)
+    time_ms = planner.get("time_ms")
+    latencies: list[float] = []
+    simulations = refused = held = looks = 0
+    found_by = -1
+    rounds = 0
+    while rounds < model.max_steps:
+        before = world.wheres
+        began = time.perf_counter()
+        if planner["algorithm"] == "team-search":
+            actions, stats = team.plan(belief.probabilities, before, model.max_steps - rounds,
+                                       time_ms)
+        else:
+            actions, stats = team.plan(before)
+        latencies.append((time.perf_counter() - began) * 1000.0)
+        simulations += int(stats["simulations"])
+        refused += int(stats["refused"])
+        looks += sum(a == LOOK_ACTION for a in actions)
+        try:
+            observation = world.step(actions)
+        except ValueError as error:
+            raise DeconflictionError(f"{scenario.name} episode {index}, round {rounds + 1}: the "
+                                     f"planner proposed an illegal round: {error}") from None
+        rounds += 1
+        if len(set(world.cells)) != drones:
+            raise DeconflictionError(f"{scenario.name} episode {index}, round {rounds}: two "
+                                     f"drones share a cell and level: {world.cells}")
+        held += len(observation.held)
+        if observation.found:
+            found_by = observation.found_by
+            break
+        belief.update(before, actions, observation)
+    found = found_by >= 0
+    reward = model.r_found * model.discount ** (rounds - 1) if found else 0.0
+    return {"index": index, "discounted_return": reward, "steps": rounds, "found": found,
+            "found_by": found_by, "looks": looks, "simulations": simulations,
+            "latencies_ms": [round(v, 4) for v in latencies], "refused": refused, "held": held}
+
+
+def run_settings(store: ResultStore, settings: Sequence[Setting], scenarios: Mapping[str, Scenario],
+                 episodes: int, progress: Any = None) -> dict[str, int]:
+    """Every missing episode of `settings`, in this process, each stored as it ends (a
+    rerun runs only what is missing). A `DeconflictionError` propagates: the run stops."""
+    import os
+
+    ran: dict[str, int] = {}
+    for setting in settings:
+        have = store.load(setting)
+        scenario = scenarios[setting.extra_key["scenario"]]
+        for index in range(episodes):
+            if index in have:
+                continue
+            began = time.perf_counter()
+            record = run_team_episode(scenario, setting.planner, index)
+            record["seconds"] = round(time.perf_counter() - began, 6)
+            record["pid"] = os.getpid()
+            store.append(setting, [record])
+            ran[setting.filename] = ran.get(setting.filename, 0) + 1
+            if progress is not None:
+                progress(setting, index, record)
+    return ran
+
+
+def ratio_rows(summaries: Sequence[Any]) -> list[str]:
+    """Markdown rows: each team's mean steps against one drone's of the same policy, and
+    against the sector lawnmower of the same size (the issue's targets: 0.6x at 2, 0.35x at
+    4, 30% below the baseline)."""
+    by = {(s.scenario, s.policy): s for s in summaries}
+    lines = ["| scenario | policy | drones | mean steps | vs 1 drone | vs sector-lawnmower |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for s in summaries:
+        label, _, k = s.policy.rpartition("/k")
+        one = by.get((s.scenario, f"{label}/k1"))
+        base = by.get((s.scenario, f"sector-lawnmower/k{k}"))
+        vs_one = f"{s.mean_steps / one.mean_steps:.2f}x" if one else "n/a"
+        vs_base = "n/a" if base is None or label == "sector-lawnmower" else \
+            f"{100 * (1 - s.mean_steps / base.mean_steps):+.0f}% below" \
+            if s.mean_steps <= base.mean_steps else \
+            f"{100 * (s.mean_steps / base.mean_steps - 1):.0f}% above"
+        lines.append(f"| {s.scenario} | {label} | {k} | {s.mean_steps:.1f} | {vs_one} | "
+                     f"{vs_base} |")
+    return lines

@@ -1,0 +1,402 @@
+"""The team world, its one belief, its rule, and the team planners (`planner.team*`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner.belief import search_belief_update
+from planner.config import DOWN, EAST, LOOK, NORTH, UP, WEST, ModelConfig
+from planner.models import DET_FOUND, DET_NEGATIVE, DET_NONE, DET_POSITIVE
+from planner.problem import SearchProblem
+from planner.team import (
+    TeamBelief,
+    TeamObservation,
+    TeamWorld,
+    cell_of,
+    check_cells,
+    check_drones,
+    check_round,
+    intended_cell,
+    team_belief_update,
+    where_of,
+)
+from planner.team_baselines import SectorLawnmower
+from planner.team_search import (
+    TeamSearch,
+    TeamSearchSettings,
+    condition_look_miss,
+    condition_pass_miss,
+    greedy_tour,
+    strips,
+)
+
+
+def field(n: int = 7, levels: int = 3, **extra) -> ModelConfig:
+    return ModelConfig.from_dict({"variant": "field", "n": n, "levels": levels, "p_move": 0.9,
+                                  "obs_accuracy": 0.85, "max_steps": 200, **extra})
+
+
+# --- the one belief, against a slow reference -------------------------------------------------
+
+def reference_update(n: int, obs_accuracy: float, p: float, belief: np.ndarray,
+                     before: list[tuple[int, int, int]], after: list[tuple[int, int, int]],
+                     looked: list[bool], seen: list[bool]) -> np.ndarray:
+    """Bayes by enumeration: P(target at t | every drone's observation), one motion step."""
+    post = {}
+    for ty in range(n):
+        for tx in range(n):
+            w = belief[ty * n + tx]
+            for (x, y, z), (x2, y2, z2), look, s in zip(before, after, looked, seen, strict=True):
+                if look:
+                    a = (1 + obs_accuracy ** (z - 1)) / 2
+                    inside = abs(x - tx) <= z - 1 and abs(y - ty) <= z - 1
+                    w *= a if inside == s else 1 - a
+                if z2 == 1 and (x2, y2) == (tx, ty):
+                    w = 0.0
+            post[(tx, ty)] = w
+    moved = {c: 0.0 for c in post}
+    for (tx, ty), w in post.items():
+        near = [(tx + dx, ty + dy) for dx, dy in ((0, 1), (0, -1), (1, 0), (-1, 0))
+                if 0 <= tx + dx < n and 0 <= ty + dy < n]
+        moved[(tx, ty)] += (1 - p) * w
+        for c in near:
+            moved[c] += p * w / len(near)
+    for x2, y2, z2 in after:
+        if z2 == 1:
+            moved[(x2, y2)] = 0.0
+    out = np.array([moved[(t % n, t // n)] for t in range(n * n)])
+    return out / out.sum()
+
+
+@pytest.mark.parametrize("p_target_move", [0.0, 0.2])
+@pytest.mark.parametrize("seed", range(6))
+def test_team_update_matches_the_slow_reference(seed: int, p_target_move: float) -> None:
+    rng = np.random.default_rng(seed)
+    n, levels, k = 6, 3, int(rng.integers(1, 5))
+    belief = rng.random(n * n) ** 3
+    belief /= belief.sum()
+    cells = [tuple(c) for c in rng.permutation([(x, y, z) for x in range(n) for y in range(n)
+                                                for z in range(1, levels + 1)])[:k]]
+    before = [(int(x), int(y), int(z)) for x, y, z in cells]
+    after = [(int(x), int(y), int(z)) for x, y, z in rng.permutation(
+        [(x, y, z) for x in range(n) for y in range(n) for z in range(1, levels + 1)])[:k]]
+    looked = [bool(v) for v in rng.random(k) < 0.5]
+    after = [b if look else a for b, a, look in zip(before, after, looked, strict=True)]
+    # A look at level 1 that sees the target has found it: not a round to update on.
+    seen = [bool(v) and c[2] > 1 for v, c in zip(rng.random(k) < 0.5, before, strict=True)]
+    detections = np.array([(DET_POSITIVE if s else DET_NEGATIVE) if look else DET_NONE
+                           for look, s in zip(looked, seen, strict=True)], dtype=np.int64)
+    m = n * n
+    ground = np.array([where_of(n, c) if c[2] == 1 else m for c in after], dtype=np.int64)
+    out, scratch = np.empty(m), np.empty(m)
+    total = team_belief_update(n, 0.85, p_target_move, belief, ground, np.array(looked),
+                               detections, np.array([where_of(n, c) for c in before]), out,
+                               scratch)
+    assert total > 0.0
+    expected = reference_update(n, 0.85, p_target_move, belief, before, after, looked, seen)
+    np.testing.assert_allclose(out, expected, rtol=1e-10, atol=1e-14)
+
+
+@pytest.mark.parametrize("action", [LOOK, DOWN, EAST])
+def test_a_team_of_one_updates_as_the_single_drone_filter(action: int) -> None:
+    model = field(p_target_move=0.1)
+    problem = SearchProblem(model)
+    n = model.n
+    belief = np.random.default_rng(3).random(n * n)
+    belief /= belief.sum()
+    here = (3, 2, 2)
+    there = intended_cell(n, model.n_levels, here, action)
+    detection = DET_NEGATIVE if action == LOOK else DET_NONE
+    single = np.empty(n * n)
+    search_belief_update(problem.ip, problem.fp, belief, where_of(n, here), action,
+                         4 * where_of(n, there) + detection, single, np.empty(n * n))
+    team = TeamBelief(model, [here])
+    team.probabilities = belief.copy()
+    team.update([where_of(n, here)], [action],
+                TeamObservation((where_of(n, there),), (detection,), False, -1, ()))
+    np.testing.assert_allclose(team.probabilities, single, rtol=1e-12)
+
+
+def test_the_belief_refuses_a_detection_that_does_not_fit_and_keeps_itself() -> None:
+    model = field()
+    team = TeamBelief(model, [(1, 1, 2), (4, 4, 2)])
+    kept = team.probabilities.copy()
+    wheres = (where_of(7, (1, 1, 2)), where_of(7, (4, 4, 2)))
+    with pytest.raises(ValueError, match=r"detections\[1\]"):
+        team.update(list(wheres), [LOOK, NORTH],
+                    TeamObservation(wheres, (DET_NEGATIVE, DET_POSITIVE), False, -1, ()))
+    np.testing.assert_array_equal(team.probabilities, kept)
+
+
+# --- the world ----------------------------------------------------------------------------------
+
+def test_a_team_of_one_replays_the_field_models_episode() -> None:
+    """The world draws as `search_step` does: one drone flies the single-drone world."""
+    from planner._numba import make_rng
+    from planner.models import model_step
+    from research.episodes import start_state
+
+    model = field(p_target_move=0.3)
+    problem = SearchProblem(model)
+    start = {"x": 3, "y": 3, "z": 3}
+    rng = make_rng(5, 17)
+    state = start_state(problem, rng, start)
+    world = TeamWorld(model, [(3, 3, 3)], seed=5, stream=17)
+    assert world.target == ((state % 49) % 7, (state % 49) // 7)
+    actions = np.random.default_rng(1).integers(0, 7, size=60)
+    for a in actions:
+        state, o, _, done = model_step(problem.ip, problem.fp, state, int(a), rng)
+        seen = world.step([int(a)])
+        assert seen.wheres[0] == o // 4 and seen.detections[0] == o % 4
+        assert world.target == ((state % 49) % 7, (state % 49) // 7)
+        if done:
+            assert seen.found and seen.found_by == 0
+            break
+
+
+def test_found_by_any_drone_at_level_one_on_the_target() -> None:
+    model = field(p_move=1.0, obs_accuracy=1.0)
+    world = TeamWorld(model, [(0, 0, 3), (5, 5, 2), (2, 2, 1)], target=(5, 5))
+    first = world.step([LOOK, LOOK, LOOK])
+    assert not first.found and first.detections[1] == DET_POSITIVE  # in view at z=2
+    seen = world.step([LOOK, DOWN, LOOK])
+    assert seen.found and seen.found_by == 1 and world.done
+    assert seen.detections[1] == DET_FOUND
+    with pytest.raises(RuntimeError):
+        world.step([LOOK, LOOK, LOOK])
+
+
+def test_a_target_that_walks_under_a_hovering_drone_is_found() -> None:
+    model = field(p_target_move=1.0)
+    # Both of the corner's neighbours are held at level 1: the target's one step finds it.
+    world = TeamWorld(model, [(0, 1, 1), (1, 0, 1)], target=(0, 0))
+    seen = world.step([LOOK, LOOK])
+    assert seen.found and world.target in ((0, 1), (1, 0))
+    assert seen.found_by == [(0, 1), (1, 0)].index(world.target)
+
+
+# --- the rule, tested by breaking it -----------------------------------------------------------
+
+@pytest.mark.parametrize(("cells", "actions", "drone"), [
+    ([(2, 2, 1), (4, 2, 1)], [EAST, WEST], 1),     # both aim at (3, 2, 1)
+    ([(2, 2, 1), (3, 2, 1)], [EAST, LOOK], 0),     # into a held cell
+    ([(2, 2, 1), (3, 2, 1)], [EAST, WEST], 0),     # a swap
+    ([(2, 2, 2), (2, 2, 1)], [LOOK, UP], 1),       # climbing into the drone above
+    ([(2, 2, 1), (2, 3, 1), (3, 3, 1)], [LOOK, EAST, NORTH], 1),  # 1 follows into a held cell
+])
+def test_the_world_refuses_a_round_that_breaks_the_rule(cells, actions, drone) -> None:
+    model = field()
+    world = TeamWorld(model, cells, seed=2, target=(6, 6))
+    state = (list(world.cells), world.rng.copy(), world.rounds, world.target)
+    with pytest.raises(ValueError, match=rf"actions\[{drone}\]:.*never share"):
+        world.step(actions)
+    assert (world.cells, world.rounds, world.target) == (state[0], state[2], state[3])
+    np.testing.assert_array_equal(world.rng, state[1])
+
+
+def test_noise_never_carries_a_drone_into_another() -> None:
+    """p_move 0.2: most moves go astray; a landing into another drone's cell is held."""
+    model = field(n=4, levels=2, p_move=0.2)
+    world = TeamWorld(model, [(0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 2)], seed=3,
+                      target=(3, 3))
+    rng = np.random.default_rng(0)
+    held = 0
+    for _ in range(400):
+        actions = []
+        for i in range(4):
+            legal = [a for a in range(7) if _legal_with(world, actions, i, a)]
+            actions.append(int(rng.choice(legal)))
+        seen = world.step(actions)
+        held += len(seen.held)
+        assert len(set(world.cells)) == 4
+        if seen.found:
+            break
+    assert held > 0  # the hold rule was exercised
+
+
+def _legal_with(world: TeamWorld, chosen: list[int], i: int, a: int) -> bool:
+    try:
+        check_round(world.n, world.levels, world.cells[:i + 1], [*chosen, a])
+    except ValueError:
+        return False
+    wanted = intended_cell(world.n, world.levels, world.cells[i], a)
+    return all(wanted != c for j, c in enumerate(world.cells) if j != i)
+
+
+# --- bad input ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("drones", [0, 5, -1, True, 2.0, "2"])
+def test_drones_outside_the_range_is_a_value_error_naming_drones(drones) -> None:
+    with pytest.raises(ValueError, match="^drones: "):
+        check_drones(drones)
+    with pytest.raises(ValueError, match="^drones: "):
+        TeamSearch(SearchProblem(field()), drones)
+
+
+def test_two_drones_starting_in_one_cell_is_a_value_error_naming_the_start() -> None:
+    with pytest.raises(ValueError, match=r"^starts\[2\]: drone 2 starts in the cell and level "
+                                         r"of drone 0"):
+        TeamWorld(field(), [(3, 3, 3), (3, 3, 2), (3, 3, 3)])
+    with pytest.raises(ValueError, match=r"^starts\[1\]\.z: 9"):
+        TeamWorld(field(), [(3, 3, 3), (3, 3, 9)])
+    with pytest.raises(ValueError, match="^drones: 5"):
+        check_cells(7, 3, [(i, 0, 1) for i in range(5)])
+    with pytest.raises(ValueError, match="^drones: 0"):
+        TeamWorld(field(), [])
+    with pytest.raises(ValueError, match=r"^actions\[1\]: 7"):
+        TeamWorld(field(), [(0, 0, 1), (2, 2, 2)], target=(5, 5)).step([LOOK, 7])
+
+
+def test_settings_are_checked() -> None:
+    with pytest.raises(ValueError, match="^coordination: "):
+        TeamSearchSettings(coordination="joint")
+    with pytest.raises(ValueError, match="^tour_horizon: "):
+        TeamSearchSettings(tour_horizon=-1)
+
+
+# --- the planner's kernels ------------------------------------------------------------------------
+
+def test_a_look_miss_is_the_filters_negative_look() -> None:
+    n = 7
+    belief = np.random.default_rng(4).random(n * n)
+    belief /= belief.sum()
+    a = (1 + 0.85 ** 2) / 2
+    mine = belief.copy()
+    assert condition_look_miss(mine, n, 2, 5, 3, a)
+    out = np.empty(n * n)
+    team_belief_update(n, 0.85, 0.0, belief, np.array([n * n]), np.array([True]),
+                       np.array([DET_NEGATIVE]), np.array([where_of(n, (2, 5, 3))]), out,
+                       np.empty(n * n))
+    np.testing.assert_allclose(mine, out, rtol=1e-12)
+
+
+def test_a_pass_miss_empties_its_cells_and_refuses_to_empty_everything() -> None:
+    belief = np.array([0.1, 0.2, 0.3, 0.4])
+    assert condition_pass_miss(belief, np.array([1, 3, 1]), 3)
+    np.testing.assert_allclose(belief, [0.25, 0.0, 0.75, 0.0])
+    assert not condition_pass_miss(belief, np.array([0, 2]), 2)
+    np.testing.assert_allclose(belief, [0.25, 0.0, 0.75, 0.0])
+
+
+def test_greedy_tour_takes_mass_discounted_by_travel() -> None:
+    n = 5
+    belief = np.zeros(n * n)
+    belief[0 * n + 4] = 0.5   # far and heavy
+    belief[2 * n + 2] = 0.3   # under the drone
+    belief[2 * n + 3] = 0.2
+    out = np.empty(8, dtype=np.int64)
+    count = greedy_tour(belief, n, 2, 2, 1, 10.0, np.log(0.5), 1.0, out)
+    assert count == 3 and list(out[:3]) == [2 * n + 2, 2 * n + 3, 4]
+    # Within 2 steps: the cell under the drone (0) and its neighbour (1), not the far one (4).
+    assert greedy_tour(belief, n, 2, 2, 1, 2.0, np.log(0.5), 1.0, out) == 2
+    assert strips(41, 4) == [(0, 9), (10, 19), (20, 29), (30, 40)]
+
+
+# --- the team planner -----------------------------------------------------------------------------
+
+_PROBLEMS: dict[tuple[int, int], SearchProblem] = {}
+
+
+def _problem(n: int, levels: int) -> SearchProblem:
+    if (n, levels) not in _PROBLEMS:
+        _PROBLEMS[(n, levels)] = SearchProblem(field(n=n, levels=levels, p_target_move=0.05))
+    return _PROBLEMS[(n, levels)]
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), n=st.integers(3, 8), levels=st.integers(1, 4), k=st.integers(1, 4),
+       coordination=st.sampled_from(["macro", "next", "sector", "none"]))
+def test_the_team_planner_never_puts_two_drones_in_one_cell_and_level(data, n, levels, k,
+                                                                      coordination) -> None:
+    levels = min(levels, n)
+    all_cells = [(x, y, z) for x in range(n) for y in range(n) for z in range(1, levels + 1)]
+    picks = data.draw(st.lists(st.integers(0, len(all_cells) - 1), min_size=k, max_size=k,
+                               unique=True))
+    cells = [all_cells[i] for i in picks]
+    weights = data.draw(st.lists(st.floats(0.0, 1.0), min_size=n * n, max_size=n * n))
+    belief = np.array(weights) + 1e-9
+    # A peaked belief puts every drone on one cell: the hardest case for the rule.
+    if data.draw(st.booleans()):
+        belief[data.draw(st.integers(0, n * n - 1))] += 100.0
+    team = TeamSearch(_problem(n, levels), k, TeamSearchSettings(coordination=coordination),
+                      seed=data.draw(st.integers(0, 9)))
+    wheres = [where_of(n, c) for c in cells]
+    for _ in range(3):  # a few rounds, the drones moved exactly as commanded
+        actions, _ = team.plan(belief, wheres, 50, None, None)
+        reserved = check_round(n, levels, cells, actions)  # raises if the rule is broken
+        assert len(set(reserved)) == k
+        cells = reserved
+        wheres = [where_of(n, c) for c in cells]
+
+
+def test_the_team_planner_is_deterministic_for_a_seed() -> None:
+    from research.field_bench import Scenario
+    from research.team_bench import run_team_episode
+
+    model = field(n=9, levels=3, max_steps=40, p_target_move=0.05)
+    scenario = Scenario("small", model, {"x": 4, "y": 0, "z": 3})
+    planner = {"algorithm": "team-search", "drones": 3, "seed": 4, "time_ms": None,
+               "coordination": "macro"}
+    first = run_team_episode(scenario, planner, 2)
+    second = run_team_episode(scenario, planner, 2)
+    for record in (first, second):
+        record.pop("latencies_ms")
+    assert first == second
+
+
+def test_the_plan_checks_its_input() -> None:
+    team = TeamSearch(_problem(5, 2), 2)
+    belief = np.full(25, 1 / 25)
+    with pytest.raises(ValueError, match="^wheres: "):
+        team.plan(belief, [3, 3], 10)
+    with pytest.raises(ValueError, match="^wheres: "):
+        team.plan(belief, [3], 10)
+    with pytest.raises(ValueError, match="^belief: "):
+        team.plan(np.zeros(25), [3, 4], 10)
+
+
+def test_the_team_planner_spreads_drones_that_start_together() -> None:
+    """On a two-peak belief, drones launched side by side nearer one peak go to different
+    peaks when the first one's intention is a miss for the second, and both to the nearer
+    one without."""
+    n = 15
+    problem = SearchProblem(field(n=n, levels=3, p_move=1.0))
+    ends = {}
+    for coordination in ("macro", "none"):
+        belief = np.full(n * n, 1e-6)
+        belief[7 * n + 2] = belief[7 * n + 12] = 1.0
+        team = TeamSearch(problem, 2, TeamSearchSettings(coordination=coordination))
+        cells = [(3, 0, 1), (4, 0, 1)]
+        for _ in range(6):  # before the west peak is reached
+            actions, _ = team.plan(belief, [where_of(n, c) for c in cells], 100, None, None)
+            cells = check_round(n, 3, cells, actions)
+            for x, y, z in cells:  # their passes at level 1 find nothing
+                if z == 1:
+                    belief[y * n + x] = 0.0
+        ends[coordination] = cells
+    def nearer_east(cell: tuple[int, int, int]) -> bool:
+        return abs(cell[0] - 12) < abs(cell[0] - 2)
+
+    assert [nearer_east(c) for c in ends["macro"]] == [False, True]
+    assert [nearer_east(c) for c in ends["none"]] == [False, False]
+
+
+# --- the baseline ---------------------------------------------------------------------------------
+
+def test_the_sector_lawnmower_covers_the_field_in_its_strips() -> None:
+    n, levels, k = 6, 2, 3
+    team = SectorLawnmower(n, levels, k)
+    cells = [(2, 0, 2), (3, 0, 2), (1, 0, 2)]
+    team.reset(cells)
+    flown = np.zeros((n, n), dtype=bool)
+    for _ in range(n * n // k + 2 * n):
+        actions, _ = team.plan([where_of(n, c) for c in cells])
+        cells = check_round(n, levels, cells, actions)  # exact moves: the reservations
+        for x, y, z in cells:
+            flown[y, x] |= z == 1
+    assert flown.all()
+    # Drone 2 started westmost: it sweeps the west strip.
+    assert [cell_of(n, where_of(n, c)) for c in cells][2][0] <= 1

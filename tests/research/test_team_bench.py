@@ -1,0 +1,128 @@
+"""`uav-search team-bench`: the team's episode, its rule checked every round, the command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import planner.team
+from planner.config import EAST, LOOK, WEST, PlannerConfig
+from research.episodes import run_episode
+from research.field_bench import load_scenarios
+from research.team_bench import DeconflictionError, parse_team_policy, run_team_episode, team_starts
+from uav_search.cli import main
+
+SMALL = """
+[defaults]
+p_move = 0.94
+obs_accuracy = 0.9
+max_steps = 60
+
+[scenarios.small-walking]
+n = 9
+levels = 3
+launch = "edge"
+p_target_move = 0.05
+prior = "uniform"
+"""
+
+
+@pytest.fixture
+def scenario_file(tmp_path: Path) -> Path:
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+@pytest.fixture
+def scenario(scenario_file: Path):
+    return load_scenarios(scenario_file)[0]
+
+
+def team_search(drones: int, seed: int = 1) -> dict:
+    return {"algorithm": "team-search", "drones": drones, "seed": seed, "time_ms": 100.0,
+            "coordination": "macro"}
+
+
+def test_a_team_of_one_flies_field_searchs_episode(scenario) -> None:
+    planner = PlannerConfig.from_dict({"algorithm": "field-search", "seed": 1, "time_ms": 100.0})
+    for index in range(3):
+        single = run_episode(scenario.model, planner, index, start=scenario.start)
+        team = run_team_episode(scenario, team_search(1), index)
+        assert (team["steps"], team["found"], team["looks"]) == \
+            (single.steps, single.found, single.looks)
+
+
+def test_the_team_launches_side_by_side(scenario) -> None:
+    assert team_starts(scenario, 4) == [(4, 0, 3), (5, 0, 3), (3, 0, 3), (6, 0, 3)]
+    with pytest.raises(ValueError, match="^drones: 5"):
+        team_starts(scenario, 5)
+
+
+def test_a_planner_that_breaks_the_rule_stops_the_run(scenario, monkeypatch) -> None:
+    """Drones 0 and 1 start side by side: a plan that sends them at each other is refused by
+    the world, and the benchmark says so."""
+    from planner.team_search import TeamSearch
+
+    monkeypatch.setattr(TeamSearch, "plan", lambda self, *a, **k: ([EAST, WEST], {
+        "simulations": 0, "refused": 0}))
+    with pytest.raises(DeconflictionError, match=r"episode 0, round 1: the planner proposed an "
+                                                 r"illegal round: actions\[0\]"):
+        run_team_episode(scenario, team_search(2), 0)
+
+
+def test_a_world_that_lets_two_drones_meet_stops_the_run(scenario, monkeypatch) -> None:
+    """The benchmark's own check, independent of the world's: break the world's rule and two
+    drones in one cell and level end the run."""
+    from planner.team_search import TeamSearch
+
+    monkeypatch.setattr(planner.team, "check_round", lambda n, levels, cells, actions: [
+        None] * len(cells))
+    monkeypatch.setattr(planner.team, "conflict", lambda *args: None)
+    monkeypatch.setattr(TeamSearch, "plan", lambda self, belief, wheres, *a, **k: (
+        [LOOK, WEST], {"simulations": 0, "refused": 0}))
+    with pytest.raises(DeconflictionError, match="two drones share a cell and level"):
+        run_team_episode(scenario, {**team_search(2), "seed": 3}, 0)
+
+
+def test_bad_policies_are_named() -> None:
+    assert parse_team_policy("team-search").coordination == "macro"
+    with pytest.raises(ValueError, match="--policies: 'joint'"):
+        parse_team_policy("joint")
+    with pytest.raises(ValueError, match="coordination is not one of"):
+        parse_team_policy("team-search:joint")
+
+
+def test_the_command_runs_resumes_and_reports(scenario_file: Path, tmp_path: Path,
+                                             capsys) -> None:
+    out = tmp_path / "out"
+    argv = ["team-bench", "--scenarios", str(scenario_file), "--only", "small-walking",
+            "--drones", "1,2", "--episodes", "2", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    report = (out / "team-results.md").read_text()
+    assert "team-search[macro]/k2" in report and "sector-lawnmower/k2" in report
+    assert "vs 1 drone" in report and (out / "team-results" / "small-walking.png").exists()
+    stored = sorted(p.name for p in (out / "episodes").iterdir())
+    sizes = [len((out / "episodes" / name).read_text().splitlines()) for name in stored]
+    assert len(stored) == 4 and sizes == [3, 3, 3, 3]  # header + 2 episodes each
+    capsys.readouterr()
+    assert main(argv) == 0  # nothing missing: nothing runs again
+    assert [len((out / "episodes" / name).read_text().splitlines()) for name in stored] == sizes
+
+
+@pytest.mark.parametrize(("flag", "value", "message"), [
+    ("--drones", "0", "--drones: 0 is outside [1, 4]"),
+    ("--drones", "1,5", "--drones: 5 is outside [1, 4]"),
+    ("--drones", "two", "--drones: 'two' is not an integer"),
+    ("--policies", "team-search:joint", "coordination is not one of"),
+    ("--episodes", "0", "--episodes: must be at least 1"),
+])
+def test_bad_input_is_a_clear_error_and_runs_nothing(scenario_file: Path, tmp_path: Path,
+                                                     capsys, flag, value, message) -> None:
+    out = tmp_path / "out"
+    argv = ["team-bench", "--scenarios", str(scenario_file), "--only", "small-walking",
+            "--out", str(out), flag, value]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

@@ -126,11 +126,12 @@ def condition_pass_miss(belief: np.ndarray, cells: np.ndarray, count: int) -> bo
 
 @jit
 def greedy_tour(belief: np.ndarray, n: int, x: int, y: int, z: int, horizon: float,
-                log_gamma: float, move_cost: float, out: np.ndarray) -> int:
+                log_gamma: float, move_cost: float, out: np.ndarray, arrival: np.ndarray) -> int:
     """The cells (into `out`, at most its size) of a greedy level-1 tour from (x, y, z) that it
     reaches within `horizon` expected steps: each next cell the unvisited one of most mass
     discounted by travel, b(c) gamma^(move_cost d), d the moves from the previous cell (the
-    descent first); ties to the lower cell. Returns how many."""
+    descent first); ties to the lower cell; arrival[j] <- the expected steps to out[j].
+    Returns how many."""
     m = n * n
     taken = np.zeros(m, dtype=np.bool_)
     cx, cy, descent = x, y, z - 1
@@ -157,6 +158,7 @@ def greedy_tour(belief: np.ndarray, n: int, x: int, y: int, z: int, horizon: flo
             break
         taken[best] = True
         out[chosen] = best
+        arrival[chosen] = elapsed
         chosen += 1
         cx, cy, descent = best % n, best // n, 0
     return chosen
@@ -246,6 +248,7 @@ class TeamSearch:
         self._work = np.empty(m)
         self._sector = np.empty(m)
         self._tour = np.empty(max(self.settings.tour_horizon, 1), dtype=np.int64)  # a cell a step
+        self._arrival = np.empty(self._tour.shape[0])
         self.reset()
 
     def reset(self) -> None:
@@ -253,6 +256,10 @@ class TeamSearch:
             search.reset()
         self.rng = np.random.default_rng(self.seed)
         self._strips: list[int] | None = None
+        # `arrival`: each drone's last intention, as misses with their expected arrival:
+        # looks (x, y, z, steps) and level-1 cells (cell, steps).
+        self._intents: list[tuple[list[tuple[int, int, int, float]], list[tuple[int, float]]]
+                            | None] = [None] * self.drones
 
     def _leave_misses(self, cell: Cell, action: int, macro: tuple[int, int, int] | None) -> None:
         """Condition the working belief on drone's expected misses (see `coordination`)."""
@@ -272,8 +279,52 @@ class TeamSearch:
                                     self.accuracies[macro[2]])
         elif self.settings.tour_horizon > 0:
             count = greedy_tour(work, n, nx, ny, nz, float(self.settings.tour_horizon),
-                                self.log_gamma, self.move_cost, self._tour)
+                                self.log_gamma, self.move_cost, self._tour, self._arrival)
             condition_pass_miss(work, self._tour, count)
+
+    def _travel(self, cell: Cell, to: Cell) -> float:
+        return self.move_cost * (abs(cell[0] - to[0]) + abs(cell[1] - to[1]) + abs(cell[2] - to[2]))
+
+    def _intent(self, view: np.ndarray, cell: Cell, action: int,
+                macro: tuple[int, int, int] | None) -> tuple[list, list]:
+        """A drone's intention as misses with arrival times (`arrival`; see `_leave_misses`)."""
+        n = self.n
+        looks: list[tuple[int, int, int, float]] = []
+        cells: list[tuple[int, float]] = []
+        if action == LOOK:
+            looks.append((*cell, 1.0))
+        nx, ny, nz = intended_cell(n, self.levels, cell, action)
+        if nz == 1:
+            cells.append((ny * n + nx, 1.0))
+        if macro is not None and macro[2] >= 2:
+            if action != LOOK or macro != cell:
+                looks.append((*macro, self._travel(cell, macro) + 1.0))
+        elif self.settings.tour_horizon > 0:
+            count = greedy_tour(view, n, nx, ny, nz, float(self.settings.tour_horizon),
+                                self.log_gamma, self.move_cost, self._tour, self._arrival)
+            cells += [(int(self._tour[j]), 1.0 + float(self._arrival[j])) for j in range(count)]
+        return looks, cells
+
+    def _arrival_view(self, cells: Sequence[Cell], i: int) -> np.ndarray:
+        """The belief for drone i given the misses of every other drone's intention that it
+        reaches first (ties: the lower index)."""
+        view = self._sector
+        view[:] = self._work
+        n = self.n
+        for j, intent in enumerate(self._intents):
+            if j == i or intent is None:
+                continue
+            looks, passes = intent
+            for cx, cy, cz, t_j in looks:
+                t_i = self._travel(cells[i], (cx, cy, cz)) + 1.0
+                if t_j < t_i or (t_j == t_i and j < i):
+                    condition_look_miss(view, n, cx, cy, cz, self.accuracies[cz])
+            first = [c for c, t_j in passes
+                     if (t_i := self._travel(cells[i], (c % n, c // n, 1))) > t_j
+                     or (t_i == t_j and j < i)]
+            if first:
+                condition_pass_miss(view, np.array(first, dtype=np.int64), len(first))
+        return view
 
     def plan(self, belief: np.ndarray, wheres: Sequence[int], steps_left: int,
              time_ms: float | None = 100.0,
@@ -309,6 +360,8 @@ class TeamSearch:
                 spent = (time.perf_counter_ns() - began) / 1e6
                 share = max(time_ms - spent, 0.0) / (k - i)
             view = self._work
+            if coordination == "arrival":
+                view = self._arrival_view(cells, i)
             if coordination == "sector":
                 x_lo, x_hi = bounds[self._strips[i]]  # type: ignore[index]
                 if restrict_to_columns(self._work, n, x_lo, x_hi, self._sector) > 0.0:
@@ -328,6 +381,13 @@ class TeamSearch:
             macros.append(str(stats.get("macro")))
             if coordination in ("macro", "next") and i + 1 < k:
                 self._leave_misses(cells[i], action, macro)
+            if coordination == "arrival":
+                self._intents[i] = self._intent(view, cells[i], action, macro)
+        if coordination == "arrival":
+            # A round passes before the later drones' intentions are read again.
+            self._intents = [None if intent is None else
+                             ([(x, y, z, t - 1.0) for x, y, z, t in intent[0]],
+                              [(c, t - 1.0) for c, t in intent[1]]) for intent in self._intents]
         elapsed_ms = (time.perf_counter_ns() - began) / 1e6
         return actions, {"simulations": leaves, "elapsed_ms": elapsed_ms, "refused": refused,
                          "macros": macros}

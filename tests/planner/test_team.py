@@ -288,10 +288,12 @@ def test_greedy_tour_takes_mass_discounted_by_travel() -> None:
     belief[2 * n + 2] = 0.3   # under the drone
     belief[2 * n + 3] = 0.2
     out = np.empty(8, dtype=np.int64)
-    count = greedy_tour(belief, n, 2, 2, 1, 10.0, np.log(0.5), 1.0, out)
+    arrival = np.empty(8)
+    count = greedy_tour(belief, n, 2, 2, 1, 10.0, np.log(0.5), 1.0, out, arrival)
     assert count == 3 and list(out[:3]) == [2 * n + 2, 2 * n + 3, 4]
+    assert list(arrival[:3]) == [0.0, 1.0, 1.0 + 3.0]
     # Within 2 steps: the cell under the drone (0) and its neighbour (1), not the far one (4).
-    assert greedy_tour(belief, n, 2, 2, 1, 2.0, np.log(0.5), 1.0, out) == 2
+    assert greedy_tour(belief, n, 2, 2, 1, 2.0, np.log(0.5), 1.0, out, arrival) == 2
     assert strips(41, 4) == [(0, 9), (10, 19), (20, 29), (30, 40)]
 
 
@@ -308,7 +310,7 @@ def _problem(n: int, levels: int) -> SearchProblem:
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data(), n=st.integers(3, 8), levels=st.integers(1, 4), k=st.integers(1, 4),
-       coordination=st.sampled_from(["macro", "next", "sector", "none"]))
+       coordination=st.sampled_from(["macro", "arrival", "next", "sector", "none"]))
 def test_the_team_planner_never_puts_two_drones_in_one_cell_and_level(data, n, levels, k,
                                                                       coordination) -> None:
     levels = min(levels, n)
@@ -365,7 +367,7 @@ def test_the_team_planner_spreads_drones_that_start_together() -> None:
     n = 15
     problem = SearchProblem(field(n=n, levels=3, p_move=1.0))
     ends = {}
-    for coordination in ("macro", "none"):
+    for coordination in ("macro", "arrival", "none"):
         belief = np.full(n * n, 1e-6)
         belief[7 * n + 2] = belief[7 * n + 12] = 1.0
         team = TeamSearch(problem, 2, TeamSearchSettings(coordination=coordination))
@@ -381,6 +383,7 @@ def test_the_team_planner_spreads_drones_that_start_together() -> None:
         return abs(cell[0] - 12) < abs(cell[0] - 2)
 
     assert [nearer_east(c) for c in ends["macro"]] == [False, True]
+    assert [nearer_east(c) for c in ends["arrival"]] == [False, True]
     assert [nearer_east(c) for c in ends["none"]] == [False, False]
 
 

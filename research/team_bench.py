@@ -185,7 +185,8 @@ def run_settings(store: ResultStore, settings: Sequence[Setting], scenarios: Map
 
 
 def ratio_rows(summaries: Sequence[Any]) -> list[str]:
-    """Markdown rows: each team's mean steps against one drone's of the same policy, and
+    """Markdown rows: each team's mean steps against one drone's of the same policy (for a
+    team-search, of any coordination: a drone alone has no one to coordinate with), and
     against the sector lawnmower of the same size (the issue's targets: 0.6x at 2, 0.35x at
     4, 30% below the baseline)."""
     by = {(s.scenario, s.policy): s for s in summaries}
@@ -194,6 +195,10 @@ def ratio_rows(summaries: Sequence[Any]) -> list[str]:
     for s in summaries:
         label, _, k = s.policy.rpartition("/k")
         one = by.get((s.scenario, f"{label}/k1"))
+        if one is None and label.startswith("team-search"):
+            # One drone plans alone whatever the coordination: any team-search of one.
+            one = next((v for (scenario, policy), v in by.items() if scenario == s.scenario
+                        and policy.startswith("team-search") and policy.endswith("/k1")), None)
         base = by.get((s.scenario, f"sector-lawnmower/k{k}"))
         vs_one = f"{s.mean_steps / one.mean_steps:.2f}x" if one else "n/a"
         vs_base = "n/a" if base is None or label == "sector-lawnmower" else \

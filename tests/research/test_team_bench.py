@@ -126,3 +126,19 @@ def test_bad_input_is_a_clear_error_and_runs_nothing(scenario_file: Path, tmp_pa
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_ratios_to_one_drone_and_to_the_baseline() -> None:
+    from research.field_bench import summarise_field
+    from research.team_bench import ratio_rows
+
+    def summary(policy: str, steps: int):
+        record = {"index": 0, "steps": steps, "found": True, "discounted_return": 0.0,
+                  "latencies_ms": [1.0], "simulations": 0}
+        return summarise_field("s", policy, [record], 300)
+
+    rows = ratio_rows([summary("team-search[macro]/k1", 200),
+                       summary("team-search[arrival]/k2", 120),
+                       summary("sector-lawnmower/k2", 240), summary("sector-lawnmower/k1", 280)])
+    assert "| s | team-search[arrival] | 2 | 120.0 | 0.60x | +50% below |" in rows
+    assert "| s | sector-lawnmower | 2 | 240.0 | 0.86x | n/a |" in rows

@@ -8,14 +8,21 @@ the only case in which its own plan matters. Conditioning on a miss is a multipl
 renormalise: a look from (c, z) that does not see the target multiplies its footprint's
 cells by 1 - a(z) and the rest by a(z); a pass at level 1 empties a cell.
 
-What a planned drone leaves as expected misses (`coordination`):
+What a drone's intention leaves to the others as expected misses (`coordination`); its
+intention is its next step's look or level-1 cell, plus what it is flying to: the
+footprint of the look its macro-action aims at, or, on a level-1 tour, the cells of a
+greedy tour from its next cell (mass discounted by travel, as the planner's own tour;
+`greedy_tour`) that it reaches within `tour_horizon` steps.
 
-- `macro` (the default): its next step's look or level-1 cell, plus what it is flying
-  to: the footprint of the look its macro-action aims at, or, on a level-1 tour, the
-  cells of a greedy tour from its next cell (mass discounted by travel, as the planner's
-  own tour; `greedy_tour`) that it reaches within `tour_horizon` steps. The drones after it plan around
-  where it is going, not only where it is.
-- `next`: its next step's look or level-1 cell only.
+- `arrival` (the default): every other drone's intention, each part of it a miss for
+  drone i only where that drone gets there first (expected steps; ties to the lower
+  index): the drones planned before i in this round with their new intentions, those
+  after it with the ones they planned a round ago. So a drone that plans first does not
+  claim an area that a later one would reach sooner, and the first drone, too, plans
+  around the others.
+- `macro`: the intentions of the drones planned before it in this round, whoever gets
+  there first.
+- `next`: their next step's look or level-1 cell only.
 - `sector`: no conditioning; each drone plans on the belief restricted to its strip of
   columns (the field cut into k strips, drones assigned left to right by their x at
   the first decision), the whole belief if its strip holds no mass.
@@ -61,14 +68,15 @@ from planner.team import Cell, cell_of, check_drones, conflict, intended_cell, w
 class TeamSearchSettings:
     """Knobs of the team search.
 
-    coordination: what a drone planned earlier in the round leaves to the later ones
-        (module docstring): `macro`, `next`, `sector` or `none`.
+    coordination: how a drone takes the others' intentions (module docstring): `arrival`,
+        `macro`, `next`, `sector` or `none`. `arrival`: measured against the others in the
+        team-search study in docs/studies/.
     tour_horizon: steps of a touring drone's projected tour whose cells are taken as misses
-        (`macro`): the cells it reaches within that many expected steps.
+        (`arrival`, `macro`): the cells it reaches within that many expected steps.
     field: the single-drone planner's settings.
     """
 
-    coordination: str = "macro"
+    coordination: str = "arrival"
     tour_horizon: int = 8
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 

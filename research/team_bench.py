@@ -92,7 +92,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                            "starts": [list(c) for c in team_starts(scenario, drones)],
                            "version": TEAM_BENCH_VERSION}
     if policy.algorithm == "team-search":
-        settings = TeamSearchSettings(coordination=policy.coordination or "macro")
+        settings = TeamSearchSettings(coordination=policy.coordination or TeamSearchSettings().coordination)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         key["search"] = {"settings": asdict(settings), "field_search_version": FIELD_SEARCH_VERSION}

@@ -848,9 +848,9 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                         help="comma-separated scenario names (default "
                              f"{','.join(_team_default_only())})")
     parser.add_argument("--policies", default=TEAM_POLICIES, metavar="LIST",
-                        help=f"comma-separated: team-search (or team-search:COORDINATION, one "
-                             f"of macro, next, sector, none) and sector-lawnmower (default "
-                             f"{TEAM_POLICIES})")
+                        help=f"comma-separated: team-search (arrival, or team-search:NAME "
+                             f"with NAME one of arrival, macro, next, sector, none) and "
+                             f"sector-lawnmower (default {TEAM_POLICIES})")
     parser.add_argument("--drones", default="1,2,4", metavar="LIST",
                         help="team sizes, each 1 to 4 (default 1,2,4)")
     parser.add_argument("--episodes", "-e", type=int, default=30,

@@ -341,7 +341,7 @@ def test_the_team_planner_is_deterministic_for_a_seed() -> None:
     model = field(n=9, levels=3, max_steps=40, p_target_move=0.05)
     scenario = Scenario("small", model, {"x": 4, "y": 0, "z": 3})
     planner = {"algorithm": "team-search", "drones": 3, "seed": 4, "time_ms": None,
-               "coordination": "macro"}
+               "coordination": "arrival"}
     first = run_team_episode(scenario, planner, 2)
     second = run_team_episode(scenario, planner, 2)
     for record in (first, second):

@@ -42,7 +42,7 @@ def scenario(scenario_file: Path):
 
 def team_search(drones: int, seed: int = 1) -> dict:
     return {"algorithm": "team-search", "drones": drones, "seed": seed, "time_ms": 100.0,
-            "coordination": "macro"}
+            "coordination": "arrival"}
 
 
 def test_a_team_of_one_flies_field_searchs_episode(scenario) -> None:
@@ -87,7 +87,7 @@ def test_a_world_that_lets_two_drones_meet_stops_the_run(scenario, monkeypatch) 
 
 
 def test_bad_policies_are_named() -> None:
-    assert parse_team_policy("team-search").coordination == "macro"
+    assert parse_team_policy("team-search").coordination == "arrival"
     with pytest.raises(ValueError, match="--policies: 'joint'"):
         parse_team_policy("joint")
     with pytest.raises(ValueError, match="coordination is not one of"):
@@ -101,7 +101,7 @@ def test_the_command_runs_resumes_and_reports(scenario_file: Path, tmp_path: Pat
             "--drones", "1,2", "--episodes", "2", "--out", str(out), "--no-progress"]
     assert main(argv) == 0
     report = (out / "team-results.md").read_text()
-    assert "team-search[macro]/k2" in report and "sector-lawnmower/k2" in report
+    assert "team-search[arrival]/k2" in report and "sector-lawnmower/k2" in report
     assert "vs 1 drone" in report and (out / "team-results" / "small-walking.png").exists()
     stored = sorted(p.name for p in (out / "episodes").iterdir())
     sizes = [len((out / "episodes" / name).read_text().splitlines()) for name in stored]

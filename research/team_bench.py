@@ -202,7 +202,7 @@ def ratio_rows(summaries: Sequence[Any]) -> list[str]:
         base = by.get((s.scenario, f"sector-lawnmower/k{k}"))
         vs_one = f"{s.mean_steps / one.mean_steps:.2f}x" if one else "n/a"
         vs_base = "n/a" if base is None or label == "sector-lawnmower" else \
-            f"{100 * (1 - s.mean_steps / base.mean_steps):+.0f}% below" \
+            f"{100 * (1 - s.mean_steps / base.mean_steps):.0f}% below" \
             if s.mean_steps <= base.mean_steps else \
             f"{100 * (s.mean_steps / base.mean_steps - 1):.0f}% above"
         lines.append(f"| {s.scenario} | {label} | {k} | {s.mean_steps:.1f} | {vs_one} | "

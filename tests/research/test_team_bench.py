@@ -140,5 +140,5 @@ def test_the_ratios_to_one_drone_and_to_the_baseline() -> None:
     rows = ratio_rows([summary("team-search[macro]/k1", 200),
                        summary("team-search[arrival]/k2", 120),
                        summary("sector-lawnmower/k2", 240), summary("sector-lawnmower/k1", 280)])
-    assert "| s | team-search[arrival] | 2 | 120.0 | 0.60x | +50% below |" in rows
+    assert "| s | team-search[arrival] | 2 | 120.0 | 0.60x | 50% below |" in rows
     assert "| s | sector-lawnmower | 2 | 240.0 | 0.86x | n/a |" in rows

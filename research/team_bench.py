@@ -81,7 +81,7 @@ def parse_team_policy(text: str) -> TeamPolicy:
 
 
 def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
-                 seed: int) -> Setting:
+                 seed: int, tour_horizon: int | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings)."""
     from planner.field_search import FIELD_SEARCH_VERSION
@@ -92,11 +92,19 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                            "starts": [list(c) for c in team_starts(scenario, drones)],
                            "version": TEAM_BENCH_VERSION}
     if policy.algorithm == "team-search":
-        settings = TeamSearchSettings(coordination=policy.coordination or TeamSearchSettings().coordination)
+        default = TeamSearchSettings()
+        settings = TeamSearchSettings(coordination=policy.coordination or default.coordination,
+                                      tour_horizon=default.tour_horizon if tour_horizon is None
+                                      else tour_horizon)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
+        if settings.tour_horizon != default.tour_horizon:
+            # Only when not the default: the default's stored episodes keep their key.
+            planner["tour_horizon"] = settings.tour_horizon
         key["search"] = {"settings": asdict(settings), "field_search_version": FIELD_SEARCH_VERSION}
     label = f"{scenario.name}/{policy.label}/k{drones}"
+    if "tour_horizon" in planner:
+        label = f"{scenario.name}/{policy.label}[horizon={planner['tour_horizon']}]/k{drones}"
     return Setting(label, scenario.model.to_dict(), planner, key)
 
 
@@ -117,7 +125,9 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
     world = TeamWorld(model, starts, seed=seed, stream=WORLD_STREAM + index)
     belief = TeamBelief(model, starts)
     if planner["algorithm"] == "team-search":
-        settings = TeamSearchSettings(coordination=str(planner["coordination"]))
+        settings = TeamSearchSettings(coordination=str(planner["coordination"]),
+                                      tour_horizon=int(planner.get("tour_horizon",
+                                                                   TeamSearchSettings.tour_horizon)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

@@ -757,7 +757,10 @@ def _team_bench(args: argparse.Namespace) -> int:
         if args.episodes < 1:
             raise ValueError("--episodes: must be at least 1")
         time_ms = None if args.time_ms in ("none", None) else _floats(args.time_ms, "--time-ms")[0]
-        settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed)
+        if args.tour_horizon is not None and not 0 <= args.tour_horizon <= 256:
+            raise ValueError(f"--tour-horizon: {args.tour_horizon} is outside [0, 256]")
+        settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed,
+                                      tour_horizon=args.tour_horizon)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
         return _fail(str(error))
@@ -860,6 +863,9 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              "100; 'none': no limit)")
     parser.add_argument("--seed", type=int, default=1,
                         help="episode i uses world seed (seed, i) for every team (default 1)")
+    parser.add_argument("--tour-horizon", type=int, default=None,
+                        help="team-search: steps of a touring drone's intention taken as misses "
+                             "by the others (the planner's own when not given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
     parser.add_argument("--report", default=None,
                         help="the Markdown report (default OUT/team-results.md; its figures go "

@@ -117,6 +117,7 @@ def test_the_command_runs_resumes_and_reports(scenario_file: Path, tmp_path: Pat
     ("--drones", "two", "--drones: 'two' is not an integer"),
     ("--policies", "team-search:joint", "coordination is not one of"),
     ("--episodes", "0", "--episodes: must be at least 1"),
+    ("--tour-horizon", "-1", "--tour-horizon: -1 is outside [0, 256]"),
 ])
 def test_bad_input_is_a_clear_error_and_runs_nothing(scenario_file: Path, tmp_path: Path,
                                                      capsys, flag, value, message) -> None:

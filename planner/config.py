@@ -42,7 +42,7 @@ FIELD_ONLY_ALGORITHMS = (*FIELD_PLANNERS, *FIELD_BASELINES)
 MAX_DRONES = 4
 TEAM_ALGORITHMS = ("team-search", "sector-lawnmower")
 # How a drone planned after others takes their intentions (planner.team_search).
-TEAM_COORDINATIONS = ("arrival", "macro", "next", "sector", "none")
+TEAM_COORDINATIONS = ("arrival", "macro", "next", "sector", "voronoi", "none")
 LEAF_VALUES = ("belief", "belief-tour", "mdp", "point-based", "rollout", "rollout-policy")
 BELIEFS = ("exact", "particle")
 

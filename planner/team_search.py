@@ -26,6 +26,9 @@ greedy tour from its next cell (mass discounted by travel, as the planner's own 
 - `sector`: no conditioning; each drone plans on the belief restricted to its strip of
   columns (the field cut into k strips, drones assigned left to right by their x at
   the first decision), the whole belief if its strip holds no mass.
+- `voronoi`: no conditioning; each drone plans on the belief restricted to the cells it
+  reaches first at level 1 (a split of the field that moves with the drones), the whole
+  belief if those hold no mass.
 - `none`: no conditioning: every drone plans on the team's belief alone.
 
 The choice among them was measured (`docs/team-search.md`).
@@ -181,6 +184,34 @@ def restrict_to_columns(belief: np.ndarray, n: int, x_lo: int, x_hi: int,
     for t in range(n * n):
         x = t % n
         out[t] = belief[t] if x_lo <= x <= x_hi else 0.0
+        total += out[t]
+    if total > 0.0:
+        inverse = 1.0 / total
+        for t in range(n * n):
+            out[t] *= inverse
+    return total
+
+
+@jit
+def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
+                        zs: np.ndarray, i: int, out: np.ndarray) -> float:
+    """out <- belief on the cells drone i reaches first at level 1 (steps |dx| + |dy| + z - 1;
+    ties to the lower index), zero elsewhere, normalised; returns the mass kept."""
+    total = 0.0
+    k = xs.shape[0]
+    for t in range(n * n):
+        x = t % n
+        y = t // n
+        mine = abs(x - xs[i]) + abs(y - ys[i]) + zs[i] - 1
+        nearest = True
+        for j in range(k):
+            if j == i:
+                continue
+            theirs = abs(x - xs[j]) + abs(y - ys[j]) + zs[j] - 1
+            if theirs < mine or (theirs == mine and j < i):
+                nearest = False
+                break
+        out[t] = belief[t] if nearest else 0.0
         total += out[t]
     if total > 0.0:
         inverse = 1.0 / total
@@ -370,6 +401,12 @@ class TeamSearch:
             view = self._work
             if coordination == "arrival":
                 view = self._arrival_view(cells, i)
+            if coordination == "voronoi":
+                xs = np.array([c[0] for c in cells], dtype=np.int64)
+                ys = np.array([c[1] for c in cells], dtype=np.int64)
+                zs = np.array([c[2] for c in cells], dtype=np.int64)
+                if restrict_to_nearest(self._work, n, xs, ys, zs, i, self._sector) > 0.0:
+                    view = self._sector
             if coordination == "sector":
                 x_lo, x_hi = bounds[self._strips[i]]  # type: ignore[index]
                 if restrict_to_columns(self._work, n, x_lo, x_hi, self._sector) > 0.0:

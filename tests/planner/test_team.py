@@ -30,6 +30,7 @@ from planner.team_search import (
     condition_look_miss,
     condition_pass_miss,
     greedy_tour,
+    restrict_to_nearest,
     strips,
 )
 
@@ -297,6 +298,17 @@ def test_greedy_tour_takes_mass_discounted_by_travel() -> None:
     assert strips(41, 4) == [(0, 9), (10, 19), (20, 29), (30, 40)]
 
 
+def test_the_nearest_cells_of_a_drone() -> None:
+    n = 5
+    belief = np.full(n * n, 1.0 / (n * n))
+    out = np.empty(n * n)
+    xs, ys, zs = np.array([0, 4]), np.array([0, 0]), np.array([1, 3])
+    # Drone 1 is two levels up: the cells of x <= 3 are nearer drone 0 (ties to it).
+    assert restrict_to_nearest(belief, n, xs, ys, zs, 0, out) == pytest.approx(20 / 25)
+    assert (out.reshape(n, n)[:, :4] > 0).all() and (out.reshape(n, n)[:, 4] == 0).all()
+    assert restrict_to_nearest(belief, n, xs, ys, zs, 1, out) == pytest.approx(5 / 25)
+
+
 # --- the team planner -----------------------------------------------------------------------------
 
 _PROBLEMS: dict[tuple[int, int], SearchProblem] = {}
@@ -310,7 +322,8 @@ def _problem(n: int, levels: int) -> SearchProblem:
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data(), n=st.integers(3, 8), levels=st.integers(1, 4), k=st.integers(1, 4),
-       coordination=st.sampled_from(["macro", "arrival", "next", "sector", "none"]))
+       coordination=st.sampled_from(["macro", "arrival", "next", "sector", "voronoi",
+                                     "none"]))
 def test_the_team_planner_never_puts_two_drones_in_one_cell_and_level(data, n, levels, k,
                                                                       coordination) -> None:
     levels = min(levels, n)

@@ -40,6 +40,12 @@ FIELD_ONLY_ALGORITHMS = (*FIELD_PLANNERS, *FIELD_BASELINES)
 # What a mission flies when it names no algorithm: on the field, the planner that wins the
 # field benchmark (docs/field-results.md), where POMCP gets too few simulations to search.
 DEFAULT_ALGORITHMS = {"paper": "pomcp", "field": "field-search"}
+# A team search (planner.team, planner.team_search): k drones over one belief. Its planners
+# fly the field variant only, and are not single-drone policies (not in ALGORITHMS).
+MAX_DRONES = 4
+TEAM_ALGORITHMS = ("team-search", "sector-lawnmower")
+# How a drone planned after others takes their intentions (planner.team_search).
+TEAM_COORDINATIONS = ("arrival", "macro", "next", "sector", "voronoi", "none")
 LEAF_VALUES = ("belief", "belief-tour", "mdp", "point-based", "rollout", "rollout-policy")
 BELIEFS = ("exact", "particle")
 

@@ -17,7 +17,9 @@ from service_helpers import OPERATOR_TOKEN
 from waits import WORK_TIMEOUT_S, http_timeout
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-READY_TIMEOUT_S = 300.0  # a cold numba cache compiles the planner at start (slow on a busy CI)
+# A cold numba cache compiles the planner at start (slow on a busy CI): only pytest's own
+# per-test bound stops it.
+READY_TIMEOUT_S = 0.9 * WORK_TIMEOUT_S
 
 
 def free_port() -> int:

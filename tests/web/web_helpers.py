@@ -18,7 +18,9 @@ from waits import WORK_TIMEOUT_S, http_timeout
 
 REPO = Path(__file__).resolve().parents[2]
 OPERATOR_TOKEN = "web-test-operator-token"
-START_TIMEOUT_S = 120.0  # the first start compiles the planner's kernels
+# The first start compiles the planner's kernels (a cold numba cache, slow on a busy CI):
+# only pytest's own per-test bound stops it.
+START_TIMEOUT_S = 0.9 * WORK_TIMEOUT_S
 
 
 def free_port() -> int:

@@ -13,9 +13,13 @@ macro-actions and takes the first step of the best:
   half-width to a better one at the same level are skipped), plus a look straight
   above or below the drone at every level and the macro the drone is flying.
 
-A look is valued by expectimax over its two outcomes: the expected leaf value of its
-posteriors (`depth` 1, the default), or to depth two, after the first look's outcome the
-better of the tour and the best second look (itself valued by its outcomes' tours). The posterior after at most two looks is never written out: a cell's
+A look is valued by expectimax over its outcomes: with `repeats` (the default, 3), up to
+that many looks from the same cell, after each the better of the tour and one more look
+(after k looks of which s saw the target, the posterior is one look's with the factors
+a^s (1 - a)^(k - s) and (1 - a)^s a^(k - s), so a node costs one leaf); with `repeats` 1
+the expected leaf value of its two posteriors (`depth` 1), or to depth two, after the
+first look's outcome the better of the tour and the best second look (itself valued by
+its outcomes' tours). The posterior after at most two looks is never written out: a cell's
 weight is its root weight times one factor per look (the detector's accuracy or its
 complement, inside or outside the footprint), the normaliser comes from a summed-area
 table of the root belief in O(1) (rectangles and their intersection), and the
@@ -44,7 +48,8 @@ in-field 4-neighbours, as the model moves it): the mass a look located drains
 away from where it was seen, so the plan prefers acting on fresh information.
 
 Budgets: `simulations` caps the leaves valued (deterministic: the same decision every
-time), except that every candidate is always valued to one look (two leaves each);
+time), except that every candidate is always valued to its first look and the looks
+that may repeat it (repeats (repeats + 3) / 2 leaves each; two with one look);
 `time_ms` is a ceiling checked between second-level expansions, which run in the order
 of the candidates' one-level values, and an expansion that would likely end past it is
 not started. Without either, every candidate is expanded.
@@ -73,11 +78,13 @@ from planner.models import (
 
 NORTH, SOUTH, EAST, WEST, UP, DOWN = range(6)
 MAX_LOOKS = 2  # looks a posterior carries: the depth of the expectimax
+MAX_SWEEP_TILES = 64
+FALSE_ALARM_STEPS = 3.0  # a look sweep's cost of a false alarm: looks and moves to clear it
 
 # Part of every stored result's key (research.field_bench): raised whenever a change alters
 # the decisions on given settings, so that episodes flown by older code are never counted
 # as this code's.
-FIELD_SEARCH_VERSION = 2
+FIELD_SEARCH_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -97,6 +104,16 @@ class FieldSearchSettings:
     planning_discount: gamma of the plan's values; None: the model's discount.
     motion: whether the plan models the target's walk (the root belief always does,
         as the filter is the model's); False is the motion-blind planner.
+    repeats: looks a macro may take from its cell, choosing after each between the tour
+        and one more (`repeated_look_values`; 1 is the one-look expectimax). 3 rather than
+        1: 12.7 and 9.1 fewer mean steps at 41x41 (static, walking), level at 21x21, over
+        40 paired searches each (none resolved alone), at 3x the CPU (10-20 ms a
+        decision): the field-search rollout study in docs/studies/.
+    sweep_levels: how many levels (the top ones from 3 up, at most MAX_SWEEP_TILES stops)
+        a node may also be valued by a look sweep at (`look_sweep_value`); 0, none, the
+        default: the sweep's fixed cost of finding a seen target misleads the plan (the
+        same study).
+    sweep_halving_steps: that cost's steps per halving of the footprint's cells.
     """
 
     candidates: int = 96
@@ -105,6 +122,9 @@ class FieldSearchSettings:
     depth: int = 1
     planning_discount: float | None = None
     motion: bool = True
+    repeats: int = 3
+    sweep_levels: int = 0
+    sweep_halving_steps: float = 2.0
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -120,6 +140,17 @@ class FieldSearchSettings:
             raise ValueError(f"depth: {self.depth!r} is not 1 or 2")
         if self.planning_discount is not None and not 0.0 < self.planning_discount < 1.0:
             raise ValueError(f"planning_discount: {self.planning_discount!r} is outside (0, 1)")
+        if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) \
+                or not 1 <= self.repeats <= 8:
+            raise ValueError(f"repeats: {self.repeats!r} is outside [1, 8]")
+        if isinstance(self.sweep_levels, bool) or not isinstance(self.sweep_levels, int) \
+                or not 0 <= self.sweep_levels <= 8:
+            raise ValueError(f"sweep_levels: {self.sweep_levels!r} is outside [0, 8]")
+        if not isinstance(self.sweep_halving_steps, int | float) \
+                or not 0.0 <= self.sweep_halving_steps <= 100.0:
+            raise ValueError(f"sweep_halving_steps: {self.sweep_halving_steps!r} is outside [0, 100]")
+        if (self.repeats > 1 or self.sweep_levels > 0) and self.depth != 1:
+            raise ValueError("repeats: repeated looks and look sweeps need depth 1")
         if not isinstance(self.motion, bool):
             raise ValueError("motion: expected true or false")
 
@@ -513,6 +544,81 @@ def leaf_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, l
     return r_found * value
 
 
+@jit
+def posterior_rect_mass(sat: np.ndarray, n: int, looks: int, rects: np.ndarray, f_in: np.ndarray,
+                        f_out: np.ndarray, inverse_z: float, x_lo: int, x_hi: int, y_lo: int,
+                        y_hi: int) -> float:
+    """Normalised posterior mass of a rectangle after `looks` (<= 2) looks, from the root's
+    summed-area table: the rectangle's parts in and out of each footprint, weighted."""
+    whole = rect_mass(sat, n, x_lo, x_hi, y_lo, y_hi)
+    if looks == 0:
+        return whole * inverse_z
+    a_lo, a_hi = max(x_lo, rects[0, 0]), min(x_hi, rects[0, 1])
+    b_lo, b_hi = max(y_lo, rects[0, 2]), min(y_hi, rects[0, 3])
+    in_a = rect_mass(sat, n, a_lo, a_hi, b_lo, b_hi)
+    if looks == 1:
+        return (f_out[0] * (whole - in_a) + f_in[0] * in_a) * inverse_z
+    in_b = rect_mass(sat, n, max(x_lo, rects[1, 0]), min(x_hi, rects[1, 1]),
+                     max(y_lo, rects[1, 2]), min(y_hi, rects[1, 3]))
+    in_ab = rect_mass(sat, n, max(a_lo, rects[1, 0]), min(a_hi, rects[1, 1]),
+                      max(b_lo, rects[1, 2]), min(b_hi, rects[1, 3]))
+    neither = max(whole - in_a - in_b + in_ab, 0.0)
+    return (f_out[0] * f_out[1] * neither + f_in[0] * f_out[1] * max(in_a - in_ab, 0.0)
+            + f_out[0] * f_in[1] * max(in_b - in_ab, 0.0) + f_in[0] * f_in[1] * in_ab) * inverse_z
+
+
+@jit
+def look_sweep_value(sat: np.ndarray, n: int, looks: int, rects: np.ndarray, f_in: np.ndarray,
+                     f_out: np.ndarray, inverse_z: float, x: int, y: int, z: int, t0: float,
+                     level: int, accuracy: float, tiles: np.ndarray, count: int,
+                     localise: float, false_alarm: float, move_cost: float, log_gamma: float,
+                     remaining: float, r_found: float, tile_mass: np.ndarray,
+                     first: np.ndarray) -> float:
+    """The value of sweeping the field with looks at `level`: one look over each of `count`
+    tiles (tiles[i] = stop x, stop y, then the tile's x_lo, x_hi, y_lo, y_hi: a partition of
+    the field), in the greedy order of the tile's posterior mass discounted by travel. A
+    target in tile i is seen there with the detector's accuracy and found `localise` steps
+    later; every stop costs `false_alarm` more steps times the chance of a false alarm. What
+    a look misses is not counted. first[0] <- the first tile (-1 if none)."""
+    for i in range(count):
+        tile_mass[i] = posterior_rect_mass(sat, n, looks, rects, f_in, f_out, inverse_z,
+                                           tiles[i, 2], tiles[i, 3], tiles[i, 4], tiles[i, 5])
+    log_step = log_gamma * move_cost
+    elapsed = t0 + move_cost * abs(level - z)
+    cx = x
+    cy = y
+    value = 0.0
+    first[0] = -1
+    seen_before = 0.0
+    for _ in range(count):
+        best = -1
+        best_score = -np.inf
+        best_distance = 0
+        for i in range(count):
+            if tile_mass[i] < 0.0:
+                continue
+            d = abs(tiles[i, 0] - cx) + abs(tiles[i, 1] - cy)
+            score = (math.log(tile_mass[i]) if tile_mass[i] > 0.0 else -1e300) + log_step * d
+            if score > best_score:
+                best_score = score
+                best = i
+                best_distance = d
+        if best < 0 or tile_mass[best] <= 0.0:
+            break
+        if first[0] < 0:
+            first[0] = best
+        elapsed += move_cost * best_distance + 1.0
+        cx = tiles[best, 0]
+        cy = tiles[best, 1]
+        found_at = elapsed + localise
+        if found_at <= remaining:
+            value += tile_mass[best] * accuracy * math.exp(log_gamma * found_at)
+        seen_before += tile_mass[best]
+        elapsed += false_alarm * (1.0 - accuracy) * max(1.0 - seen_before, 0.0)
+        tile_mass[best] = -1.0
+    return r_found * value
+
+
 # --- macro values ----------------------------------------------------------------------------
 
 @jit
@@ -624,6 +730,79 @@ def look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
 
 
 @jit
+def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
+                         candidates: np.ndarray, n_candidates: int, accuracies: np.ndarray,
+                         x0: int, y0: int, z0: int, repeats: int, tour_cells: int,
+                         sweep_cells: int, move_cost: float, log_gamma: float, remaining: float,
+                         p_target_move: float, r_found: float, stamp: np.ndarray,
+                         tokens: np.ndarray, lists: np.ndarray, lengths: np.ndarray,
+                         sweep_tiles: np.ndarray, sweep_counts: np.ndarray,
+                         sweep_levels: np.ndarray, sweep_localise: np.ndarray,
+                         false_alarm: float, out: np.ndarray, leaves: np.ndarray) -> None:
+    """out[u] <- the value of look candidate u when the drone may look up to `repeats` times
+    from the same cell, choosing after each look between the tour and one more look (an
+    exact expectimax over the counts: after k looks of which s saw the target, a cell in the
+    footprint has the factor a^s (1 - a)^(k - s) and one outside (1 - a)^s a^(k - s), so the
+    posterior is one look's with those factors); leaves[0] += the leaves valued. With sweep
+    levels (sweep_levels[j], its tiles sweep_tiles[j, :sweep_counts[j]]), a node is worth the
+    better of the tour and the best look sweep (`look_sweep_value`)."""
+    rects = np.zeros((MAX_LOOKS, 4), dtype=np.int64)
+    f_in = np.ones(MAX_LOOKS)
+    f_out = np.ones(MAX_LOOKS)
+    sel_c = np.empty(tour_cells, dtype=np.int64)
+    sel_w = np.empty(tour_cells)
+    first = np.empty(1, dtype=np.int64)
+    ids = np.zeros(MAX_LOOKS, dtype=np.int64)
+    later = np.zeros(repeats + 2)
+    now = np.zeros(repeats + 2)
+    tile_mass = np.empty(sweep_tiles.shape[1])
+    for u in range(n_candidates):
+        ids[0] = u
+        cx = candidates[u, 0]
+        cy = candidates[u, 1]
+        cz = candidates[u, 2]
+        t_first = move_cost * (abs(cx - x0) + abs(cy - y0) + abs(cz - z0)) + 1.0
+        if t_first > remaining:
+            out[u] = 0.0
+            continue
+        x_lo, x_hi, y_lo, y_hi = footprint(n, cx, cy, cz)
+        rects[0, 0] = x_lo
+        rects[0, 1] = x_hi
+        rects[0, 2] = y_lo
+        rects[0, 3] = y_hi
+        mass = rect_mass(sat, n, x_lo, x_hi, y_lo, y_hi)
+        a = accuracies[cz]
+        for k in range(repeats, 0, -1):
+            t = t_first + (k - 1)
+            for s in range(k + 1):
+                f_in[0] = a ** s * (1.0 - a) ** (k - s)
+                f_out[0] = (1.0 - a) ** s * a ** (k - s)
+                z_k = f_in[0] * mass + f_out[0] * (1.0 - mass)
+                if z_k <= 0.0:
+                    now[s] = 0.0
+                    continue
+                leaves[0] += 1
+                value = leaf_value(belief, order, sat, n, 1, rects, f_in, f_out, 1.0 / z_k, cx,
+                                   cy, cz, t, tour_cells, sweep_cells, move_cost, log_gamma,
+                                   remaining, p_target_move, r_found, sel_c, sel_w, first,
+                                   stamp, tokens, ids, lists, lengths)
+                for j in range(sweep_levels.shape[0]):
+                    level = sweep_levels[j]
+                    value = max(value, look_sweep_value(
+                        sat, n, 1, rects, f_in, f_out, 1.0 / z_k, cx, cy, cz, t, level,
+                        accuracies[level], sweep_tiles[j], sweep_counts[j], sweep_localise[j],
+                        false_alarm, move_cost, log_gamma, remaining, r_found, tile_mass, first))
+                if k < repeats and t + 1.0 <= remaining:
+                    seen = (a * f_in[0] * mass + (1.0 - a) * f_out[0] * (1.0 - mass)) / z_k
+                    value = max(value, seen * later[s + 1] + (1.0 - seen) * later[s])
+                now[s] = value
+            for s in range(k + 1):
+                later[s] = now[s]
+        seen = a * mass + (1.0 - a) * (1.0 - mass)
+        out[u] = seen * later[1] + (1.0 - seen) * later[0]
+
+
+@jit
 def tour_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, x0: int, y0: int,
                z0: int, tour_cells: int, sweep_cells: int, move_cost: float, log_gamma: float,
                remaining: float, p_target_move: float, r_found: float, stamp: np.ndarray,
@@ -639,6 +818,26 @@ def tour_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, x
     return leaf_value(belief, order, sat, n, 0, rects, ones, ones, 1.0, x0, y0, z0, 0.0,
                       tour_cells, sweep_cells, move_cost, log_gamma, remaining, p_target_move,
                       r_found, sel_c, sel_w, first, stamp, tokens, ids, lists, lengths)
+
+
+def sweep_tiles(n: int, level: int) -> np.ndarray:
+    """A look sweep's stops at `level`: the field cut into squares of the footprint's side
+    (the last of a row or column narrower), each with the stop whose footprint covers it
+    (pulled in from the edge): rows of (stop x, stop y, x_lo, x_hi, y_lo, y_hi)."""
+    side = 2 * level - 1
+    spans = []
+    for lo in range(0, n, side):
+        hi = min(lo + side - 1, n - 1)
+        stop = min(lo + level - 1, max(n - level, 0), n - 1)
+        spans.append((stop, lo, hi))
+    return np.array([(sx, sy, xl, xh, yl, yh) for (sy, yl, yh) in spans for (sx, xl, xh) in spans],
+                    dtype=np.int64)
+
+
+def sweep_localise_steps(level: int, move_cost: float, halving_steps: float) -> float:
+    """Steps from a look that saw the target at `level` to finding it: the descent, and
+    `halving_steps` (moves and looks) per halving of the footprint's cells."""
+    return move_cost * (level - 1) + halving_steps * math.log2((2 * level - 1) ** 2)
 
 
 def step_toward(x0: int, y0: int, z0: int, cx: int, cy: int, cz: int) -> int:
@@ -691,6 +890,21 @@ class FieldSearch:
         self._lists = np.zeros((capacity, (2 * self.levels - 1) ** 2), dtype=np.int64)
         self._lengths = np.zeros(capacity, dtype=np.int64)
         self._tokens = np.zeros(1, dtype=np.int64)
+        # The look sweeps: the top `sweep_levels` levels from 3 up whose tiling has at most
+        # MAX_SWEEP_TILES stops (a sweep's leaf costs the square of its stops).
+        levels = [z for z in range(self.levels, 2, -1)
+                  if len(sweep_tiles(self.n, z)) <= MAX_SWEEP_TILES][: self.settings.sweep_levels]
+        tiles = [sweep_tiles(self.n, z) for z in levels]
+        width = max((len(t) for t in tiles), default=1)
+        self._sweep_levels = np.array(levels, dtype=np.int64)
+        self._sweep_tiles = np.zeros((len(levels), width, 6), dtype=np.int64)
+        self._sweep_counts = np.zeros(len(levels), dtype=np.int64)
+        for j, t in enumerate(tiles):
+            self._sweep_tiles[j, : len(t)] = t
+            self._sweep_counts[j] = len(t)
+        self._sweep_localise = np.array([sweep_localise_steps(z, self.move_cost, self.settings.sweep_halving_steps)
+                                        for z in levels])
+        self._sweep_scratch = np.zeros(width)
         # The kernels' scratch: the candidates' scores and ranks (one per cell and level),
         # the root's order of cells.
         self._scratch_bytes = m * self.levels * 16 + m * 8
@@ -701,7 +915,9 @@ class FieldSearch:
         """Memory the planner uses, its kernels' scratch included (bounded by n, levels and
         the settings)."""
         owned = (self._sat, self._candidates, self._values, self._leaves, self._first,
-                 self._stamp, self._tokens, self._lists, self._lengths, self.accuracies)
+                 self._stamp, self._tokens, self._lists, self._lengths, self.accuracies,
+                 self._sweep_levels, self._sweep_tiles, self._sweep_counts,
+                 self._sweep_localise, self._sweep_scratch)
         return sum(a.nbytes for a in owned) + self._scratch_bytes
 
     def reset(self) -> None:
@@ -748,9 +964,16 @@ class FieldSearch:
         values = self._values
         values[:] = -1.0
         everyone = np.arange(count, dtype=np.int64)
-        look_values(belief, order, self._sat, n, self._candidates, count, everyone,
-                    self.accuracies, x0, y0, z0, 1, settings.tour_cells, *args, values,
-                    self._leaves)
+        if settings.repeats > 1 or settings.sweep_levels > 0:
+            repeated_look_values(belief, order, self._sat, n, self._candidates, count,
+                                 self.accuracies, x0, y0, z0, settings.repeats,
+                                 settings.tour_cells, *args, self._sweep_tiles,
+                                 self._sweep_counts, self._sweep_levels, self._sweep_localise,
+                                 FALSE_ALARM_STEPS, values, self._leaves)
+        else:
+            look_values(belief, order, self._sat, n, self._candidates, count, everyone,
+                        self.accuracies, x0, y0, z0, 1, settings.tour_cells, *args, values,
+                        self._leaves)
         expanded = 0
         if settings.depth >= 2:
             per_expansion = 2 + 4 * count

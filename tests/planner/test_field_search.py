@@ -19,12 +19,16 @@ from planner.field_search import (
     footprint_lists,
     leaf_value,
     look_information,
+    look_sweep_value,
     look_values,
     moved_weight,
+    posterior_rect_mass,
     posterior_weight,
     rect_mass,
+    repeated_look_values,
     step_toward,
     summed_area,
+    sweep_tiles,
 )
 from planner.models import detector_accuracy
 from planner.policy import make_policy
@@ -298,6 +302,174 @@ def test_look_values_match_a_slow_expectimax(depth: int, motion: float) -> None:
         assert leaves[0] == 8 if depth == 1 else leaves[0] > 8
 
 
+def _slow_repeated_look_value(b, n, cand, u, x0, y0, z0, repeats, cells, sweep, move_cost,
+                              log_gamma, remaining, p, acc, sweeps=()):
+    """Looks from one cell, outcome by outcome on explicit posteriors (the filter's update of
+    each look in turn): after each, the better of the leaf and one more look, to `repeats`."""
+    cx, cy, cz = (int(c) for c in cand[u])
+    t = move_cost * (abs(cx - x0) + abs(cy - y0) + abs(cz - z0)) + 1
+    if t > remaining:
+        return 0.0
+    r = footprint(n, cx, cy, cz)
+    rects = np.zeros((2, 4), dtype=np.int64)
+    rects[0] = r
+    yy, xx = np.divmod(np.arange(n * n), n)
+    inside = (r[0] <= xx) & (xx <= r[1]) & (r[2] <= yy) & (yy <= r[3])
+    a = acc[cz]
+
+    def after_look(post, made, t):
+        value = 0.0
+        for seen in (False, True):
+            joint = post * np.where(inside, a if seen else 1 - a, 1 - a if seen else a)
+            z = joint.sum()
+            if z <= 0:
+                continue
+            posterior = joint / z
+            best = _slow_leaf(posterior, n, cx, cy, cz, t, cells, sweep, move_cost, log_gamma,
+                              remaining, p, 10.0, root=b, rects=rects, count=1)
+            for level, tiles, localise in sweeps:
+                best = max(best, _slow_look_sweep(posterior, n, cx, cy, cz, t, level, acc[level],
+                                                  tiles, localise, 3.0, move_cost, log_gamma,
+                                                  remaining, 10.0))
+            if made + 1 < repeats and t + 1 <= remaining:
+                best = max(best, after_look(posterior, made + 1, t + 1))
+            value += z * best
+        return value
+
+    return after_look(b, 0, t)
+
+
+@pytest.mark.parametrize(("repeats", "motion", "sweeps"),
+                         [(2, 0.0, 0), (4, 0.0, 0), (3, 0.05, 0), (1, 0.0, 2), (3, 0.05, 2)])
+def test_repeated_looks_match_a_slow_expectimax(repeats: int, motion: float, sweeps: int) -> None:
+    rng = np.random.default_rng(11 + repeats)
+    n, levels = 7, 4
+    acc = np.array([1.0] + [detector_accuracy(0.85, z) for z in range(1, levels + 1)])
+    for _ in range(3):
+        b = _random_belief(rng, n)
+        sat = np.zeros((n + 1) ** 2)
+        summed_area(b, n, sat)
+        order = np.argsort(-b, kind="stable")[: np.count_nonzero(b)].astype(np.int64)
+        cand = np.array([[int(rng.integers(n)), int(rng.integers(n)), int(rng.integers(2, levels + 1))]
+                         for _ in range(4)], dtype=np.int64)
+        x0, y0, z0 = int(rng.integers(n)), int(rng.integers(n)), int(rng.integers(1, levels + 1))
+        lists, lengths = np.zeros((4, 49), dtype=np.int64), np.zeros(4, dtype=np.int64)
+        footprint_lists(b, n, cand, 4, lists, lengths)
+        remaining = 25.0
+        kernel_args = (6, 30, 1.1, math.log(0.95), remaining, motion, 10.0,
+                       np.zeros(n * n, dtype=np.int64), np.zeros(1, dtype=np.int64), lists, lengths)
+        levels_swept = [4, 3][:sweeps]
+        tiles = [sweep_tiles(n, level) for level in levels_swept]
+        sweep_args = (np.zeros((sweeps, max((len(t) for t in tiles), default=1), 6), dtype=np.int64),
+                      np.array([len(t) for t in tiles], dtype=np.int64),
+                      np.array(levels_swept, dtype=np.int64), np.full(sweeps, 6.0), 3.0)
+        for j, t in enumerate(tiles):
+            sweep_args[0][j, :len(t)] = t
+        no_sweep = (np.zeros((0, 1, 6), dtype=np.int64), np.zeros(0, dtype=np.int64),
+                    np.zeros(0, dtype=np.int64), np.zeros(0), 3.0)
+        out, leaves = np.zeros(4), np.zeros(1, dtype=np.int64)
+        repeated_look_values(b, order, sat, n, cand, 4, acc, x0, y0, z0, repeats, *kernel_args,
+                             *sweep_args, out, leaves)
+        slow_sweeps = [(level, [tuple(int(v) for v in row) for row in t], 6.0)
+                       for level, t in zip(levels_swept, tiles, strict=True)]
+        expected = [_slow_repeated_look_value(b, n, cand, u, x0, y0, z0, repeats, 6, 30, 1.1,
+                                              math.log(0.95), remaining, motion, acc, slow_sweeps)
+                    for u in range(4)]
+        np.testing.assert_allclose(out, expected, rtol=1e-9, atol=1e-12)
+        assert leaves[0] <= 4 * sum(k + 1 for k in range(1, repeats + 1))
+        # One look from a cell is the one-look expectimax.
+        single, depth_one = np.zeros(4), np.zeros(4)
+        repeated_look_values(b, order, sat, n, cand, 4, acc, x0, y0, z0, 1, *kernel_args,
+                             *no_sweep, single, np.zeros(1, dtype=np.int64))
+        look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, 1,
+                    *kernel_args[:9], kernel_args[9], kernel_args[10], depth_one,
+                    np.zeros(1, dtype=np.int64))
+        np.testing.assert_allclose(single, depth_one, rtol=1e-12)
+        assert (out >= single - 1e-12).all()
+
+
+def test_posterior_rectangle_masses_match_explicit_posteriors() -> None:
+    rng = np.random.default_rng(21)
+    for count in (0, 1, 2):
+        for _ in range(5):
+            n = int(rng.integers(4, 10))
+            b = _random_belief(rng, n)
+            sat = np.zeros((n + 1) ** 2)
+            summed_area(b, n, sat)
+            rects, f_in, f_out = _looks(rng, n, 4, count)
+            post = _explicit_posterior(b, n, rects, f_in, f_out, count)
+            z = post.sum()
+            grid = (post / z).reshape(n, n)
+            for _ in range(10):
+                x_lo, x_hi = sorted(int(v) for v in rng.integers(0, n, 2))
+                y_lo, y_hi = sorted(int(v) for v in rng.integers(0, n, 2))
+                assert posterior_rect_mass(sat, n, count, rects, f_in, f_out, 1.0 / z, x_lo, x_hi,
+                                           y_lo, y_hi) == pytest.approx(
+                    grid[y_lo:y_hi + 1, x_lo:x_hi + 1].sum(), abs=1e-12)
+
+
+def test_sweep_tiles_partition_the_field_and_their_stops_cover_them() -> None:
+    for n, level in ((21, 5), (41, 6), (41, 3), (7, 4), (81, 8)):
+        tiles = sweep_tiles(n, level)
+        cover = np.zeros((n, n), dtype=np.int64)
+        for sx, sy, x_lo, x_hi, y_lo, y_hi in tiles:
+            cover[y_lo:y_hi + 1, x_lo:x_hi + 1] += 1
+            fx_lo, fx_hi, fy_lo, fy_hi = footprint(n, sx, sy, level)
+            assert fx_lo <= x_lo and x_hi <= fx_hi and fy_lo <= y_lo and y_hi <= fy_hi
+        assert (cover == 1).all()
+
+
+def _slow_look_sweep(post, n, x, y, z, t0, level, accuracy, tiles, localise, false_alarm,
+                     move_cost, log_gamma, remaining, r_found):
+    grid = post.reshape(n, n)
+    mass = {i: grid[t[4]:t[5] + 1, t[2]:t[3] + 1].sum() for i, t in enumerate(tiles)}
+    elapsed = t0 + move_cost * abs(level - z)
+    cx, cy, value, seen = x, y, 0.0, 0.0
+    while mass:
+        left = [i for i in mass if mass[i] > 0]
+        if not left:
+            break
+        scores = [mass[i] * math.exp(log_gamma * move_cost * (abs(tiles[i][0] - cx)
+                                                              + abs(tiles[i][1] - cy)))
+                  for i in left]
+        i = left[int(np.argmax(scores))]
+        elapsed += move_cost * (abs(tiles[i][0] - cx) + abs(tiles[i][1] - cy)) + 1
+        cx, cy = tiles[i][0], tiles[i][1]
+        if elapsed + localise <= remaining:
+            value += mass[i] * accuracy * math.exp(log_gamma * (elapsed + localise))
+        seen += mass.pop(i)
+        elapsed += false_alarm * (1 - accuracy) * max(1 - seen, 0.0)
+    return r_found * value
+
+
+def test_look_sweep_value_matches_a_slow_sweep_on_random_posteriors() -> None:
+    rng = np.random.default_rng(22)
+    for count in (0, 1, 2):
+        for _ in range(4):
+            n, levels = int(rng.integers(6, 14)), 4
+            b = _random_belief(rng, n)
+            sat = np.zeros((n + 1) ** 2)
+            summed_area(b, n, sat)
+            rects, f_in, f_out = _looks(rng, n, levels, count)
+            post = _explicit_posterior(b, n, rects, f_in, f_out, count)
+            z = post.sum()
+            level = int(rng.integers(2, levels + 1))
+            tiles = sweep_tiles(n, level)
+            x, y, zz = int(rng.integers(n)), int(rng.integers(n)), int(rng.integers(1, levels + 1))
+            a = detector_accuracy(0.9, level)
+            first = np.zeros(1, dtype=np.int64)
+            for remaining in (15.0, 200.0):
+                fast = look_sweep_value(sat, n, count, rects, f_in, f_out, 1.0 / z, x, y, zz, 2.0,
+                                        level, a, tiles, len(tiles), 7.5, 3.0, 1.1,
+                                        math.log(0.95), remaining, 10.0, np.zeros(len(tiles)),
+                                        first)
+                slow = _slow_look_sweep(post / z, n, x, y, zz, 2.0, level, a,
+                                        [tuple(int(v) for v in t) for t in tiles], 7.5, 3.0, 1.1,
+                                        math.log(0.95), remaining, 10.0)
+                assert fast == pytest.approx(slow, rel=1e-9, abs=1e-12)
+                assert 0 <= first[0] < len(tiles)
+
+
 def test_candidates_are_the_most_informative_looks_one_per_neighbourhood() -> None:
     rng = np.random.default_rng(7)
     n, levels = 15, 4
@@ -431,6 +603,10 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         FieldSearchSettings(depth=3)
     with pytest.raises(ValueError, match="planning_discount"):
         FieldSearchSettings(planning_discount=1.0)
+    with pytest.raises(ValueError, match="repeats"):
+        FieldSearchSettings(repeats=0)
+    with pytest.raises(ValueError, match="repeats"):
+        FieldSearchSettings(repeats=3, depth=2)
     search = FieldSearch(SearchProblem(ModelConfig(variant="field", n=5, levels=2)))
     with pytest.raises(ValueError, match="belief"):
         search.plan(np.ones(24), 0, 10, 100, None)

@@ -48,8 +48,8 @@ in-field 4-neighbours, as the model moves it): the mass a look located drains
 away from where it was seen, so the plan prefers acting on fresh information.
 
 Budgets: `simulations` caps the leaves valued (deterministic: the same decision every
-time), except that every candidate is always valued to its first look and the looks
-that may repeat it (repeats (repeats + 3) / 2 leaves each; two with one look);
+time; it lowers `repeats` until the candidates' repeated looks, repeats (repeats + 3) / 2
+leaves each, fit), except that every candidate is always valued to one look (two leaves);
 `time_ms` is a ceiling checked between second-level expansions, which run in the order
 of the candidates' one-level values, and an expansion that would likely end past it is
 not started. Without either, every candidate is expanded.
@@ -104,8 +104,9 @@ class FieldSearchSettings:
     planning_discount: gamma of the plan's values; None: the model's discount.
     motion: whether the plan models the target's walk (the root belief always does,
         as the filter is the model's); False is the motion-blind planner.
-    repeats: looks a macro may take from its cell, choosing after each between the tour
-        and one more (`repeated_look_values`; 1 is the one-look expectimax). 3 rather than
+    repeats: at depth 1, looks a macro may take from its cell, choosing after each between
+        the tour and one more (`repeated_look_values`; 1 is the one-look expectimax; depth 2
+        expands one look at a time). 3 rather than
         1: 12.7 and 9.1 fewer mean steps at 41x41 (static, walking), level at 21x21, over
         40 paired searches each (none resolved alone), at 3x the CPU (10-20 ms a
         decision): the field-search rollout study in docs/studies/.
@@ -149,8 +150,8 @@ class FieldSearchSettings:
         if not isinstance(self.sweep_halving_steps, int | float) \
                 or not 0.0 <= self.sweep_halving_steps <= 100.0:
             raise ValueError(f"sweep_halving_steps: {self.sweep_halving_steps!r} is outside [0, 100]")
-        if (self.repeats > 1 or self.sweep_levels > 0) and self.depth != 1:
-            raise ValueError("repeats: repeated looks and look sweeps need depth 1")
+        if self.sweep_levels > 0 and self.depth != 1:
+            raise ValueError("sweep_levels: look sweeps need depth 1")
         if not isinstance(self.motion, bool):
             raise ValueError("motion: expected true or false")
 
@@ -964,9 +965,15 @@ class FieldSearch:
         values = self._values
         values[:] = -1.0
         everyone = np.arange(count, dtype=np.int64)
-        if settings.repeats > 1 or settings.sweep_levels > 0:
+        repeats = settings.repeats
+        # A simulation budget caps the repeats so that the leaves stay within it (at least one
+        # look per candidate is always valued).
+        while simulations is not None and repeats > 1 \
+                and 1 + count * repeats * (repeats + 3) // 2 > simulations:
+            repeats -= 1
+        if settings.depth == 1 and (repeats > 1 or settings.sweep_levels > 0):
             repeated_look_values(belief, order, self._sat, n, self._candidates, count,
-                                 self.accuracies, x0, y0, z0, settings.repeats,
+                                 self.accuracies, x0, y0, z0, repeats,
                                  settings.tour_cells, *args, self._sweep_tiles,
                                  self._sweep_counts, self._sweep_levels, self._sweep_localise,
                                  FALSE_ALARM_STEPS, values, self._leaves)

@@ -581,6 +581,11 @@ def test_a_simulation_budget_gives_the_same_flight_twice() -> None:
     assert first == _fly(settings, 3, 400)
     assert LOOK in first  # it uses the camera, not only the walk
     assert first != _fly(settings, 3, 20)  # the budget bounds the search: depth one only
+    for repeated in (FieldSearchSettings(candidates=8, tour_cells=8),
+                     FieldSearchSettings(candidates=8, tour_cells=8, sweep_levels=2)):
+        flight = _fly(repeated, 3, 400)
+        assert flight == _fly(repeated, 3, 400)
+        assert LOOK in flight
 
 
 def test_make_policy_builds_it_and_reports_its_memory() -> None:
@@ -588,7 +593,8 @@ def test_make_policy_builds_it_and_reports_its_memory() -> None:
     policy = make_policy(model, "field-search", simulations=200, time_ms=None)
     decision = policy.act()
     assert 0 <= decision.action < 7
-    assert 0 < decision.stats["simulations"] <= 200
+    assert 0 < decision.stats["simulations"] <= 200  # the repeats are cut to fit
+    assert decision.stats["candidates"] * 5 > 200  # which they must be: 3 repeats are 9 leaves
     assert policy.memory_bytes > 0
     big = FieldSearch(SearchProblem(ModelConfig(variant="field", n=101, levels=8)))
     assert big.nbytes < 2 * 2**20
@@ -605,8 +611,10 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         FieldSearchSettings(planning_discount=1.0)
     with pytest.raises(ValueError, match="repeats"):
         FieldSearchSettings(repeats=0)
-    with pytest.raises(ValueError, match="repeats"):
-        FieldSearchSettings(repeats=3, depth=2)
+    with pytest.raises(ValueError, match="sweep_levels"):
+        FieldSearchSettings(sweep_levels=1, depth=2)
+    with pytest.raises(ValueError, match="sweep_levels"):
+        FieldSearchSettings(sweep_levels=-1)
     search = FieldSearch(SearchProblem(ModelConfig(variant="field", n=5, levels=2)))
     with pytest.raises(ValueError, match="belief"):
         search.plan(np.ones(24), 0, 10, 100, None)

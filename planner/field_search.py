@@ -109,7 +109,7 @@ class FieldSearchSettings:
         expands one look at a time). 3 rather than
         1: 12.7 and 9.1 fewer mean steps at 41x41 (static, walking), level at 21x21, over
         40 paired searches each (none resolved alone), at 3x the CPU (10-20 ms a
-        decision): the field-search rollout study in docs/studies/.
+        decision): the field-search repeated-looks study in docs/studies/.
     sweep_levels: how many levels (the top ones from 3 up, at most MAX_SWEEP_TILES stops)
         a node may also be valued by a look sweep at (`look_sweep_value`); 0, none, the
         default: the sweep's fixed cost of finding a seen target misleads the plan (the

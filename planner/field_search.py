@@ -107,9 +107,9 @@ class FieldSearchSettings:
     repeats: at depth 1, looks a macro may take from its cell, choosing after each between
         the tour and one more (`repeated_look_values`; 1 is the one-look expectimax; depth 2
         expands one look at a time). 3 rather than
-        1: 12.7 and 9.1 fewer mean steps at 41x41 (static, walking), level at 21x21, over
-        40 paired searches each (none resolved alone), at 3x the CPU (10-20 ms a
-        decision): the field-search repeated-looks study in docs/studies/.
+        1: 12.7 and 9.1 fewer mean steps at 41x41 (static, walking), 26.7 at 81x81, level
+        at 21x21, over 20-40 paired searches each (none resolved alone), at 3x the CPU
+        (10-30 ms a decision): the field-search repeated-looks study in docs/studies/.
     sweep_levels: how many levels (the top ones from 3 up, at most MAX_SWEEP_TILES stops)
         a node may also be valued by a look sweep at (`look_sweep_value`); 0, none, the
         default: the sweep's fixed cost of finding a seen target misleads the plan (the

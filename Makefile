@@ -24,8 +24,11 @@ browser:
 # Two workers for everything but the browser tests, which run after them in one process:
 # Playwright's session keeps an event loop running in its worker's main thread, and every
 # later test there that calls asyncio.run() would fail.
+# The warm-up fills numba's cache once, so that parallel workers do not each compile every
+# kernel in their first service's start.
 test: setup browser
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/uav-search warm-up
 	$(VENV)/bin/pytest -n 2 --dist loadfile -m "not browser" --durations=25
 	$(VENV)/bin/pytest -m browser --durations=10
 

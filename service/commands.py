@@ -28,6 +28,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--log-level", default="info",
                         choices=("critical", "error", "warning", "info", "debug"))
     parser.set_defaults(func=serve)
+    warm = subparsers.add_parser(
+        "warm-up", help="compile the planner's kernels into numba's cache, as the service's "
+        "start does",
+        description="Compile every planner algorithm's kernels (both variants) into numba's "
+        "on-disk cache, so that the first start of the service, a test run or a flight does "
+        "not spend its first minutes compiling. Run it once after an install or an upgrade.")
+    warm.set_defaults(func=warm_up)
+
+
+def warm_up(_args: argparse.Namespace) -> int:
+    import time
+
+    from service.planning import Planning
+    from service.policies import PolicyLibrary
+
+    started = time.perf_counter()
+    planning = Planning(threads=1, policies=PolicyLibrary(None), max_decision_s=3600.0)
+    try:
+        planning.warm_up()
+    finally:
+        planning.pool.shutdown()
+    print(f"compiled: {', '.join(sorted(planning.available_algorithms))} "
+          f"in {time.perf_counter() - started:.1f} s")
+    return 0
 
 
 def serve(args: argparse.Namespace) -> int:

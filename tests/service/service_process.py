@@ -78,6 +78,8 @@ class ServiceProcess:
             except httpx.TransportError:
                 pass
             time.sleep(0.1)
+        # Not left running: a later test would see its Popen collected while alive.
+        self.kill()
         raise TimeoutError(f"service not ready after {timeout} s:\n{self.output()}")
 
     def output(self) -> str:

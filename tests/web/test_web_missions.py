@@ -146,7 +146,7 @@ def test_the_default_form_creates_the_models_default_field_mission(
     for name in ("n", "p_move", "obs_accuracy", "r_found", "r_out", "discount", "max_steps",
                  "p_target_move"):
         assert config["model"][name] == getattr(model, name), name
-    assert config["planner"]["algorithm"] == planner.algorithm
+    assert config["planner"]["algorithm"] == DEFAULT_ALGORITHMS["field"]
     assert config["planner"]["time_ms"] == planner.time_ms
     assert config["planner"]["simulations"] is None
     assert config["planner"]["seed"] == planner.seed
@@ -161,6 +161,7 @@ def test_the_default_form_creates_the_models_default_field_mission(
 def test_every_parameter_of_the_form_reaches_the_mission(page: Page, service: Service,
                                                          console_errors: list[str]) -> None:
     open_page(page, service)
+    page.select_option("#f-planner-algorithm", "pomcp")  # the planner with every knob
     page.click("#create-fields details > summary")  # the advanced knobs fold away
     prior = [1.0] * 49
     prior[10] = 5.0
@@ -196,7 +197,7 @@ def test_every_parameter_of_the_form_reaches_the_mission(page: Page, service: Se
     assert (planner["time_ms"], planner["simulations"], planner["seed"]) == (50, 400, 9)
     assert (planner["exploration"], planner["max_nodes"], planner["max_depth"]) == (2.5, 50000, 30)
     assert (planner["leaf"], planner["reuse_tree"], planner["belief"]) == ("rollout", False, "particle")
-    assert planner["particles"] == 500
+    assert planner["particles"] == 500 and planner["algorithm"] == "pomcp"
     assert config["start"] == {"x": 2, "y": 0, "z": 6}
     assert config["field"]["origin_ned_m"] == [10, -20]
     assert config["field"]["altitudes_m"] == [6, 12, 18, 24, 30, 36]

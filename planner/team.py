@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner._numba import jit, make_rng, rng_int, rng_uniform, sample_cdf
+from planner.belief import _predict_target_motion
 from planner.config import LOOK, MAX_DRONES, ModelConfig
 from planner.models import (
     DET_FOUND,
@@ -276,33 +277,6 @@ def start_belief(model: ModelConfig, cells: Sequence[Cell]) -> np.ndarray:
 # --- the one belief --------------------------------------------------------------------------
 
 @jit
-def _predict_motion(n: int, p: float, belief: np.ndarray, scratch: np.ndarray) -> None:
-    """belief <- the target's one step of the round: stay with 1 - p, else a uniform
-    in-field 4-neighbour (`planner.belief`'s prediction, over a flat n*n array)."""
-    m = n * n
-    for t in range(m):
-        scratch[t] = (1.0 - p) * belief[t]
-    for t in range(m):
-        w = belief[t]
-        if w == 0.0:
-            continue
-        tx = t % n
-        ty = t // n
-        degree = (tx > 0) + (tx < n - 1) + (ty > 0) + (ty < n - 1)
-        share = p * w / degree
-        if tx > 0:
-            scratch[t - 1] += share
-        if tx < n - 1:
-            scratch[t + 1] += share
-        if ty > 0:
-            scratch[t - n] += share
-        if ty < n - 1:
-            scratch[t + n] += share
-    for t in range(m):
-        belief[t] = scratch[t]
-
-
-@jit
 def team_belief_update(n: int, obs_accuracy: float, p_target_move: float, belief: np.ndarray,
                        wheres: np.ndarray, looked: np.ndarray, detections: np.ndarray,
                        looked_from: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> float:
@@ -329,7 +303,7 @@ def team_belief_update(n: int, obs_accuracy: float, p_target_move: float, belief
         if wheres[i] < m:
             out[wheres[i]] = 0.0
     if p_target_move > 0.0:
-        _predict_motion(n, p_target_move, out, scratch)
+        _predict_target_motion(n, p_target_move, out, scratch)
         for i in range(k):
             if wheres[i] < m:
                 out[wheres[i]] = 0.0

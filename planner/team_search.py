@@ -16,12 +16,12 @@ greedy tour from its next cell (mass discounted by travel, as the planner's own 
 
 - `arrival` (the default): every other drone's intention, each part of it a miss for
   drone i only where that drone gets there first (expected steps; ties to the lower
-  index): the drones planned before i in this round with their new intentions, those
-  after it with the ones they planned a round ago. So a drone that plans first does not
+  index): the drones planned before i in the same decision with their new intentions,
+  those after it with the ones they planned at the decision before. So a drone that plans first does not
   claim an area that a later one would reach sooner, and the first drone, too, plans
   around the others.
-- `macro`: the intentions of the drones planned before it in this round, whoever gets
-  there first.
+- `macro`: the intentions of the drones planned before it in the same decision, whoever
+  gets there first.
 - `next`: their next step's look or level-1 cell only.
 - `sector`: no conditioning; each drone plans on the belief restricted to its strip of
   columns (the field cut into k strips, drones assigned left to right by their x at

@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -153,16 +154,27 @@ def _floats(text: str, name: str) -> list[float]:
     return values
 
 
-def command_line(args: argparse.Namespace) -> str:
+def command_line(args: argparse.Namespace, subcommand: str = "reproduce") -> str:
     """The command as the user typed it (for the report), or --command-line."""
     import shlex
 
     if args.command_line:
         return args.command_line
     argv = sys.argv[1:]
-    if "reproduce" in argv:
-        argv = argv[argv.index("reproduce") + 1:]
-    return "uav-search reproduce " + " ".join(shlex.quote(a) for a in argv)
+    if subcommand in argv:
+        argv = argv[argv.index(subcommand) + 1:]
+    return f"uav-search {subcommand} " + " ".join(shlex.quote(a) for a in argv)
+
+
+def _open_store(store: Any, settings: Sequence[Any]) -> Any:
+    """Load every setting's stored episodes (a mismatched or unreadable folder fails before
+    any run) and take the folder's lock; `ValueError("--out: ...")` otherwise."""
+    try:
+        for setting in settings:
+            store.load(setting)
+        return store.lock()
+    except (OSError, ValueError) as error:
+        raise ValueError(f"--out: {error}") from error
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -220,11 +232,9 @@ def _reproduce(args: argparse.Namespace) -> int:
         return _fail(str(error))
     store = sweep.ResultStore(out)
     try:
-        for setting in settings:  # a mismatched or unreadable folder fails before any run
-            store.load(setting)
-        lock = store.lock()
-    except (OSError, ValueError) as error:
-        return _fail(f"--out: {error}")
+        lock = _open_store(store, settings)
+    except ValueError as error:
+        return _fail(str(error))
     try:
         return _run_and_report(args, settings, store, episodes, began, p_moves, obs_accuracies,
                                vector_folder)
@@ -435,7 +445,6 @@ FIELD_POLICIES = "lawnmower,lawnmower-look,prior-greedy,pos-greedy,heuristic,ran
 
 def _field_bench(args: argparse.Namespace) -> int:
     import os
-    import shlex
     import time
 
     from research import field_bench as bench
@@ -471,16 +480,11 @@ def _field_bench(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     store = sweep.ResultStore(out)
-    argv = sys.argv[1:]
-    if "field-bench" in argv:
-        argv = argv[argv.index("field-bench") + 1:]
-    command = args.command_line or "uav-search field-bench " + " ".join(shlex.quote(a) for a in argv)
+    command = command_line(args, "field-bench")
     try:
-        for setting in settings:
-            store.load(setting)
-        lock = store.lock()
-    except (OSError, ValueError) as error:
-        return _fail(f"--out: {error}")
+        lock = _open_store(store, settings)
+    except ValueError as error:
+        return _fail(str(error))
     try:
         if not args.report_only:
             client = cluster = None
@@ -727,7 +731,6 @@ TEAM_POLICIES = "team-search,sector-lawnmower"
 
 def _team_bench(args: argparse.Namespace) -> int:
     import os
-    import shlex
     import time
 
     from research import field_bench as bench
@@ -766,16 +769,11 @@ def _team_bench(args: argparse.Namespace) -> int:
         return _fail(str(error))
     out = Path(args.out)
     store = ResultStore(out)
-    argv = sys.argv[1:]
-    if "team-bench" in argv:
-        argv = argv[argv.index("team-bench") + 1:]
-    command = args.command_line or "uav-search team-bench " + " ".join(shlex.quote(a) for a in argv)
+    command = command_line(args, "team-bench")
     try:
-        for setting in settings:
-            store.load(setting)
-        lock = store.lock()
-    except (OSError, ValueError) as error:
-        return _fail(f"--out: {error}")
+        lock = _open_store(store, settings)
+    except ValueError as error:
+        return _fail(str(error))
     try:
         if not args.report_only:
             def progress(setting: Any, index: int, record: dict) -> None:

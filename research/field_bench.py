@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.config import steps_in_budget
 from research.reproduce import ResultStore, Setting, record_to_dict
 
 SCENARIO_KEYS = {"launch", "prior", "cell_m", "battery_minutes", "step_seconds", "description"}
@@ -132,7 +133,7 @@ def build_scenario(name: str, data: Mapping[str, Any], defaults: Mapping[str, An
         if "max_steps" not in model_fields:
             if battery is None or step is None:
                 raise ValueError("max_steps: give max_steps, or battery_minutes and step_seconds")
-            model_fields["max_steps"] = int(60.0 * battery // step)
+            model_fields["max_steps"] = steps_in_budget(battery, step)
             if model_fields["max_steps"] < 1:
                 raise ValueError(f"max_steps: a {battery:g}-minute battery at {step:g} s a step "
                                  "flies no step")

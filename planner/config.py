@@ -44,6 +44,9 @@ DEFAULT_ALGORITHMS = {"paper": "pomcp", "field": "field-search"}
 # fly the field variant only, and are not single-drone policies (not in ALGORITHMS).
 MAX_DRONES = 4
 TEAM_ALGORITHMS = ("team-search", "sector-lawnmower")
+# What a planner config may name: a single-drone policy's algorithm, or a team's
+# (planner.team_policy.TeamPolicy flies those; make_policy refuses them).
+PLANNER_ALGORITHMS = (*ALGORITHMS, *TEAM_ALGORITHMS)
 # How a drone planned after others takes their intentions (planner.team_search).
 TEAM_COORDINATIONS = ("arrival", "macro", "next", "sector", "voronoi", "none")
 LEAF_VALUES = ("belief", "belief-tour", "mdp", "point-based", "rollout", "rollout-policy")
@@ -212,8 +215,8 @@ class PlannerConfig:
     policy_file: str | None = None  # alpha-vectors: a SARSOP .policy file (planner.alpha_vectors)
 
     def __post_init__(self) -> None:
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm: {self.algorithm!r} is not one of {ALGORITHMS}")
+        if self.algorithm not in PLANNER_ALGORITHMS:
+            raise ValueError(f"algorithm: {self.algorithm!r} is not one of {PLANNER_ALGORITHMS}")
         if self.time_ms is not None:
             _check_real("time_ms", self.time_ms, 0.0, 3_600_000.0, low_open=True)
         if self.simulations is not None:

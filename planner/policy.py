@@ -24,6 +24,7 @@ from planner.config import (
     FIELD_BASELINES,
     LOOK,
     POINT_BASED_MAX_N,
+    TEAM_ALGORITHMS,
     Decision,
     ModelConfig,
     Observation,
@@ -335,6 +336,9 @@ def make_policy(model: ModelConfig | Mapping[str, Any],
             planner = PlannerConfig.from_dict({**planner.to_dict(), **planner_fields})
     else:
         planner = PlannerConfig.from_dict({**dict(planner), **planner_fields})
+    if planner.algorithm in TEAM_ALGORITHMS:
+        raise ValueError(f"algorithm: {planner.algorithm} plans a team of drones "
+                         "(planner.team_policy.TeamPolicy), not one drone")
     if planner.algorithm == "alpha-vectors":
         return _alpha_vector_policy(model, planner, start, vectors)
     return POLICIES[planner.algorithm](model, planner, start)

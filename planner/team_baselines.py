@@ -58,34 +58,63 @@ class SectorLawnmower:
         self._flown = np.zeros((self.n, self.n), dtype=bool)
         self.rng = np.random.default_rng(self.seed)
 
-    def plan(self, wheres: Sequence[int]) -> tuple[list[int], dict]:
+    def _cells(self, wheres: Sequence[int | None]) -> list[Cell]:
+        """The drones' cells (None: a landed drone, in `plan_drone`); level-1 cells flown."""
         if not self._routes:
             raise RuntimeError("reset(starts) first")
-        cells = [cell_of(self.n, int(w)) for w in wheres]
-        for x, y, z in cells:
+        if len(wheres) != self.drones:
+            raise ValueError(f"wheres: expected {self.drones} drone cells")
+        cells = [None if w is None else cell_of(self.n, int(w)) for w in wheres]
+        for cell in cells:
+            if cell is not None and cell[2] == 1:
+                self._flown[cell[1], cell[0]] = True
+        return cells  # type: ignore[return-value]
+
+    def _plan_drone(self, i: int, cells: Sequence[Cell], reserved: Sequence[Cell | None]
+                    ) -> tuple[int, bool]:
+        """Drone i's next step of its sweep, legal against `cells` and `reserved`."""
+        x, y, z = cells[i]
+        route = self._routes[i]
+        while True:
+            while self._next[i] < len(route) and self._flown[route[self._next[i]][1],
+                                                             route[self._next[i]][0]]:
+                self._next[i] += 1
+            if self._next[i] < len(route):
+                break
+            for gx, gy in route:  # a walking target: sweep the strip again
+                self._flown[gy, gx] = False
             if z == 1:
                 self._flown[y, x] = True
+            self._next[i] = 0
+        gx, gy = route[self._next[i]]
+        proposed = int(step_toward(x, y, z, gx, gy, 1))
+        return legal_action(self.n, self.levels, cells, reserved, i, proposed, (gx, gy, 1),
+                            self.rng)
+
+    def plan(self, wheres: Sequence[int]) -> tuple[list[int], dict]:
+        cells = self._cells(wheres)
         reserved: list[Cell | None] = [None] * self.drones
         actions = []
         refused = 0
-        for i, (x, y, z) in enumerate(cells):
-            route = self._routes[i]
-            while True:
-                while self._next[i] < len(route) and self._flown[route[self._next[i]][1],
-                                                                 route[self._next[i]][0]]:
-                    self._next[i] += 1
-                if self._next[i] < len(route):
-                    break
-                for gx, gy in route:  # a walking target: sweep the strip again
-                    self._flown[gy, gx] = False
-                if z == 1:
-                    self._flown[y, x] = True
-                self._next[i] = 0
-            gx, gy = route[self._next[i]]
-            proposed = int(step_toward(x, y, z, gx, gy, 1))
-            action, replaced = legal_action(self.n, self.levels, cells, reserved, i, proposed,
-                                            (gx, gy, 1), self.rng)
+        for i in range(self.drones):
+            action, replaced = self._plan_drone(i, cells, reserved)
             refused += replaced
             reserved[i] = intended_cell(self.n, self.levels, cells[i], action)
             actions.append(action)
         return actions, {"simulations": 0, "refused": refused}
+
+    def plan_drone(self, wheres: Sequence[int | None], reserved: Sequence[Cell | None], i: int
+                   ) -> tuple[int, dict]:
+        """Drone i's action alone, when drones decide at their own pace: legal against every
+        drone's cell and the others' standing reservations (`reserved[i]` is ignored); a
+        landed drone's `wheres` entry is None."""
+        if not 0 <= i < self.drones:
+            raise ValueError(f"drone: {i!r} is outside [0, {self.drones - 1}]")
+        if len(wheres) == self.drones and wheres[i] is None:
+            raise ValueError(f"wheres[{i}]: the drone that decides needs its cell")
+        if len(reserved) != self.drones:
+            raise ValueError(f"reserved: expected {self.drones} entries, one per drone")
+        cells = self._cells(wheres)
+        others = [None if j == i else cell for j, cell in enumerate(reserved)]
+        action, replaced = self._plan_drone(i, cells, others)
+        return action, {"simulations": 0, "replaced": bool(replaced)}

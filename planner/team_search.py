@@ -365,12 +365,9 @@ class TeamSearch:
                 condition_pass_miss(view, np.array(first, dtype=np.int64), len(first))
         return view
 
-    def plan(self, belief: np.ndarray, wheres: Sequence[int], steps_left: int,
-             time_ms: float | None = 100.0,
-             simulations: int | None = None) -> tuple[list[int], dict]:
-        """The round's actions, drone by drone, from the team's belief (n*n) and the drones'
-        cells (encoded as the model's `where`)."""
-        began = time.perf_counter_ns()
+    def _check(self, belief: np.ndarray, wheres: Sequence[int | None]) -> list[Cell]:
+        """The drones' cells from `wheres` (None: a drone that has landed, in `plan_drone`),
+        after checking them and the belief; the belief, normalised, into the working copy."""
         n, k = self.n, self.drones
         m = n * n
         if belief.shape != (m,) or not np.isfinite(belief).all() or belief.min() < 0.0:
@@ -380,14 +377,66 @@ class TeamSearch:
             raise ValueError("belief: all zero, nothing to plan from")
         if len(wheres) != k:
             raise ValueError(f"wheres: expected {k} drone cells")
-        cells = [cell_of(n, int(w)) for w in wheres]
-        if len(set(cells)) != k or any(not 0 <= int(w) < m * self.levels for w in wheres):
+        present = [int(w) for w in wheres if w is not None]
+        if len(set(present)) != len(present) \
+                or any(not 0 <= w < m * self.levels for w in present):
             raise ValueError("wheres: drone cells must be in the field and pairwise distinct")
+        if len(present) < k and self.settings.coordination in ("sector", "voronoi"):
+            raise ValueError(f"wheres: coordination {self.settings.coordination!r} needs "
+                             "every drone's cell")
+        cells = [None if w is None else cell_of(n, int(w)) for w in wheres]
         np.divide(belief, total, out=self._work)
-        coordination = self.settings.coordination
-        if coordination == "sector" and self._strips is None:
+        if self.settings.coordination == "sector" and self._strips is None:
             self._strips = strip_order(cells)
-        bounds = strips(n, k)
+        return cells  # type: ignore[return-value]
+
+    def _plan_drone(self, i: int, cells: Sequence[Cell], reserved: Sequence[Cell | None],
+                    steps_left: int, share: float | None, simulations: int | None
+                    ) -> tuple[int, dict, bool]:
+        """Drone i's action on the working belief, legal against `cells` and the others'
+        `reserved`; its intention recorded as `coordination` says. Returns (action, the
+        single-drone planner's stats, whether the rule replaced its proposal)."""
+        n, k = self.n, self.drones
+        coordination = self.settings.coordination
+        view = self._work
+        if coordination == "arrival":
+            view = self._arrival_view(cells, i)
+        if coordination == "voronoi":
+            xs = np.array([c[0] for c in cells], dtype=np.int64)
+            ys = np.array([c[1] for c in cells], dtype=np.int64)
+            zs = np.array([c[2] for c in cells], dtype=np.int64)
+            if restrict_to_nearest(self._work, n, xs, ys, zs, i, self._sector) > 0.0:
+                view = self._sector
+        if coordination == "sector":
+            x_lo, x_hi = strips(n, k)[self._strips[i]]  # type: ignore[index]
+            if restrict_to_columns(self._work, n, x_lo, x_hi, self._sector) > 0.0:
+                view = self._sector
+        search = self.searches[i]
+        proposed, stats = search.plan(view, where_of(n, cells[i]), steps_left, simulations, share)
+        macro = search.macro
+        goal = macro if macro is not None else intended_cell(n, self.levels, cells[i], proposed)
+        action, replaced = legal_action(n, self.levels, cells, reserved, i, proposed, goal,
+                                        self.rng)
+        if coordination in ("macro", "next") and i + 1 < k:
+            self._leave_misses(cells[i], action, macro)
+        if coordination == "arrival":
+            self._intents[i] = self._intent(view, cells[i], action, macro)
+        return action, stats, replaced
+
+    def _age_intents(self, rounds: float) -> None:
+        """`rounds` of time pass: every intention's expected arrivals come that much sooner."""
+        self._intents = [None if intent is None else
+                         ([(x, y, z, t - rounds) for x, y, z, t in intent[0]],
+                          [(c, t - rounds) for c, t in intent[1]]) for intent in self._intents]
+
+    def plan(self, belief: np.ndarray, wheres: Sequence[int], steps_left: int,
+             time_ms: float | None = 100.0,
+             simulations: int | None = None) -> tuple[list[int], dict]:
+        """The round's actions, drone by drone, from the team's belief (n*n) and the drones'
+        cells (encoded as the model's `where`)."""
+        began = time.perf_counter_ns()
+        k = self.drones
+        cells = self._check(belief, wheres)
         reserved: list[Cell | None] = [None] * k
         actions: list[int] = []
         macros: list[str] = []
@@ -398,41 +447,46 @@ class TeamSearch:
             if time_ms is not None:
                 spent = (time.perf_counter_ns() - began) / 1e6
                 share = max(time_ms - spent, 0.0) / (k - i)
-            view = self._work
-            if coordination == "arrival":
-                view = self._arrival_view(cells, i)
-            if coordination == "voronoi":
-                xs = np.array([c[0] for c in cells], dtype=np.int64)
-                ys = np.array([c[1] for c in cells], dtype=np.int64)
-                zs = np.array([c[2] for c in cells], dtype=np.int64)
-                if restrict_to_nearest(self._work, n, xs, ys, zs, i, self._sector) > 0.0:
-                    view = self._sector
-            if coordination == "sector":
-                x_lo, x_hi = bounds[self._strips[i]]  # type: ignore[index]
-                if restrict_to_columns(self._work, n, x_lo, x_hi, self._sector) > 0.0:
-                    view = self._sector
-            search = self.searches[i]
-            proposed, stats = search.plan(view, where_of(n, cells[i]), steps_left, simulations,
-                                          share)
+            action, stats, replaced = self._plan_drone(i, cells, reserved, steps_left, share,
+                                                       simulations)
             leaves += int(stats["simulations"])
-            macro = search.macro
-            goal = macro if macro is not None else intended_cell(n, self.levels, cells[i],
-                                                                 proposed)
-            action, replaced = legal_action(n, self.levels, cells, reserved, i, proposed, goal,
-                                            self.rng)
             refused += replaced
-            reserved[i] = intended_cell(n, self.levels, cells[i], action)
+            reserved[i] = intended_cell(self.n, self.levels, cells[i], action)
             actions.append(action)
             macros.append(str(stats.get("macro")))
-            if coordination in ("macro", "next") and i + 1 < k:
-                self._leave_misses(cells[i], action, macro)
-            if coordination == "arrival":
-                self._intents[i] = self._intent(view, cells[i], action, macro)
-        if coordination == "arrival":
+        if self.settings.coordination == "arrival":
             # A round passes before the later drones' intentions are read again.
-            self._intents = [None if intent is None else
-                             ([(x, y, z, t - 1.0) for x, y, z, t in intent[0]],
-                              [(c, t - 1.0) for c, t in intent[1]]) for intent in self._intents]
+            self._age_intents(1.0)
         elapsed_ms = (time.perf_counter_ns() - began) / 1e6
         return actions, {"simulations": leaves, "elapsed_ms": elapsed_ms, "refused": refused,
                          "macros": macros}
+
+    def forget(self, i: int) -> None:
+        """Drone i has landed: its intention no longer counts for the others."""
+        self._intents[i] = None
+
+    def plan_drone(self, belief: np.ndarray, wheres: Sequence[int | None],
+                   reserved: Sequence[Cell | None], i: int, steps_left: int,
+                   time_ms: float | None = 100.0, simulations: int | None = None
+                   ) -> tuple[int, dict]:
+        """Drone i's action alone, when drones decide at their own pace (the service): on
+        the team's belief, legal against every drone's cell (`wheres`) and the others'
+        standing reservations (`reserved[i]` is ignored); a landed drone's `wheres` entry is
+        None. The whole budget is drone i's; the others' intentions age by 1/k of a round,
+        one drone's step of time."""
+        began = time.perf_counter_ns()
+        if not 0 <= i < self.drones:
+            raise ValueError(f"drone: {i!r} is outside [0, {self.drones - 1}]")
+        if len(wheres) == self.drones and wheres[i] is None:
+            raise ValueError(f"wheres[{i}]: the drone that decides needs its cell")
+        if len(reserved) != self.drones:
+            raise ValueError(f"reserved: expected {self.drones} entries, one per drone")
+        cells = self._check(belief, wheres)
+        others = [None if j == i else cell for j, cell in enumerate(reserved)]
+        action, stats, replaced = self._plan_drone(i, cells, others, steps_left, time_ms,
+                                                   simulations)
+        if self.settings.coordination == "arrival":
+            self._age_intents(1.0 / self.drones)
+        stats = {**stats, "replaced": bool(replaced),
+                 "elapsed_ms": (time.perf_counter_ns() - began) / 1e6}
+        return action, stats

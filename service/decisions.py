@@ -4,14 +4,18 @@ A step takes the mission's lock, runs the belief update and the decision in a pl
 thread and the log write in a writer thread, then commits the step in memory and pushes
 it to the watchers. The critical section is shielded from cancellation: a drone that
 hangs up mid-step still gets its decision logged, and finds it on reconnect by `seq`.
+
+What is particular to one drone's decisions is its `Flight`: the single drone's
+(`SoloFlight`, here), or one drone of a team mission (`service.team.TeamFlight`), each
+with its own steps and `seq`.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
 
 import anyio
 import anyio.to_thread
@@ -28,6 +32,7 @@ from service.planning import FALLBACK_ALGORITHM, DecisionCancelled, Planning
 from service.policies import PolicyUnavailable
 from service.replay import Replayer
 from service.store import MissionStore, StoredStep
+from service.team import TeamFlight, slot_of
 
 if TYPE_CHECKING:
     from service.config import Settings
@@ -38,6 +43,57 @@ logger = logging.getLogger(__name__)
 def _ended(mission: Mission, detail: str = "") -> ApiError:
     return ApiError(409, "mission_ended", f"mission {mission.id} has ended: {mission.state}"
                     f"{detail}", "seq", state=mission.state)
+
+
+class Flight(Protocol):
+    """One drone's decisions in a mission."""
+
+    @property
+    def steps(self) -> Sequence[StoredStep]:
+        """This drone's steps, by seq."""
+        ...
+
+    def check(self, seq: int, data: Mapping[str, Any]) -> Observation:
+        """Under the lock, before anything changes: the report for `seq`, or the error."""
+        ...
+
+    def decide(self, seq: int, observation: Observation, received_at: float
+               ) -> tuple[StoredStep, list[list[float]]]:
+        """In a planning thread: the update and the decision; nothing changes on a 422."""
+        ...
+
+    def commit(self, step: StoredStep) -> None:
+        """In memory, once the step is logged (the mission's own record is done already)."""
+        ...
+
+    def announce(self, events: EventHub, step: StoredStep) -> None:
+        """After the step is pushed to the watchers: what else must be told."""
+        ...
+
+
+class SoloFlight:
+    """A single-drone mission's decisions: its steps are the mission's."""
+
+    def __init__(self, decisions: Decisions, mission: Mission) -> None:
+        self.decisions = decisions
+        self.mission = mission
+
+    @property
+    def steps(self) -> Sequence[StoredStep]:
+        return self.mission.steps
+
+    def check(self, seq: int, data: Mapping[str, Any]) -> Observation:
+        return check_observation(self.mission.model, seq, data)
+
+    def decide(self, seq: int, observation: Observation, received_at: float
+               ) -> tuple[StoredStep, list[list[float]]]:
+        return self.decisions._decide(self.mission, seq, observation, received_at)
+
+    def commit(self, step: StoredStep) -> None:
+        pass
+
+    def announce(self, events: EventHub, step: StoredStep) -> None:
+        pass
 
 
 class Decisions:
@@ -69,47 +125,61 @@ class Decisions:
                            headers={"Retry-After": str(self.settings.prepare_retry_after_s)},
                            state="preparing")
 
+    def flight(self, mission: Mission, drone: int | None) -> Flight:
+        """The decisions of drone `drone` (None: the mission's first, as the routes without a
+        drone index say); 404 `no_drone` for a drone the mission does not have."""
+        if mission.team is None:
+            if drone not in (None, 0):
+                slot_of(mission, drone)  # raises no_drone
+            return SoloFlight(self, mission)
+        return TeamFlight(mission, drone or 0, self.planning, self.settings)
+
     async def step(self, mission: Mission, seq: int, data: Mapping[str, Any],
-                   hold_while_preparing: bool = False) -> StoredStep:
-        """Handle the observation for decision `seq`; return decision `seq` (logged).
+                   hold_while_preparing: bool = False, drone: int | None = None) -> StoredStep:
+        """Handle the observation for decision `seq` (of `drone`, in a team mission); return
+        decision `seq` (logged).
 
         A mission still `preparing` is waited for first: `prepare_wait_s` seconds, then
         503 `preparing`; or, `hold_while_preparing` (the drone's link), until it is ready
         or ends."""
+        flight = self.flight(mission, drone)
         if not mission.prepared.is_set():
             await self.wait_prepared(mission, None if hold_while_preparing
                                      else self.settings.prepare_wait_s)
         async with mission.lock:
-            if seq < mission.next_seq:
+            if seq < len(flight.steps):
                 self.metrics.retries.inc()
-                return mission.steps[seq]
-            observation = await self._admit(mission, seq, data)
+                return flight.steps[seq]
+            observation = await self._admit(mission, flight, seq, data)
             state_before = mission.state
             # Shielded: once the planner has the observation, the step is finished and
             # logged even if the caller goes away; the drone finds it again by seq.
             with anyio.CancelScope(shield=True):
-                step, belief = await self._take(mission, seq, observation)
+                step, belief = await self._take(mission, flight, seq, observation)
         self.events.publish(mission, {"type": "step", **step_json(step), "belief": belief})
         if mission.state != state_before:
             self.events.publish(mission, {"type": "state", "state": mission.state,
                                           "reason": mission.end_reason})
+        flight.announce(self.events, step)
         return step
 
-    async def _admit(self, mission: Mission, seq: int, data: Mapping[str, Any]) -> Observation:
+    async def _admit(self, mission: Mission, flight: Flight, seq: int,
+                     data: Mapping[str, Any]) -> Observation:
         """Under the lock: the observation for the next `seq`, once the planner matches the
         log; else the error to answer (an ended mission, a gap, not ready, bad input)."""
         if mission.ended:
             self.metrics.rejected.inc("ended")
             raise _ended(mission)
-        if seq > mission.next_seq:
+        next_seq = len(flight.steps)
+        if seq > next_seq:
             self.metrics.rejected.inc("seq_gap")
             raise ApiError(409, "seq_gap", f"seq {seq} is ahead: the next expected seq is "
-                           f"{mission.next_seq}", "seq", expected_seq=mission.next_seq)
+                           f"{next_seq}", "seq", expected_seq=next_seq)
         self.lifecycle.require_ready()
         try:
-            observation = check_observation(mission.model, seq, data)
-        except ApiError:
-            self.metrics.rejected.inc("invalid")
+            observation = flight.check(seq, data)
+        except ApiError as error:
+            self.metrics.rejected.inc("ended" if error.status == 409 else "invalid")
             raise
         if not mission.rebuilt.is_set():
             with anyio.move_on_after(self.settings.rebuild_wait_s):
@@ -121,7 +191,7 @@ class Decisions:
                 raise _ended(mission)
         return observation
 
-    async def _take(self, mission: Mission, seq: int, observation: Observation
+    async def _take(self, mission: Mission, flight: Flight, seq: int, observation: Observation
                     ) -> tuple[StoredStep, list[list[float]]]:
         """Decide, log, and commit the step in memory (shielded, under the lock)."""
         received_at, started = time.time(), time.perf_counter()
@@ -134,8 +204,7 @@ class Decisions:
                 raise _ended(mission, f": {mission.end_reason}") from None
         self.planning.decisions_in_progress += 1
         try:
-            step, belief = await self.planning.run(self._decide, mission, seq, observation,
-                                                   received_at)
+            step, belief = await self.planning.run(flight.decide, seq, observation, received_at)
         except ApiError:
             self.metrics.rejected.inc("invalid")
             raise
@@ -152,6 +221,7 @@ class Decisions:
         await anyio.to_thread.run_sync(self._log_step, mission, step, belief,
                                        limiter=self.writing)
         mission.steps.append(step)
+        flight.commit(step)
         mission.belief, mission.belief_seq = belief, step.seq
         mission.state, mission.updated_at = step.state, step.decided_at
         if mission.ended:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import Depends, Request
+from fastapi import Depends, Path, Request
 from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
@@ -75,11 +75,44 @@ def authorize_mission(settings: Settings, manager: MissionManager, mission_id: s
         mission = manager.find(mission_id)
         if mission is not None and manager.token_matches(mission, token):
             return mission
+        owner = manager.token_drone(mission, token) if mission is not None else None
+        if owner is not None:
+            raise ApiError(403, "forbidden", f"this token is drone {owner}'s: the routes "
+                           "without a drone index are drone 0's; use "
+                           f"/api/v1/missions/{{id}}/drones/{owner}/...")
         if manager.any_token_matches(token):
             raise ApiError(403, "forbidden", "this mission token is for another mission")
         raise unauthorized("wrong token")
     except ApiError as error:
         manager.metrics.auth_failures.inc(str(error.status))
+        raise
+
+
+def authorize_drone(settings: Settings, manager: MissionManager, mission_id: str, drone: int,
+                    token: str | None) -> Mission:
+    """The operator, or drone `drone` of this mission with its own token. Raises 401, 403, or
+    404 (`not_found`; `no_drone` for a drone the mission does not have)."""
+    if token is not None and tokens_equal(token, operator_token(settings)):
+        mission = manager.get(mission_id)
+        manager.decisions.flight(mission, drone)  # no_drone
+        return mission
+    try:
+        if token is None:
+            raise unauthorized()
+        mission = manager.find(mission_id)
+        owner = manager.token_drone(mission, token) if mission is not None else None
+        if mission is not None and owner is not None:
+            manager.decisions.flight(mission, drone)  # no_drone
+            if owner != drone:
+                raise ApiError(403, "forbidden", f"this token is drone {owner}'s: drone "
+                               f"{drone}'s routes take drone {drone}'s token")
+            return mission
+        if manager.any_token_matches(token):
+            raise ApiError(403, "forbidden", "this mission token is for another mission")
+        raise unauthorized("wrong token")
+    except ApiError as error:
+        if error.status in (401, 403):
+            manager.metrics.auth_failures.inc(str(error.status))
         raise
 
 
@@ -89,11 +122,19 @@ def mission_for_drone(mission_id: str, settings: SettingsDep, manager: ManagerDe
     return authorize_mission(settings, manager, mission_id, token)
 
 
+def mission_for_team_drone(mission_id: str, drone: Annotated[int, Path(ge=0, le=1000)],
+                           settings: SettingsDep, manager: ManagerDep,
+                           credentials: Credentials) -> Mission:
+    token = credentials.credentials if credentials is not None else None
+    return authorize_drone(settings, manager, mission_id, drone, token)
+
+
 def mission_for_operator(mission_id: str, manager: ManagerDep, _operator: OperatorDep) -> Mission:
     return manager.get(mission_id)
 
 
 DroneMissionDep = Annotated[Mission, Depends(mission_for_drone)]
+TeamDroneMissionDep = Annotated[Mission, Depends(mission_for_team_drone)]
 OperatorMissionDep = Annotated[Mission, Depends(mission_for_operator)]
 
 

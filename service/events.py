@@ -41,11 +41,13 @@ class Link:
 
 
 class Channel(Protocol):
-    """What the hub needs of a mission."""
+    """What the hub needs of a mission (or of one drone of a team mission)."""
 
     id: str
     subscribers: set[Subscriber]
     link: Link | None
+
+    def open_links(self) -> list[Link]: ...
 
 
 class EventHub:
@@ -74,26 +76,28 @@ class EventHub:
             mission.subscribers.discard(subscriber)
 
     @contextmanager
-    def attach_link(self, mission: Channel) -> Iterator[Link]:
-        """Make this the mission's drone link; an older one still open is told to close."""
+    def attach_link(self, mission: Channel, drone: int | None = None) -> Iterator[Link]:
+        """Make this the mission's drone link (`drone`: that team drone's); an older one
+        still open is told to close."""
         link = Link(asyncio.Queue(maxsize=LINK_OUTBOX_SIZE))
         old = mission.link
         if old is not None:
             old.replaced = True
             self.send(old, None)
         mission.link = link
-        self.publish(mission, {"type": "link", "connected": True})
+        tag = {} if drone is None else {"drone": drone}
+        self.publish(mission, {"type": "link", "connected": True, **tag})
         try:
             yield link
         finally:
             if mission.link is link:
                 mission.link = None
-                self.publish(mission, {"type": "link", "connected": False})
+                self.publish(mission, {"type": "link", "connected": False, **tag})
 
     def tell_link(self, mission: Channel, frame: dict[str, Any]) -> None:
-        """A frame for the mission's drone, if one is connected."""
-        if mission.link is not None:
-            self.send(mission.link, frame)
+        """A frame for the mission's drone (every drone of a team), if one is connected."""
+        for link in mission.open_links():
+            self.send(link, frame)
 
     @staticmethod
     def send(link: Link, frame: dict[str, Any] | None) -> bool:
@@ -110,8 +114,8 @@ class EventHub:
         for mission in missions:
             for subscriber in list(mission.subscribers):
                 self._end(subscriber)
-            if mission.link is not None:
-                self.send(mission.link, None)
+            for link in mission.open_links():
+                self.send(link, None)
 
     @staticmethod
     def _end(subscriber: Subscriber) -> None:

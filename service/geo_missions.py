@@ -48,11 +48,13 @@ def expand(body: MissionCreate) -> tuple[MissionCreate, dict[str, Any]]:
         plan = plan_area(area.model_dump(), start)
     except GeoInputError as error:
         raise invalid(str(error), error.field) from None
+    # A team given each drone's start takes no mission start from the area.
+    own_starts = body.team is not None and body.team.starts is not None
     expanded = body.model_copy(update={
         "model": model.model_copy(update={"variant": "field", "n": plan.grid.n,
                                           "levels": plan.levels, "prior": list(plan.prior)}),
         "field": FieldIn(**plan.field),
-        "start": StartIn(**plan.start),
+        "start": body.start if own_starts else StartIn(**plan.start),
         "area": None,
     })
     return expanded, plan.record

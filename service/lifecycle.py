@@ -28,6 +28,7 @@ from service.replay import Replayer, end_in_log, load_missions
 from service.schemas import MissionCreate
 from service.solves import SolveFailed, SolveService, needs_vectors
 from service.store import MissionStore, StoredMission
+from service.team import team_state
 
 if TYPE_CHECKING:
     from service.config import Settings
@@ -197,9 +198,10 @@ class Lifecycle:
         return mission_config(body, self.settings, self.planning.available_algorithms,
                               self.planning.policies)
 
-    async def create(self, body: MissionCreate) -> tuple[Mission, str]:
-        """A new mission, `ready`; or `preparing` when its offline vectors must be solved
-        first (answered at once: the solve runs in the worker, the first step waits for it)."""
+    async def create(self, body: MissionCreate) -> tuple[Mission, list[str]]:
+        """A new mission, `ready`, and its drones' tokens (one; a team's, one per drone); or
+        `preparing` when its offline vectors must be solved first (answered at once: the
+        solve runs in the worker, the first step waits for it)."""
         self.require_ready()
         if body.area is None:
             config, model, planner = self.mission_config(body)
@@ -211,16 +213,22 @@ class Lifecycle:
             return await self._create(config, model, planner)
 
     async def _create(self, config: dict[str, Any], model: ModelConfig, planner: PlannerConfig
-                      ) -> tuple[Mission, str]:
-        token = new_token()
+                      ) -> tuple[Mission, list[str]]:
+        team = config.get("team")
+        tokens = [new_token() for _ in range(team["drones"] if team is not None else 1)]
+        if team is not None:
+            team["token_sha256"] = [token_digest(token) for token in tokens]
         now = time.time()
         mission = Mission(id=secrets.token_hex(8), created_at=now, updated_at=now, config=config,
-                          model=model, planner=planner, token_sha256=token_digest(token),
+                          model=model, planner=planner, token_sha256=token_digest(tokens[0]),
                           state="ready")
+        if team is not None:
+            mission.team = team_state(mission)
 
         def build() -> None:
             try:
-                mission.policy, record = self.planning.make_policy(model, planner, config["start"])
+                mission.policy, record = self.planning.make_policy(model, planner, config["start"],
+                                                                   team=team)
             except ValueError as error:
                 raise from_value_error(error) from None
             if record is not None:
@@ -246,9 +254,10 @@ class Lifecycle:
         if not ready:
             self.in_background(self._prepare(mission))
         self.events.publish(mission, {"type": "state", "state": mission.state})
-        logger.info("mission %s created (%s, %s)%s", mission.id, model.variant,
-                    planner.algorithm, "; preparing" if not ready else "")
-        return mission, token
+        logger.info("mission %s created (%s, %s%s)%s", mission.id, model.variant,
+                    planner.algorithm, f", {len(tokens)} drones" if team is not None else "",
+                    "; preparing" if not ready else "")
+        return mission, tokens
 
     async def abort(self, mission: Mission, reason: str = "aborted by the operator") -> Mission:
         """End the mission `aborted`; aborting an aborted mission is harmless, another end 409."""

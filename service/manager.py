@@ -33,6 +33,7 @@ from service.replay import Replayer
 from service.schemas import MissionCreate
 from service.solves import SolveService
 from service.store import MissionStore, StoredEvent, StoredStep
+from service.team import TeamDrones
 
 if TYPE_CHECKING:
     from service.config import Settings
@@ -59,13 +60,15 @@ class MissionManager:
         self.decisions = Decisions(store, settings, metrics, self.planning, self.replayer,
                                    self.lifecycle, self.events, writing)
         self.event_log = EventLog(store, self.events, writing, self.lifecycle.in_background)
+        self.team = TeamDrones(store, self.events, self.planning, writing,
+                               self.lifecycle.in_background)
         missions = self.registry
         metrics.bind_gauges([
             Gauge("uav_search_missions", "Missions by state.",
                   lambda: {(s,): float(c) for s, c in missions.count_by_state().items()},
                   ("state",)),
             Gauge("uav_search_links_open", "Drone links connected.",
-                  lambda: {(): float(sum(m.link is not None for m in missions))}),
+                  lambda: {(): float(sum(len(m.open_links()) for m in missions))}),
             Gauge("uav_search_watchers", "Event websockets open.",
                   lambda: {(): float(sum(len(m.subscribers) for m in missions))}),
             Gauge("uav_search_missions_rebuilding", "Active missions still replaying their log.",
@@ -122,6 +125,10 @@ class MissionManager:
     def token_matches(self, mission: Mission, token: str) -> bool:
         return self.registry.token_matches(mission, token)
 
+    def token_drone(self, mission: Mission, token: str) -> int | None:
+        """The drone of `mission` whose token this is, or None."""
+        return self.registry.token_drone(mission, token)
+
     def any_token_matches(self, token: str) -> bool:
         """Whether `token` is the drone token of some mission."""
         return self.registry.any_token_matches(token)
@@ -132,9 +139,11 @@ class MissionManager:
         events = await anyio.to_thread.run_sync(self.store.events, mission.id)
         return steps, events
 
-    async def step_belief(self, mission: Mission, seq: int) -> list[list[float]] | None:
-        """The belief decision `seq` was planned from, as the log has it (None: not logged)."""
-        return await anyio.to_thread.run_sync(self.store.step_belief, mission.id, seq)
+    async def step_belief(self, mission: Mission, seq: int, drone: int | None = None
+                          ) -> list[list[float]] | None:
+        """The belief decision `seq` (of `drone`, in a team mission) was planned from, as the
+        log has it (None: not logged)."""
+        return await anyio.to_thread.run_sync(self.store.step_belief, mission.id, seq, drone)
 
     # ------------------------------------------------------------------ life
 
@@ -151,8 +160,8 @@ class MissionManager:
         """The config a mission of this body would have, or 422; nothing is created."""
         return self.lifecycle.mission_config(body)
 
-    async def create(self, body: MissionCreate) -> tuple[Mission, str]:
-        """A new mission and its drone's token."""
+    async def create(self, body: MissionCreate) -> tuple[Mission, list[str]]:
+        """A new mission and its drones' tokens (one, or one per drone of a team)."""
         return await self.lifecycle.create(body)
 
     async def abort(self, mission: Mission, reason: str = "aborted by the operator") -> Mission:
@@ -178,12 +187,29 @@ class MissionManager:
         await self.decisions.wait_prepared(mission, timeout_s)
 
     async def step(self, mission: Mission, seq: int, data: Mapping[str, Any],
-                   hold_while_preparing: bool = False) -> StoredStep:
-        """Handle the observation for decision `seq`; return decision `seq` (logged)."""
-        return await self.decisions.step(mission, seq, data, hold_while_preparing)
+                   hold_while_preparing: bool = False, drone: int | None = None) -> StoredStep:
+        """Handle the observation for decision `seq` (of `drone`, in a team mission); return
+        decision `seq` (logged)."""
+        return await self.decisions.step(mission, seq, data, hold_while_preparing, drone)
 
-    def telemetry(self, mission: Mission, frame: dict[str, Any]) -> None:
-        self.event_log.telemetry(mission, frame)
+    def telemetry(self, mission: Mission, frame: dict[str, Any], drone: int | None = None) -> None:
+        """A telemetry frame from the mission's drone (`drone`: that team drone's link)."""
+        if drone is None or mission.team is None:
+            self.event_log.telemetry(mission, frame)
+            return
+        tagged = {**frame, "drone": drone}
+        self.event_log.telemetry(mission, tagged)
+        mission.team.slots[drone].telemetry = mission.telemetry
+        self.team.observe(mission, drone, frame)
+
+    async def stop_drone(self, mission: Mission, drone: int) -> Mission:
+        """Stop one drone: the whole mission's abort for a single drone, else that drone's
+        next decision is done while the others fly on."""
+        if mission.team is None:
+            self.decisions.flight(mission, drone)  # 404 no_drone past drone 0
+            return await self.abort(mission)
+        await self.team.stop(mission, drone)
+        return mission
 
     async def command(self, mission: Mission, command: str, by: str) -> StoredEvent:
         return await self.event_log.command(mission, command, by)

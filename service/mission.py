@@ -21,6 +21,8 @@ from service.store import StoredStep
 if TYPE_CHECKING:
     import numpy as np
 
+    from service.team import TeamState
+
 # `preparing`: created, its offline vectors solving in the worker (service.solves); steps wait.
 ACTIVE_STATES = ("preparing", "ready", "flying")
 END_STATES = ("found", "aborted", "failed", "exhausted")
@@ -65,6 +67,16 @@ class Mission:
     recent_events: deque[dict[str, Any]] = field(
         default_factory=lambda: deque(maxlen=RECENT_EVENTS))
     agent_events_logged: int = 0
+    # A team mission's drones (service.team): their steps, states and links. `steps` above
+    # holds every drone's steps in arrival order, as the log does.
+    team: TeamState | None = None
+
+    def open_links(self) -> list[Link]:
+        """The drone links open: the mission's, or each of its team's drones'."""
+        links = [self.link] if self.link is not None else []
+        if self.team is not None:
+            links += [slot.link for slot in self.team.slots if slot.link is not None]
+        return links
 
     @property
     def start(self) -> dict[str, Any] | None:
@@ -107,14 +119,21 @@ def belief_grid(belief: np.ndarray) -> list[list[float]]:
 
 
 def decision_json(step: StoredStep) -> dict[str, Any]:
-    """The contract's answer to a step: decision `seq`."""
-    return {
-        "seq": step.seq,
+    """The contract's answer to a step: decision `seq`; a team drone's also names the drone
+    and the cells it must not move into (the other drones' cells and reservations)."""
+    head: dict[str, Any] = {"seq": step.seq}
+    if step.drone is not None:
+        head["drone"] = step.drone
+    decision = {
+        **head,
         "action": ACTION_NAMES[step.action] if step.action is not None else None,
         "action_index": step.action,
         "state": step.state,
         "stats": step.stats,
     }
+    if step.drone is not None:
+        decision["reserved"] = step.stats.get("reserved", [])
+    return decision
 
 
 def step_json(step: StoredStep) -> dict[str, Any]:

@@ -11,6 +11,7 @@ from service.admission import refusal
 from service.errors import from_value_error, invalid
 from service.policies import PolicyLibrary
 from service.schemas import MissionCreate
+from service.team import check_algorithm, team_block
 
 if TYPE_CHECKING:
     from service.config import Settings
@@ -41,6 +42,7 @@ def mission_config(body: MissionCreate, settings: Settings, available_algorithms
     planner_data = body.planner.model_dump(exclude_unset=True)
     nullable = ("time_ms", "simulations", "exploration")
     planner_data = {k: v for k, v in planner_data.items() if v is not None or k in nullable}
+    check_algorithm(planner_data, body.team is not None)
     planner_data.setdefault("algorithm", DEFAULT_ALGORITHMS[model.variant])
     if "simulations" in planner_data and "time_ms" not in planner_data:
         planner_data["time_ms"] = None  # a simulations budget alone is deterministic
@@ -76,10 +78,13 @@ def mission_config(body: MissionCreate, settings: Settings, available_algorithms
     if planner.algorithm not in available_algorithms:
         raise invalid(f"planner.algorithm: {planner.algorithm!r} is not available in this "
                       f"build (available: {sorted(available_algorithms)})", "planner.algorithm")
+    team = team_block(body, model) if body.team is not None else None
     start = body.start.model_dump(exclude_none=True) if body.start is not None else None
     field_block = body.field.model_dump() if body.field is not None else None
     config = {"model": model.to_dict(), "planner": planner.to_dict(), "start": start or None,
               "field": field_block}
     if budget is not None:
         config["budget"] = budget
+    if team is not None:
+        config["team"] = team
     return config, model, planner

@@ -8,11 +8,17 @@ import functools
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
-from planner.config import FIELD_ONLY_ALGORITHMS, ModelConfig, PlannerConfig
+from planner.config import (
+    FIELD_ONLY_ALGORITHMS,
+    LOOK,
+    TEAM_ALGORITHMS,
+    ModelConfig,
+    PlannerConfig,
+)
 from service.policies import PolicyLibrary
 
 if TYPE_CHECKING:
@@ -63,7 +69,8 @@ class Planning:
 
     def assume_available(self) -> None:
         """Without a warm-up: every algorithm of this build, untried."""
-        self.available_algorithms = {"pomcp", "heuristic", "random", *FIELD_ONLY_ALGORITHMS}
+        self.available_algorithms = {"pomcp", "heuristic", "random", *FIELD_ONLY_ALGORITHMS,
+                                     *TEAM_ALGORITHMS}
         if self.policies.configured:
             self.available_algorithms.add("alpha-vectors")
 
@@ -97,8 +104,32 @@ class Planning:
             self.available_algorithms.add(algorithm)
         if self.policies.configured:
             self._warm_up_alpha_vectors()
+        self._warm_up_team()
         if not self.available_algorithms:
             raise RuntimeError("no planner algorithm is available")
+
+    def _warm_up_team(self) -> None:
+        """A few decisions of each team planner, two drones stepping in turn."""
+        from planner.team_policy import TeamPolicy
+
+        model = ModelConfig(variant="field", n=5, levels=3)
+        starts = [(2, 2, 3), (2, 2, 2)]
+        for algorithm in TEAM_ALGORITHMS:
+            try:
+                started = time.perf_counter()
+                planner = PlannerConfig(algorithm=algorithm, time_ms=None, simulations=200, seed=0)
+                policy = TeamPolicy(model, planner, 2, starts)
+                for drone in (0, 1, 0, 1):
+                    action = policy.act(drone).action
+                    x, y, z = policy.reservations[drone]
+                    policy.update(drone, action, {"x": x, "y": y, "z": z,
+                                                  "detection": False if action == LOOK else None})
+                policy.belief()
+                logger.info("warm-up %s: %.1f s", algorithm, time.perf_counter() - started)
+            except (NotImplementedError, ValueError, ImportError) as error:
+                logger.warning("team algorithm %s is unavailable: %s", algorithm, error)
+                continue
+            self.available_algorithms.add(algorithm)
 
     def _warm_up_alpha_vectors(self) -> None:
         """A few decisions of the alpha-vectors policy on made-up vectors (no file needed)."""
@@ -119,12 +150,18 @@ class Planning:
         self.available_algorithms.add("alpha-vectors")
 
     def make_policy(self, model: ModelConfig, planner: PlannerConfig,
-                    start: dict[str, Any] | None, recorded: dict[str, Any] | None = None
-                    ) -> tuple[Any, dict[str, Any] | None]:
+                    start: dict[str, Any] | None, recorded: dict[str, Any] | None = None,
+                    team: Mapping[str, Any] | None = None) -> tuple[Any, dict[str, Any] | None]:
         """A new planner, and for alpha-vectors the record of its file (`config.policy`).
 
+        `team` (a team mission's config block): the team's planner from its starts.
         `recorded` given (a rebuild): the policy must be the very file the mission was
         created with, else `PolicyUnavailable`. Otherwise a file that does not fit is 422."""
+        if team is not None:
+            from planner.team_policy import TeamPolicy
+
+            starts = [(c["x"], c["y"], c["z"]) for c in team["starts"]]
+            return TeamPolicy(model, planner, team["drones"], starts), None
         if planner.algorithm != "alpha-vectors":
             from planner import make_policy
 

@@ -8,6 +8,7 @@ from contextlib import contextmanager
 from service.auth import digest_matches
 from service.errors import ApiError
 from service.mission import ALL_STATES, Mission
+from service.team import token_drone
 
 
 class MissionRegistry:
@@ -47,11 +48,19 @@ class MissionRegistry:
 
     @staticmethod
     def token_matches(mission: Mission, token: str) -> bool:
+        """Whether `token` is the mission's drone token (a team's: drone 0's)."""
         return digest_matches(token, mission.token_sha256)
 
+    @staticmethod
+    def token_drone(mission: Mission, token: str) -> int | None:
+        """The drone whose token `token` is (a single-drone mission's: 0), or None."""
+        if mission.team is None:
+            return 0 if digest_matches(token, mission.token_sha256) else None
+        return token_drone(mission, lambda digest: digest_matches(token, digest))
+
     def any_token_matches(self, token: str) -> bool:
-        """Whether `token` is some mission's drone token."""
-        return any(digest_matches(token, m.token_sha256) for m in self._missions.values())
+        """Whether `token` is some mission's drone token (any drone of a team)."""
+        return any(self.token_drone(m, token) is not None for m in self._missions.values())
 
     def count_by_state(self) -> dict[str, int]:
         counts = dict.fromkeys(ALL_STATES, 0)

@@ -17,6 +17,7 @@ from service.mission import RECENT_EVENTS, Mission, belief_grid
 from service.observations import effective_start
 from service.planning import FALLBACK_ALGORITHM, DecisionCancelled, Planning
 from service.store import MissionStore, StoredMission, StoredStep
+from service.team import rebuild_team, team_state
 
 logger = logging.getLogger(__name__)
 
@@ -79,6 +80,8 @@ def _from_stored(stored: StoredMission, trust_config: bool = True) -> Mission:
     )
     if stored.final_belief is not None and stored.steps:
         mission.belief_seq = stored.steps[-1].seq
+    if trust_config and config.get("team") is not None:
+        mission.team = team_state(mission, stored.drone_ends)
     return mission
 
 
@@ -99,6 +102,9 @@ class Replayer:
     def rebuild(self, mission: Mission) -> None:
         """In a planning thread: the calls of the live service, in order, through a new
         planner. `PolicyUnavailable` when the mission's policy file changed or went."""
+        if mission.team is not None:
+            rebuild_team(self, mission)
+            return
         planning = self.planning
         started = time.perf_counter()
         recorded = mission.config.get("policy") or {}

@@ -17,12 +17,14 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationIn
 
 from planner.config import (
     ACTION_NAMES,
-    ALGORITHMS,
     DEFAULT_ALGORITHMS,
     DEFAULT_GUARD,
     LEAF_VALUES,
+    MAX_DRONES,
     MAX_N,
+    PLANNER_ALGORITHMS,
     POINT_BASED_MAX_N,
+    TEAM_ALGORITHMS,
     ModelConfig,
 )
 from service.geo_schemas import AreaIn
@@ -33,8 +35,12 @@ MissionState = Literal["preparing", "ready", "flying", "found", "aborted", "fail
 # The planner's own lists (one source of truth): a tuple subscript is the Literal of its items.
 ActionName = Literal[ACTION_NAMES]  # type: ignore[valid-type]
 Variant = Literal["paper", "field"]
-Algorithm = Literal[ALGORITHMS]  # type: ignore[valid-type]
+# A single drone's algorithms, and a team's (`team` missions: docs/team-search.md).
+Algorithm = Literal[PLANNER_ALGORITHMS]  # type: ignore[valid-type]
 Leaf = Literal[LEAF_VALUES]  # type: ignore[valid-type]
+
+# A team mission's default: the team search (planner.config lists it first).
+DEFAULT_TEAM_ALGORITHM = TEAM_ALGORITHMS[0]
 
 SEQ_MAX = 2**53  # JSON-safe integer range; no real mission gets near it
 
@@ -81,7 +87,9 @@ class PlannerIn(StrictInput):
 
     algorithm: Algorithm | None = Field(
         None, description="default: " + ", ".join(f"{algorithm} on the {variant} variant"
-                                                  for variant, algorithm in DEFAULT_ALGORITHMS.items()),
+                                                  for variant, algorithm in DEFAULT_ALGORITHMS.items())
+        + f"; {DEFAULT_TEAM_ALGORITHM} for a team (`team`), which flies "
+        + " or ".join(TEAM_ALGORITHMS) + " only",
         json_schema_extra={"x-default-by-variant": dict(DEFAULT_ALGORITHMS)})
     time_ms: float | None = Field(
         None, gt=0.0, le=3_600_000.0,
@@ -115,6 +123,23 @@ class StartIn(StrictInput):
     x: json_int(0, MAX_N - 1) | None = Field(None)
     y: json_int(0, MAX_N - 1) | None = Field(None)
     z: json_int(1, MAX_N) | None = Field(None)
+
+
+class CellIn(StrictInput):
+    """A drone's cell in the field: x, y and the level z."""
+
+    x: json_int(0, MAX_N - 1)
+    y: json_int(0, MAX_N - 1)
+    z: json_int(1, MAX_N)
+
+
+class TeamIn(StrictInput):
+    """A team of drones over one belief (`docs/team-search.md`): how many, and where each
+    starts (default: drone i at the mission's start cell, at level top - i)."""
+
+    drones: json_int(1, MAX_DRONES) = Field(description="drones in the team")
+    starts: list[CellIn] | None = Field(
+        None, max_length=MAX_DRONES, description="one start cell per drone, pairwise distinct")
 
 
 class BudgetIn(StrictInput):
@@ -180,6 +205,8 @@ class MissionCreate(StrictInput):
                                     "model.max_steps")
     area: AreaIn | None = Field(None, description="a search area on the map instead of "
                                 "`field` and model.n/levels/prior (docs/geo.md)")
+    team: TeamIn | None = Field(None, description="`field`: several drones over one belief, "
+                                "each with its own token, steps and link")
 
     @field_validator("start")
     @classmethod
@@ -239,14 +266,32 @@ class CommandAccepted(BaseModel):
     at: float
 
 
+# The answers below allow extra keys: a team mission's carry `drone`, `reserved`, `drones`,
+# `team`, `tokens` (declared in the Team* models), a single drone's carry none of them.
+_OPEN = ConfigDict(extra="allow")
+
+
 class DecisionOut(BaseModel):
-    """Decision `seq`; `action` is null once the mission has ended (see `state`)."""
+    """Decision `seq`; `action` is null once the mission has ended (see `state`). A team
+    mission's decision also has `drone` and `reserved` (`TeamDecisionOut`)."""
+
+    model_config = _OPEN
 
     seq: int
     action: ActionName | None
     action_index: int | None
     state: MissionState
     stats: dict[str, Any] = Field(default_factory=dict)
+
+
+class TeamDecisionOut(DecisionOut):
+    """Decision `seq` of one drone of a team mission; `action` is null once the mission has
+    ended or this drone is done (`stats.drone_state`: `stopped` by the operator, or
+    `exhausted` at max_steps)."""
+
+    drone: int = Field(description="the drone this decision is for")
+    reserved: list[list[int]] = Field(
+        description="cells [x, y, z] the other drones hold or have reserved: never move into one")
 
 
 class StepRecord(DecisionOut):
@@ -272,6 +317,8 @@ class PolicyRecord(BaseModel):
 
 
 class MissionConfig(BaseModel):
+    model_config = _OPEN
+
     model: dict[str, Any]
     planner: dict[str, Any]
     start: dict[str, Any] | None
@@ -281,7 +328,24 @@ class MissionConfig(BaseModel):
     area: dict[str, Any] | None = None
 
 
+class DroneSummary(BaseModel):
+    """One drone of a team mission."""
+
+    drone: int
+    state: Literal["flying", "stopped", "exhausted", "landed"] = Field(
+        description="`stopped` by the operator, `exhausted` at max_steps, `landed` (its cell "
+        "freed); else `flying`")
+    next_seq: int = Field(description="this drone's next expected `seq`")
+    cell: list[int] = Field(description="its last known cell [x, y, z]")
+    reserved: list[int] | None = Field(description="the cell it has reserved next, or null")
+    link: bool = Field(description="whether its link is open")
+
+
 class MissionSummary(BaseModel):
+    """A mission; a team mission's also has `drones` and `team` (`TeamSummary`)."""
+
+    model_config = _OPEN
+
     id: str
     state: MissionState = Field(description="`preparing` (offline vectors solving; steps wait, "
                                 "then 503 `preparing` with Retry-After), `ready`, `flying`, "
@@ -301,8 +365,18 @@ class MissionSummary(BaseModel):
 
 
 class MissionCreated(MissionSummary):
+    """A team mission's also has `tokens` (one per drone; `token` is drone 0's)."""
+
     token: str = Field(description="the drone's token for this mission; shown only here")
     config: MissionConfig
+
+
+class TeamMissionSummary(MissionSummary):
+    """A team mission's summary: `step` counts every drone's observations; `next_seq` and
+    `next_action` are drone 0's; `link_connected` is true while any drone's link is open."""
+
+    drones: int = Field(description="drones in the team")
+    team: list[DroneSummary]
 
 
 class MissionPublic(MissionSummary):

@@ -21,8 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
+# Steps in arrival order (`arrival`, per mission from 0, across its drones); `drone` is the
+# drone of a team mission, NULL for a single drone's step (whose arrival is its seq). A
+# drone's seq is unique: `ifnull` makes the single drone's NULL one key.
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS missions (
     id           TEXT PRIMARY KEY,
@@ -37,6 +40,8 @@ CREATE TABLE IF NOT EXISTS missions (
 );
 CREATE TABLE IF NOT EXISTS steps (
     mission_id  TEXT NOT NULL REFERENCES missions(id),
+    arrival     INTEGER NOT NULL,
+    drone       INTEGER,
     seq         INTEGER NOT NULL,
     observation TEXT NOT NULL,
     action      INTEGER,
@@ -44,8 +49,9 @@ CREATE TABLE IF NOT EXISTS steps (
     stats       TEXT NOT NULL,
     received_at REAL NOT NULL,
     decided_at  REAL NOT NULL,
-    PRIMARY KEY (mission_id, seq)
+    PRIMARY KEY (mission_id, arrival)
 );
+CREATE UNIQUE INDEX IF NOT EXISTS steps_by_drone ON steps (mission_id, ifnull(drone, 0), seq);
 CREATE TABLE IF NOT EXISTS events (
     id          INTEGER PRIMARY KEY AUTOINCREMENT,
     mission_id  TEXT NOT NULL REFERENCES missions(id),
@@ -55,15 +61,46 @@ CREATE TABLE IF NOT EXISTS events (
     data        TEXT NOT NULL
 );
 CREATE INDEX IF NOT EXISTS events_by_mission ON events (mission_id, id);
--- The belief each decision was planned from, as the watchers got it with the step. A table
--- of its own: a log written without it opens as it is (its steps have no belief to serve).
+-- The belief each decision was planned from, as the watchers got it with the step, by the
+-- step's arrival (so by its drone and seq). A table of its own: a log written without it
+-- opens as it is (its steps have no belief to serve).
 CREATE TABLE IF NOT EXISTS step_beliefs (
     mission_id  TEXT NOT NULL,
-    seq         INTEGER NOT NULL,
+    arrival     INTEGER NOT NULL,
     grid        TEXT NOT NULL,
-    PRIMARY KEY (mission_id, seq),
-    FOREIGN KEY (mission_id, seq) REFERENCES steps(mission_id, seq)
+    PRIMARY KEY (mission_id, arrival),
+    FOREIGN KEY (mission_id, arrival) REFERENCES steps(mission_id, arrival)
 );
+-- A team drone's end that is not a step: stopped by the operator, or landed (its cell and
+-- reservation freed). `after`: the mission's steps logged before it, so that a replay
+-- frees the cell where the live service did.
+CREATE TABLE IF NOT EXISTS drone_ends (
+    mission_id  TEXT NOT NULL REFERENCES missions(id),
+    drone       INTEGER NOT NULL,
+    state       TEXT NOT NULL,
+    after       INTEGER NOT NULL,
+    at          REAL NOT NULL,
+    reason      TEXT,
+    PRIMARY KEY (mission_id, drone, state)
+);
+"""
+
+# A log of schema 1 (steps keyed by seq alone, one drone): its steps and beliefs copied
+# into the tables above, each step's arrival its seq. One transaction: all or nothing.
+_MIGRATE_FROM_1 = """
+BEGIN IMMEDIATE;
+ALTER TABLE steps RENAME TO steps_v1;
+ALTER TABLE step_beliefs RENAME TO step_beliefs_v1;
+""" + _SCHEMA + """
+INSERT INTO steps (mission_id, arrival, drone, seq, observation, action, state, stats,
+                   received_at, decided_at)
+    SELECT mission_id, seq, NULL, seq, observation, action, state, stats, received_at,
+           decided_at FROM steps_v1;
+INSERT INTO step_beliefs (mission_id, arrival, grid)
+    SELECT mission_id, seq, grid FROM step_beliefs_v1;
+DROP TABLE step_beliefs_v1;
+DROP TABLE steps_v1;
+COMMIT;
 """
 
 
@@ -93,6 +130,9 @@ class StoreInUse(StoreError):
 
 @dataclass
 class StoredStep:
+    """One decision as logged. `drone`: its drone in a team mission (each drone counts its
+    own `seq` from 0); None for a single drone's step."""
+
     seq: int
     observation: dict[str, Any]
     action: int | None
@@ -100,13 +140,29 @@ class StoredStep:
     stats: dict[str, Any]
     received_at: float
     decided_at: float
+    drone: int | None = None
 
     def to_json(self) -> dict[str, Any]:
+        head: dict[str, Any] = {"seq": self.seq}
+        if self.drone is not None:
+            head["drone"] = self.drone
         return {
-            "seq": self.seq, "observation": self.observation, "action": self.action,
+            **head, "observation": self.observation, "action": self.action,
             "state": self.state, "stats": self.stats,
             "received_at": self.received_at, "decided_at": self.decided_at,
         }
+
+
+@dataclass
+class StoredDroneEnd:
+    """A team drone's end that is not a step: `stopped` (by the operator) or `landed` (its
+    cell freed), after the mission's first `after` steps."""
+
+    drone: int
+    state: str
+    after: int
+    at: float
+    reason: str | None = None
 
 
 @dataclass
@@ -121,8 +177,18 @@ class StoredMission:
     end_reason: str | None = None
     final_belief: list[list[float]] | None = None
     steps: list[StoredStep] = field(default_factory=list)
+    drone_ends: list[StoredDroneEnd] = field(default_factory=list)
     # Why a row of this mission could not be read (its steps are then those before it).
     unreadable: str | None = None
+
+
+_STEP_BELIEFS_V1 = ("CREATE TABLE step_beliefs (mission_id TEXT NOT NULL, seq INTEGER NOT NULL,"
+                    " grid TEXT NOT NULL, PRIMARY KEY (mission_id, seq))")
+
+
+def _columns(db: sqlite3.Connection, table: str) -> set[str]:
+    """The columns of `table` (none: no such table)."""
+    return {row[1] for row in db.execute(f"PRAGMA table_info({table})")}
 
 
 def _dumps(value: Any) -> str:
@@ -167,9 +233,19 @@ class MissionStore:
             db.execute("PRAGMA foreign_keys=ON")
             db.execute("PRAGMA busy_timeout=5000")
             version = db.execute("PRAGMA user_version").fetchone()[0]
-            if version not in (0, SCHEMA_VERSION):
+            if version not in (0, 1, SCHEMA_VERSION):
                 raise StoreError(f"{path}: mission log schema {version}, this service reads "
-                                 f"{SCHEMA_VERSION}")
+                                 f"{SCHEMA_VERSION} (and migrates 1)")
+            step_columns = _columns(db, "steps")
+            if step_columns and "arrival" not in step_columns:
+                if not _columns(db, "step_beliefs"):
+                    db.execute(_STEP_BELIEFS_V1)  # a log older than the beliefs: none to copy
+                try:
+                    db.executescript(_MIGRATE_FROM_1)
+                except BaseException:
+                    if db.in_transaction:
+                        db.execute("ROLLBACK")
+                    raise
             db.executescript(_SCHEMA)
             db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         except BaseException:
@@ -224,16 +300,18 @@ class MissionStore:
         try:
             with self._lock, self._db:
                 self._db.execute("BEGIN IMMEDIATE")
+                arrival = self._count_steps(mission_id)
                 self._db.execute(
-                    "INSERT INTO steps (mission_id, seq, observation, action, state, stats,"
-                    " received_at, decided_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                    (mission_id, step.seq, _dumps(step.observation), step.action, step.state,
-                     _dumps(step.stats), step.received_at, step.decided_at),
+                    "INSERT INTO steps (mission_id, arrival, drone, seq, observation, action,"
+                    " state, stats, received_at, decided_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (mission_id, arrival, step.drone, step.seq, _dumps(step.observation),
+                     step.action, step.state, _dumps(step.stats), step.received_at,
+                     step.decided_at),
                 )
                 if belief is not None:
                     self._db.execute(
-                        "INSERT INTO step_beliefs (mission_id, seq, grid) VALUES (?, ?, ?)",
-                        (mission_id, step.seq, _dumps(belief)))
+                        "INSERT INTO step_beliefs (mission_id, arrival, grid) VALUES (?, ?, ?)",
+                        (mission_id, arrival, _dumps(belief)))
                 self._db.execute(
                     "UPDATE missions SET state = ?, updated_at = ?, ended_at = ?, end_reason = ?,"
                     " final_belief = ? WHERE id = ?",
@@ -241,7 +319,39 @@ class MissionStore:
                      _dumps(final_belief) if final_belief is not None else None, mission_id),
                 )
         except sqlite3.IntegrityError as error:
-            raise StoreError(f"mission {mission_id}: cannot log seq {step.seq}: {error}") from error
+            of = f" of drone {step.drone}" if step.drone is not None else ""
+            raise StoreError(f"mission {mission_id}: cannot log seq {step.seq}{of}: "
+                             f"{error}") from error
+
+    def _count_steps(self, mission_id: str) -> int:
+        return int(self._db.execute("SELECT COUNT(*) FROM steps WHERE mission_id = ?",
+                                    (mission_id,)).fetchone()[0])
+
+    def record_drone_end(self, mission_id: str, drone: int, state: str, at: float,
+                         reason: str | None = None,
+                         mission_end: tuple[str, str] | None = None,
+                         final_belief: list[list[float]] | None = None) -> StoredDroneEnd:
+        """A team drone's end (`stopped`, `landed`) after the steps logged so far; with
+        `mission_end` (state, reason), the mission's end too (and its final belief), in one
+        transaction."""
+        try:
+            with self._lock, self._db:
+                self._db.execute("BEGIN IMMEDIATE")
+                after = self._count_steps(mission_id)
+                self._db.execute(
+                    "INSERT INTO drone_ends (mission_id, drone, state, after, at, reason)"
+                    " VALUES (?, ?, ?, ?, ?, ?)", (mission_id, drone, state, after, at, reason))
+                if mission_end is not None:
+                    self._db.execute(
+                        "UPDATE missions SET state = ?, updated_at = ?, ended_at = ?,"
+                        " end_reason = ?, final_belief = COALESCE(?, final_belief) WHERE id = ?",
+                        (mission_end[0], at, at, mission_end[1],
+                         _dumps(final_belief) if final_belief is not None else None,
+                         mission_id))
+        except sqlite3.IntegrityError as error:
+            raise StoreError(f"mission {mission_id}: cannot log drone {drone} {state}: "
+                             f"{error}") from error
+        return StoredDroneEnd(drone=drone, state=state, after=after, at=at, reason=reason)
 
     def end_mission(self, mission_id: str, state: str, at: float, reason: str | None,
                     final_belief: list[list[float]] | None = None) -> None:
@@ -317,7 +427,19 @@ class MissionStore:
                 except (ValueError, TypeError, KeyError) as error:
                     seq = len(mission.steps)
                     mission.unreadable = mission.unreadable or f"step row seq {seq}: {error}"
+                mission.drone_ends = self._drone_ends(mission.id)
         return missions
+
+    def _drone_ends(self, mission_id: str) -> list[StoredDroneEnd]:
+        rows = self._db.execute(
+            "SELECT drone, state, after, at, reason FROM drone_ends WHERE mission_id = ?"
+            " ORDER BY after, at", (mission_id,)).fetchall()
+        return [StoredDroneEnd(drone=r[0], state=r[1], after=r[2], at=r[3], reason=r[4])
+                for r in rows]
+
+    def drone_ends(self, mission_id: str) -> list[StoredDroneEnd]:
+        with self._lock:
+            return self._drone_ends(mission_id)
 
     @staticmethod
     def _mission_from_row(r: tuple[Any, ...]) -> StoredMission:
@@ -339,8 +461,8 @@ class MissionStore:
 
     def _steps(self, mission_id: str) -> Iterator[StoredStep]:
         cursor = self._db.execute(
-            "SELECT seq, observation, action, state, stats, received_at, decided_at FROM steps"
-            " WHERE mission_id = ? ORDER BY seq",
+            "SELECT seq, observation, action, state, stats, received_at, decided_at, drone"
+            " FROM steps WHERE mission_id = ? ORDER BY arrival",
             (mission_id,),
         )
         for r in cursor:
@@ -348,16 +470,19 @@ class MissionStore:
             if not isinstance(observation, dict) or not isinstance(stats, dict):
                 raise ValueError("observation and stats must be JSON objects")
             yield StoredStep(seq=r[0], observation=observation, action=r[2], state=r[3],
-                             stats=stats, received_at=r[5], decided_at=r[6])
+                             stats=stats, received_at=r[5], decided_at=r[6], drone=r[7])
 
     def steps(self, mission_id: str) -> list[StoredStep]:
         with self._lock:
             return list(self._steps(mission_id))
 
-    def step_belief(self, mission_id: str, seq: int) -> list[list[float]] | None:
-        """The belief decision `seq` was planned from, or None when the log has none."""
+    def step_belief(self, mission_id: str, seq: int, drone: int | None = None
+                    ) -> list[list[float]] | None:
+        """The belief decision `seq` (of `drone`, in a team mission) was planned from, or None
+        when the log has none."""
         with self._lock:
             row = self._db.execute(
-                "SELECT grid FROM step_beliefs WHERE mission_id = ? AND seq = ?",
-                (mission_id, seq)).fetchone()
+                "SELECT b.grid FROM steps s JOIN step_beliefs b ON b.mission_id = s.mission_id"
+                " AND b.arrival = s.arrival WHERE s.mission_id = ? AND s.drone IS ?"
+                " AND s.seq = ?", (mission_id, drone, seq)).fetchone()
         return json.loads(row[0]) if row is not None else None

@@ -6,15 +6,22 @@ from typing import Any
 
 from planner.config import ACTION_NAMES
 from service.mission import Mission, decision_json, step_json
+from service.team import drone_summaries, public_block
 
 
 def summary(mission: Mission) -> dict[str, Any]:
+    """The mission's summary; a team's `next_seq` and `next_action` are drone 0's, and it adds
+    `drones` and `team` (each drone's state)."""
     last = mission.last_step
-    return {
+    next_seq = mission.next_seq
+    if mission.team is not None:
+        first = mission.team.slots[0]
+        last, next_seq = (first.steps[-1] if first.steps else None), first.next_seq
+    out = {
         "id": mission.id,
         "state": mission.state,
         "step": mission.next_seq,
-        "next_seq": mission.next_seq,
+        "next_seq": next_seq,
         "next_action": ACTION_NAMES[last.action] if last is not None and last.action is not None
         else None,
         "variant": mission.model.variant,
@@ -23,13 +30,20 @@ def summary(mission: Mission) -> dict[str, Any]:
         "updated_at": mission.updated_at,
         "ended_at": mission.ended_at,
         "end_reason": mission.end_reason,
-        "link_connected": mission.link is not None,
+        "link_connected": bool(mission.open_links()),
         "rebuilding": not mission.rebuilt.is_set(),
     }
+    if mission.team is not None:
+        out["drones"] = mission.team.drones
+        out["team"] = drone_summaries(mission)
+    return out
 
 
 def config(mission: Mission) -> dict[str, Any]:
-    return {key: mission.config.get(key) for key in ("model", "planner", "start", "field", "policy", "area", "budget")}
+    shown = {key: mission.config.get(key) for key in ("model", "planner", "start", "field", "policy", "area", "budget")}
+    if mission.config.get("team") is not None:
+        shown["team"] = public_block(mission.config["team"])
+    return shown
 
 
 def belief(mission: Mission) -> dict[str, Any] | None:

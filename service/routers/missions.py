@@ -12,6 +12,8 @@ from fastapi.responses import StreamingResponse
 from planner.config import ACTION_NAMES
 from service.deps import ManagerDep, OperatorDep, OperatorMissionDep, StrictQuery
 from service.errors import ApiError
+from service.manager import MissionManager
+from service.mission import Mission
 from service.schemas import (
     SEQ_MAX,
     Belief,
@@ -23,6 +25,7 @@ from service.schemas import (
     MissionPublic,
     MissionState,
     MissionSummary,
+    TeamMissionSummary,
     error_responses,
 )
 from service.views import config, detail, summary
@@ -35,9 +38,13 @@ router = APIRouter(prefix="/api/v1/missions", tags=["missions"],
              responses=error_responses(409, 413, 503))
 async def create_mission(body: MissionCreate, manager: ManagerDep,
                          _operator: OperatorDep) -> dict[str, Any]:
-    """Create a mission; the answer carries the drone's token for it (shown only here)."""
-    mission, token = await manager.create(body)
-    return {**summary(mission), "token": token, "config": config(mission)}
+    """Create a mission; the answer carries the drone's token for it (shown only here); a
+    team mission's also `tokens`, one per drone (`token` is drone 0's)."""
+    mission, tokens = await manager.create(body)
+    created = {**summary(mission), "token": tokens[0], "config": config(mission)}
+    if mission.team is not None:
+        created["tokens"] = tokens
+    return created
 
 
 @router.get("", response_model=MissionList)
@@ -62,6 +69,19 @@ async def get_mission(
 async def abort_mission(mission: OperatorMissionDep, manager: ManagerDep) -> dict[str, Any]:
     """End the mission now; its drone is told `done` and holds. Aborting twice is harmless."""
     await manager.abort(mission)
+    return summary(mission)
+
+
+@router.post("/{mission_id}/drones/{drone}/abort", response_model=MissionSummary,
+             responses={**error_responses(404, 409),
+                        200: {"model": TeamMissionSummary, "description": "the mission"}})
+async def abort_drone(mission: OperatorMissionDep, manager: ManagerDep,
+                      drone: Annotated[int, Path(ge=0, le=1000)]) -> dict[str, Any]:
+    """Stop one drone of a team mission: its next decision is done (no action), the others
+    fly on; its last cell stays reserved until it reports a new one or lands. Stopping it
+    twice is harmless; a drone already done is 409 `drone_ended`. A single-drone mission's
+    drone 0: the mission's abort."""
+    await manager.stop_drone(mission, drone)
     return summary(mission)
 
 
@@ -93,11 +113,29 @@ async def get_step_belief(mission: OperatorMissionDep, manager: ManagerDep,
                           seq: Annotated[int, Path(ge=0, le=SEQ_MAX)]) -> dict[str, Any]:
     """The belief decision `seq` was planned from, as the step's watchers got it; read from
     the log, so a replay draws the planner's own beliefs."""
-    if seq >= mission.next_seq:
+    return await _step_belief(manager, mission, seq, None)
+
+
+@router.get("/{mission_id}/drones/{drone}/steps/{seq}/belief", response_model=Belief,
+            responses=error_responses(404))
+async def get_drone_step_belief(mission: OperatorMissionDep, manager: ManagerDep,
+                                drone: Annotated[int, Path(ge=0, le=1000)],
+                                seq: Annotated[int, Path(ge=0, le=SEQ_MAX)]) -> dict[str, Any]:
+    """The belief drone `drone`'s decision `seq` was planned from (a team mission's)."""
+    return await _step_belief(manager, mission, seq, drone)
+
+
+async def _step_belief(manager: MissionManager, mission: Mission, seq: int,
+                       drone: int | None) -> dict[str, Any]:
+    flight = manager.decisions.flight(mission, drone)  # no_drone
+    # A team's steps are logged with their drone; the routes without one are drone 0's.
+    logged = (drone or 0) if mission.team is not None else None
+    next_seq = len(flight.steps)
+    if seq >= next_seq:
         raise ApiError(404, "no_step", f"mission {mission.id} has no step {seq} (its steps are "
-                       f"0 to {mission.next_seq - 1})" if mission.next_seq else
+                       f"0 to {next_seq - 1})" if next_seq else
                        f"mission {mission.id} has no step {seq} (it has no steps yet)", "seq")
-    grid = await manager.step_belief(mission, seq)
+    grid = await manager.step_belief(mission, seq, logged)
     if grid is None:
         raise ApiError(404, "no_belief", f"mission {mission.id}: the log has no belief for "
                        f"step {seq} (it was logged without one)", "seq")

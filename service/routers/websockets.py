@@ -18,12 +18,13 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from service.auth import bearer_token
-from service.deps import authorize_mission, check_operator
+from service.deps import authorize_drone, authorize_mission, check_operator
 from service.errors import ApiError, from_pydantic
-from service.events import Link
+from service.events import Channel, Link
 from service.manager import MissionManager
 from service.mission import Mission, decision_json
 from service.schemas import StepIn
+from service.team import slot_of
 from service.views import detail
 
 logger = logging.getLogger(__name__)
@@ -135,7 +136,7 @@ async def drone_link(websocket: WebSocket, mission_id: str) -> None:
 
     On connect the service sends `{"type": "hello", "next_seq": k, "state": ...,
     "last_decision": {...}}` so that a reconnecting agent knows where it stands; the
-    `seq` rules of the steps route hold across reconnects.
+    `seq` rules of the steps route hold across reconnects. In a team mission: drone 0's.
     """
     manager: MissionManager = websocket.app.state.manager
     settings = websocket.app.state.settings
@@ -145,17 +146,46 @@ async def drone_link(websocket: WebSocket, mission_id: str) -> None:
     except ApiError as error:
         await deny(websocket, error)
         return
+    await _serve_link(websocket, manager, mission, None)
+
+
+@router.websocket("/{mission_id}/drones/{drone}/link")
+async def team_drone_link(websocket: WebSocket, mission_id: str, drone: int) -> None:
+    """Drone `drone`'s link, as the drone's link above, with its own `seq` and its own token;
+    one link per drone (a newer one for the same drone replaces the older). Its frames carry
+    `drone`. A single-drone mission's drone 0: the mission's link."""
+    manager: MissionManager = websocket.app.state.manager
+    settings = websocket.app.state.settings
+    try:
+        mission = authorize_drone(settings, manager, mission_id, drone, websocket_token(websocket))
+        manager.require_ready()
+    except ApiError as error:
+        await deny(websocket, error)
+        return
+    await _serve_link(websocket, manager, mission, drone)
+
+
+async def _serve_link(websocket: WebSocket, manager: MissionManager, mission: Mission,
+                      drone: int | None) -> None:
+    """A drone's link (`drone`: its index; None: the routes without one) once authorized."""
+    settings = websocket.app.state.settings
+    flight = manager.decisions.flight(mission, drone)
+    team_drone = (drone or 0) if mission.team is not None else None
+    channel: Channel = mission if team_drone is None else slot_of(mission, team_drone)
+    tag = {} if team_drone is None else {"drone": team_drone}
     await websocket.accept()
-    with manager.events.attach_link(mission) as link:
+    with manager.events.attach_link(channel, team_drone) as link:
         inbox: anyio.abc.ObjectSendStream[StepIn]
         inbox, pending = anyio.create_memory_object_stream[StepIn](max_buffer_size=64)
-        last = mission.last_step
-        hello = {"type": "hello", "mission_id": mission.id, "state": mission.state,
-                 "next_seq": mission.next_seq,
+        last = flight.steps[-1] if flight.steps else None
+        hello = {"type": "hello", "mission_id": mission.id, **tag, "state": mission.state,
+                 "next_seq": len(flight.steps),
                  "last_decision": decision_json(last) if last is not None else None}
+        if team_drone is not None:
+            hello["drone_state"] = channel.state  # type: ignore[attr-defined]
         manager.events.send(link, hello)
         if mission.ended:
-            manager.events.send(link, {"type": "done", "state": mission.state})
+            manager.events.send(link, {"type": "done", "state": mission.state, **tag})
         async with anyio.create_task_group() as group:
 
             async def send_frames() -> None:
@@ -173,13 +203,13 @@ async def drone_link(websocket: WebSocket, mission_id: str) -> None:
             async def take_steps() -> None:
                 async with pending:
                     async for request in pending:
-                        await _step(manager, mission, link, request)
+                        await _step(manager, mission, link, request, team_drone)
 
             async def read_frames() -> None:
                 try:
                     async with inbox:
                         await _read(websocket, manager, mission, link, inbox,
-                                    settings.max_body_bytes)
+                                    settings.max_body_bytes, team_drone)
                 except WebSocketDisconnect:
                     pass
                 finally:
@@ -191,7 +221,8 @@ async def drone_link(websocket: WebSocket, mission_id: str) -> None:
 
 
 async def _read(websocket: WebSocket, manager: MissionManager, mission: Mission, link: Link,
-                inbox: anyio.abc.ObjectSendStream[StepIn], max_bytes: int) -> None:
+                inbox: anyio.abc.ObjectSendStream[StepIn], max_bytes: int,
+                drone: int | None = None) -> None:
     while True:
         message = await websocket.receive()
         if message["type"] == "websocket.disconnect":
@@ -227,7 +258,7 @@ async def _read(websocket: WebSocket, manager: MissionManager, mission: Mission,
                     413, "body_too_large", f"frame: telemetry over "
                     f"{manager.settings.max_telemetry_bytes} bytes", "frame")))
                 continue
-            manager.telemetry(mission, {k: v for k, v in frame.items() if k != "type"})
+            manager.telemetry(mission, {k: v for k, v in frame.items() if k != "type"}, drone)
         elif kind == "observation":
             body = {k: v for k, v in frame.items() if k != "type"}
             try:
@@ -248,18 +279,20 @@ async def _read(websocket: WebSocket, manager: MissionManager, mission: Mission,
                 "'observation' or 'telemetry'", "type")))
 
 
-async def _step(manager: MissionManager, mission: Mission, link: Link, request: StepIn) -> None:
+async def _step(manager: MissionManager, mission: Mission, link: Link, request: StepIn,
+                drone: int | None = None) -> None:
+    tag = {} if drone is None else {"drone": drone}
     try:
         if not mission.prepared.is_set():
             # The drone is told why its action is late, then the action is held until ready.
             manager.events.send(link, {"type": "status", "state": "preparing", "seq": request.seq})
         step = await manager.step(mission, request.seq,
                                   request.observation.model_dump(exclude_none=True),
-                                  hold_while_preparing=True)
+                                  hold_while_preparing=True, drone=drone)
     except ApiError as error:
         manager.events.send(link, error_frame(error, request.seq))
-        if error.code == "mission_ended":
-            manager.events.send(link, {"type": "done", "state": mission.state})
+        if error.code in ("mission_ended", "drone_ended"):
+            manager.events.send(link, {"type": "done", "state": mission.state, **tag})
         return
     except Exception:
         # A bug of ours: say so on the link and keep it (the drone may resend the seq).
@@ -269,4 +302,7 @@ async def _step(manager: MissionManager, mission: Mission, link: Link, request: 
         return
     manager.events.send(link, {"type": "action", **decision_json(step)})
     if step.action is None:
-        manager.events.send(link, {"type": "done", "state": step.state})
+        done = {"type": "done", "state": step.state, **tag}
+        if "drone_state" in step.stats:
+            done["drone_state"] = step.stats["drone_state"]
+        manager.events.send(link, done)

@@ -396,11 +396,11 @@ def test_a_planner_bug_in_an_update_is_not_half_applied(tmp_path):
 
 
 def test_the_schema_lists_are_the_planners():
-    from planner.config import ACTION_NAMES, ALGORITHMS, LEAF_VALUES
+    from planner.config import ACTION_NAMES, LEAF_VALUES, PLANNER_ALGORITHMS
     from service.schemas import DecisionOut, PlannerIn
 
     planner = PlannerIn.model_json_schema()["properties"]
     enum = lambda prop: next(a["enum"] for a in prop.get("anyOf", [prop]) if "enum" in a)  # noqa: E731
     assert enum(planner["leaf"]) == list(LEAF_VALUES)
-    assert enum(planner["algorithm"]) == list(ALGORITHMS)
+    assert enum(planner["algorithm"]) == list(PLANNER_ALGORITHMS)
     assert enum(DecisionOut.model_json_schema()["properties"]["action"]) == list(ACTION_NAMES)

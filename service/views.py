@@ -58,8 +58,14 @@ def detail(mission: Mission, history_limit: int | None = None) -> dict[str, Any]
     if history_limit == 0:
         steps = []
     last = mission.last_step
+    shown = summary(mission)
+    if mission.team is not None:
+        # The page shows each drone's own last decision and telemetry (battery, link).
+        for entry, slot in zip(shown["team"], mission.team.slots, strict=True):
+            entry["last_decision"] = decision_json(slot.steps[-1]) if slot.steps else None
+            entry["telemetry"] = slot.telemetry
     return {
-        **summary(mission),
+        **shown,
         "config": config(mission),
         "last_decision": decision_json(last) if last is not None else None,
         "history": [step_json(s) for s in steps],

@@ -186,6 +186,9 @@ async def _serve_link(websocket: WebSocket, manager: MissionManager, mission: Mi
         manager.events.send(link, hello)
         if mission.ended:
             manager.events.send(link, {"type": "done", "state": mission.state, **tag})
+        elif team_drone is not None and channel.done:  # type: ignore[attr-defined]
+            manager.events.send(link, {"type": "done", "state": mission.state, **tag,
+                                       "drone_state": channel.state})  # type: ignore[attr-defined]
         async with anyio.create_task_group() as group:
 
             async def send_frames() -> None:

@@ -273,7 +273,9 @@ def test_a_lost_link_keeps_the_cell_reserved_and_a_landing_frees_it(service, api
         while team_of(api, mission["id"])[1]["state"] != "landed" \
                 and time.monotonic() < deadline:
             time.sleep(0.05)
-    assert team_of(api, mission["id"])[1]["state"] == "landed"
+    landed = api.get(f"/api/v1/missions/{mission['id']}").json()["team"][1]
+    assert landed["state"] == "landed" and landed["reserved"] is None
+    assert landed["telemetry"]["drone"] == 1 and landed["telemetry"]["event"] == "end"
     decision = flight.step(0)
     assert drone_1["cell"] not in decision["reserved"] and decision["reserved"] == []
 
@@ -290,3 +292,24 @@ def test_a_drone_link_replaces_only_that_drones_older_link(service, api):
             send_observation(first, 0, {})
             assert frames(first, "action")[-1]["drone"] == 0
         assert api.get(f"/api/v1/missions/{mission['id']}").json()["link_connected"] is True
+
+
+def test_a_drone_at_max_steps_is_done_and_the_last_one_ends_the_mission(api):
+    model = {**TEAM_MODEL, "max_steps": 3}
+    mission = create_team(api, team_body(2, starts=[{"x": 0, "y": 0, "z": 3},
+                                                     {"x": 6, "y": 6, "z": 3}], model=model))
+    sim = TeamSim(model, starts_of(mission), target=(3, 6), seed=5)
+    flight = TeamFlight(api, mission, sim)
+    flight.fly([0, 0, 0, 0, 1], 5)  # drone 0 reaches its max_steps first
+    assert flight.decisions[3]["drone"] == 0 and flight.decisions[3]["action"] is None
+    assert flight.decisions[3]["stats"]["drone_state"] == "exhausted"
+    assert flight.decisions[3]["state"] == "flying"
+    detail = api.get(f"/api/v1/missions/{mission['id']}").json()
+    assert [d["state"] for d in detail["team"]] == ["exhausted", "flying"]
+    assert detail["team"][0]["last_decision"]["stats"]["drone_state"] == "exhausted"
+    flight.fly([1], 10)
+    last = flight.decisions[-1]
+    # Too far for either drone to find in 3 steps: drone 1's last step ends the mission.
+    assert (last["drone"], last["seq"], last["state"]) == (1, 3, "exhausted")
+    assert last["stats"]["end_reason"].startswith("every drone")
+    assert api.get(f"/api/v1/missions/{mission['id']}").json()["state"] == "exhausted"

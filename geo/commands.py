@@ -1,4 +1,5 @@
-"""`uav-search search-report`: a mission's search summary or map export from its log.
+"""`uav-search search-report`: a mission's search summary (HTML or PDF) or map export from
+its log.
 
 The log is what `GET /api/v1/missions/{id}/log` downloads (JSON lines: the mission with its
 config, its steps, its end), so a report can be made on any machine, after the fact,
@@ -13,20 +14,25 @@ import sys
 from pathlib import Path
 from typing import Any
 
-OUTPUTS = ("html", "geojson", "kml", "gpx")
+OUTPUTS = ("html", "pdf", "geojson", "kml", "gpx")
+# Without --format, the output file's suffix chooses; standard output gets HTML.
+FORMAT_OF_SUFFIX = {".html": "html", ".htm": "html", ".pdf": "pdf", ".geojson": "geojson",
+                    ".kml": "kml", ".gpx": "gpx"}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "search-report", help="a mission's search summary (HTML) or map export, from its log",
-        description="Write a search summary (self-contained HTML) or a GeoJSON, KML or GPX "
-        "export of a mission created from an area, from its log (GET "
+        "search-report",
+        help="a mission's search summary (HTML or PDF) or map export, from its log",
+        description="Write a search summary (self-contained HTML, or a PDF to file) or a "
+        "GeoJSON, KML or GPX export of a mission created from an area, from its log (GET "
         "/api/v1/missions/{id}/log).")
     parser.add_argument("log", type=Path, help="the mission's log, JSON lines")
     parser.add_argument("-o", "--output", type=Path, default=None,
                         help="file to write (without it: standard output)")
-    parser.add_argument("--format", choices=OUTPUTS, default="html",
-                        help="html (the summary), geojson, kml or gpx (default: html)")
+    parser.add_argument("--format", choices=OUTPUTS, default=None,
+                        help="html or pdf (the summary), geojson, kml or gpx (default: from "
+                        "the output's suffix, else html)")
     parser.set_defaults(func=run_search_report)
 
 
@@ -58,11 +64,21 @@ def read_log(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]], dict[str
     return mission, steps, end
 
 
+def output_format(chosen: str | None, output: Path | None) -> str:
+    """--format if given, else the one the output's suffix names, else html."""
+    if chosen is not None:
+        return chosen
+    return FORMAT_OF_SUFFIX.get(output.suffix.lower(), "html") if output else "html"
+
+
 def run_search_report(args: argparse.Namespace) -> int:
+    kind = output_format(args.format, args.output)
     try:
         from geo.export import export
         from geo.report import render_report
         from geo.trace import MissionTrace
+        if kind == "pdf":
+            from geo.report_pdf import render_report_pdf
     except ModuleNotFoundError as error:
         print(f"uav-search search-report needs the geo extra: pip install 'uav-search[geo]' "
               f"({error})", file=sys.stderr)
@@ -72,8 +88,12 @@ def run_search_report(args: argparse.Namespace) -> int:
         state = end["state"] if end else ("flying" if steps else "ready")
         trace = MissionTrace(str(mission.get("id")), state, mission["config"], steps, None,
                              mission.get("created_at"), end.get("ended_at") if end else None)
-        body = (render_report(trace).encode() if args.format == "html"
-                else export(trace, args.format))
+        if kind == "html":
+            body = render_report(trace).encode()
+        elif kind == "pdf":
+            body = render_report_pdf(trace)
+        else:
+            body = export(trace, kind)
     except (ValueError, KeyError, TypeError) as error:
         print(f"uav-search search-report: {args.log}: {error}", file=sys.stderr)
         return 2

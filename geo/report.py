@@ -9,13 +9,14 @@ the page opens offline and prints as it shows.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from html import escape
 from typing import Any
 
 import numpy as np
 
-from geo.trace import MissionTrace, iso
+from geo.trace import Look, MissionTrace, iso
 
 MAP_PX = 560
 CHART_W, CHART_H = 560, 220
@@ -29,19 +30,67 @@ def _nice_length(metres: float) -> float:
     return max(m * power for m in (1, 2, 5) if m * power <= metres)
 
 
-def _map_svg(trace: MissionTrace) -> str:
+@dataclass(frozen=True)
+class ReportMap:
+    """The map's layers in the local frame (metres east and north of home, y north), as
+    both the HTML and the PDF summary draw them."""
+
+    corners_e: np.ndarray  # every cell corner, (n + 1) x (n + 1), indexed [y][x]
+    corners_n: np.ndarray
+    outline_e: np.ndarray  # the area's outer ring
+    outline_n: np.ndarray
+    lkp: tuple[float, float] | None
+    rings_m: tuple[float, ...]
+    path_e: np.ndarray  # the cell centres flown through, in order
+    path_n: np.ndarray
+    looks: list[tuple[float, float, Look]]
+    found: tuple[float, float] | None
+    extent: tuple[float, float, float, float]  # east min, east max, north min, north max
+    bar_m: float  # the scale bar's length
+
+    @property
+    def span_m(self) -> float:
+        e0, e1, n0, n1 = self.extent
+        return max(e1 - e0, n1 - n0)
+
+
+def report_map(trace: MissionTrace) -> ReportMap:
+    """The area, LKP, rings, path, looks and find of `trace` in metres from home."""
     grid, frame = trace.grid, trace.grid.frame
     n, cell = grid.n, grid.cell_m
-    corners_u = np.array([0, n, n, 0]) * cell
-    corners_v = np.array([0, 0, n, n]) * cell
-    east, north = grid.grid_to_local(corners_u, corners_v)
-    local = frame.project(trace.polygon)
-    pe, pn = np.asarray(local.exterior.coords).T
-    all_e, all_n = np.concatenate([east, pe]), np.concatenate([north, pn])
+    ys, xs = np.mgrid[0:n + 1, 0:n + 1]
+    corners_e, corners_n = grid.grid_to_local(xs * cell, ys * cell)
+    outline_e, outline_n = np.asarray(frame.project(trace.polygon).exterior.coords).T
+    box_e = corners_e[[0, 0, -1, -1], [0, -1, -1, 0]]
+    box_n = corners_n[[0, 0, -1, -1], [0, -1, -1, 0]]
+    all_e, all_n = np.concatenate([box_e, outline_e]), np.concatenate([box_n, outline_n])
     margin = 0.05 * max(np.ptp(all_e), np.ptp(all_n))
-    e0, e1 = all_e.min() - margin, all_e.max() + margin
-    n0, n1 = all_n.min() - margin, all_n.max() + margin
-    scale = MAP_PX / max(e1 - e0, n1 - n0)
+    extent = (float(all_e.min() - margin), float(all_e.max() + margin),
+              float(all_n.min() - margin), float(all_n.max() + margin))
+    area = trace.area
+    lkp = None
+    if area.get("lkp"):
+        le, ln = frame.to_local(area["lkp"]["lon"], area["lkp"]["lat"])
+        lkp = (float(le), float(ln))
+
+    def centre(x: int, y: int) -> tuple[float, float]:
+        ce, cn = grid.grid_to_local((x + 0.5) * cell, (y + 0.5) * cell)
+        return float(ce), float(cn)
+
+    path = np.array([centre(p.x, p.y) for p in trace.path]).reshape(-1, 2)
+    return ReportMap(
+        corners_e=corners_e, corners_n=corners_n, outline_e=outline_e, outline_n=outline_n,
+        lkp=lkp, rings_m=tuple(float(r) for r in area.get("rings_m") or ()),
+        path_e=path[:, 0], path_n=path[:, 1],
+        looks=[(*centre(look.x, look.y), look) for look in trace.looks],
+        found=None if trace.found is None else centre(trace.found.x, trace.found.y),
+        extent=extent, bar_m=_nice_length((extent[1] - extent[0]) / 4))
+
+
+def _map_svg(trace: MissionTrace) -> str:
+    layers = report_map(trace)
+    e0, e1, n0, n1 = layers.extent
+    scale = MAP_PX / layers.span_m
     width, height = (e1 - e0) * scale, (n1 - n0) * scale + 40
 
     def xy(e: float, nn: float) -> str:
@@ -52,22 +101,19 @@ def _map_svg(trace: MissionTrace) -> str:
              'aria-label="map of the search area">',
              f'<rect width="{width:.0f}" height="{height:.0f}" fill="#f7f7f2"/>']
     peak = float(trace.prior.max()) or 1.0
-    for y in range(n):
-        for x in range(n):
-            if not trace.mask[y, x]:
-                continue
-            ce, cn = grid.grid_to_local(np.array([x, x + 1, x + 1, x]) * cell,
-                                        np.array([y, y, y + 1, y + 1]) * cell)
-            points = " ".join(xy(a, b) for a, b in zip(ce, cn, strict=True))
-            opacity = 0.08 + 0.8 * trace.prior[y, x] / peak
-            parts.append(f'<polygon points="{points}" fill="#d94801" '
-                         f'fill-opacity="{opacity:.3f}" stroke="none"/>')
-    outline = " ".join(xy(a, b) for a, b in zip(pe, pn, strict=True))
+    ce, cn = layers.corners_e, layers.corners_n
+    for y, x in zip(*np.nonzero(trace.mask), strict=True):
+        rows, cols = (y, y, y + 1, y + 1), (x, x + 1, x + 1, x)
+        points = " ".join(xy(ce[r, c], cn[r, c]) for r, c in zip(rows, cols, strict=True))
+        opacity = 0.08 + 0.8 * trace.prior[y, x] / peak
+        parts.append(f'<polygon points="{points}" fill="#d94801" '
+                     f'fill-opacity="{opacity:.3f}" stroke="none"/>')
+    outline = " ".join(xy(a, b) for a, b in zip(layers.outline_e, layers.outline_n,
+                                                 strict=True))
     parts.append(f'<polygon points="{outline}" fill="none" stroke="#08306b" stroke-width="2"/>')
-    area = trace.area
-    if area.get("lkp"):
-        le, ln = frame.to_local(area["lkp"]["lon"], area["lkp"]["lat"])
-        for radius in area.get("rings_m") or ():
+    if layers.lkp is not None:
+        le, ln = layers.lkp
+        for radius in layers.rings_m:
             parts.append(f'<circle cx="{(le - e0) * scale:.1f}" cy="{(n1 - ln) * scale:.1f}" '
                          f'r="{radius * scale:.1f}" fill="none" stroke="#555" '
                          'stroke-dasharray="4 3"/>')
@@ -75,29 +121,24 @@ def _map_svg(trace: MissionTrace) -> str:
         parts.append(f'<path d="M{px - 6:.1f},{py - 6:.1f} L{px + 6:.1f},{py + 6:.1f} '
                      f'M{px - 6:.1f},{py + 6:.1f} L{px + 6:.1f},{py - 6:.1f}" stroke="#000" '
                      'stroke-width="3"><title>last known point</title></path>')
-    if len(trace.path) >= 2:
-        centres = []
-        for p in trace.path:
-            ce, cn = grid.grid_to_local((p.x + 0.5) * cell, (p.y + 0.5) * cell)
-            centres.append(xy(float(ce), float(cn)))
-        parts.append(f'<polyline points="{" ".join(centres)}" fill="none" stroke="#2171b5" '
+    if len(layers.path_e) >= 2:
+        centres = " ".join(xy(a, b) for a, b in zip(layers.path_e, layers.path_n, strict=True))
+        parts.append(f'<polyline points="{centres}" fill="none" stroke="#2171b5" '
                      'stroke-width="1.5" stroke-opacity="0.8"/>')
-    for look in trace.looks:
-        ce, cn = grid.grid_to_local((look.x + 0.5) * cell, (look.y + 0.5) * cell)
-        x, y = xy(float(ce), float(cn)).split(",")
+    for le, ln, look in layers.looks:
+        x, y = xy(le, ln).split(",")
         colour = "#cb181d" if look.detection else "#ffffff"
         parts.append(f'<circle cx="{x}" cy="{y}" r="3" fill="{colour}" stroke="#2171b5">'
                      f'<title>look {look.seq}: level {look.z}</title></circle>')
     x, y = xy(0.0, 0.0).split(",")
     parts.append(f'<rect x="{float(x) - 5:.1f}" y="{float(y) - 5:.1f}" width="10" height="10" '
                  'fill="#41ab5d" stroke="#000"><title>home</title></rect>')
-    if trace.found is not None:
-        ce, cn = grid.grid_to_local((trace.found.x + 0.5) * cell, (trace.found.y + 0.5) * cell)
-        x, y = xy(float(ce), float(cn)).split(",")
+    if layers.found is not None:
+        x, y = xy(*layers.found).split(",")
         parts.append(f'<circle cx="{x}" cy="{y}" r="8" fill="none" stroke="#cb181d" '
                      'stroke-width="3"><title>found</title></circle>')
     # Scale bar (bottom left) and north arrow (top right): the local frame's y is north.
-    bar_m = _nice_length((e1 - e0) / 4)
+    bar_m = layers.bar_m
     base = height - 15
     parts.append(f'<path d="M10,{base} h{bar_m * scale:.1f}" stroke="#000" stroke-width="3"/>'
                  f'<text x="10" y="{base - 6}" font-size="12">{bar_m:g} m</text>')
@@ -162,15 +203,30 @@ def _duration(seconds: float) -> str:
     return f"{hours} h {minutes:02d} min {secs:02d} s" if hours else f"{minutes} min {secs:02d} s"
 
 
-def render_report(trace: MissionTrace) -> str:
-    """The whole page."""
+OUTCOMES = {
+    "found": "found",
+    "exhausted": "not found: the step budget ran out",
+    "aborted": "not found: aborted",
+    "failed": "not found: the mission failed",
+}
+
+
+def outcome(trace: MissionTrace) -> str:
+    """How the mission ended, in words (`not ended` while it is still on)."""
+    if trace.state == "found" and trace.found is not None:
+        return f"found at step {trace.found.seq}"
+    return OUTCOMES.get(trace.state, f"not ended ({trace.state})")
+
+
+def summary_rows(trace: MissionTrace) -> list[tuple[str, str]]:
+    """The mission's facts, label and value, as both summaries print them."""
     area, grid = trace.area, trace.grid
-    series = trace.pos_over_time()
-    segments = trace.segments()
+    final_pos = trace.pos_over_time()[-1][2]
     found = trace.found
-    rows = [
+    return [
         ("mission", trace.mission_id),
         ("state", trace.state),
+        ("outcome", outcome(trace)),
         ("created", iso(trace.created_at) or "-"),
         ("ended", iso(trace.ended_at) or "-"),
         ("area", f"{area['area_m2'] / 1e6:.3f} km² ({area['cells_in_area']} cells of "
@@ -187,15 +243,30 @@ def render_report(trace: MissionTrace) -> str:
         ("steps", str(len(trace.steps))),
         ("looks", str(len(trace.looks))),
         ("time flown", _duration(trace.time_flown_s())),
-        ("probability of success", f"{series[-1][2]:.3f}"),
+        ("probability of success", f"{final_pos:.3f}"),
         ("found", "-" if found is None else
          "{:.6f}, {:.6f} (cell {}, {}; step {})".format(
              *reversed(trace.cell_lonlat(found.x, found.y)), found.x, found.y, found.seq)),
     ]
-    table = "".join(f"<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>" for k, v in rows)
-    segment_rows = "".join(
-        f"<tr><td>{escape(s['segment'])}</td><td>{s['cells']}</td><td>{s['poa']:.3f}</td>"
-        f"<td>{s['pod']:.3f}</td><td>{s['pos']:.3f}</td></tr>" for s in segments)
+
+
+SEGMENT_COLUMNS = ("segment", "cells", "POA", "POD", "POS")
+
+
+def segment_rows(segments: list[dict[str, Any]]) -> list[tuple[str, str, str, str, str]]:
+    """`MissionTrace.segments()` as the summaries' table prints it (`SEGMENT_COLUMNS`)."""
+    return [(s["segment"], str(s["cells"]), f"{s['poa']:.3f}", f"{s['pod']:.3f}",
+             f"{s['pos']:.3f}") for s in segments]
+
+
+def render_report(trace: MissionTrace) -> str:
+    """The whole page."""
+    segments = trace.segments()
+    table = "".join(f"<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>"
+                    for k, v in summary_rows(trace))
+    segment_table = "".join(
+        "<tr>" + "".join(f"<td>{escape(cell)}</td>" for cell in row) + "</tr>"
+        for row in segment_rows(segments))
     generated = datetime.now(UTC).isoformat(timespec="seconds")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
@@ -223,7 +294,7 @@ after each look; a look from level z detects with probability O_A^(z-1).</figcap
 <h2>Cumulative probability of detection per segment</h2>
 <figure>{_segments_svg(segments)}<figcaption>Segments are square blocks of cells, lettered
 west to east and numbered south to north along the grid's axes.</figcaption></figure>
-<table class="segments"><tr><th>segment</th><th>cells</th><th>POA</th><th>POD</th>
-<th>POS</th></tr>{segment_rows}</table>
+<table class="segments"><tr>{"".join(f"<th>{c}</th>" for c in SEGMENT_COLUMNS)}</tr>
+{segment_table}</table>
 </body></html>
 """

@@ -157,8 +157,9 @@ class MissionTrace:
                                 self.altitude(obs.get("z") or 1), step.get("received_at"))
         return self.path[-1] if self.path else None
 
-    def pos_over_time(self) -> list[tuple[int, float, float]]:
-        """(seq, seconds since the first step, POS so far) after the start and every step."""
+    def effort_over_time(self) -> list[tuple[int, float, float, float]]:
+        """(seq, seconds since the first step, POS so far, probability that the subject is
+        in the area searched so far) after the start and every step."""
         effort = SearchEffort(ModelConfig.from_dict({**self.model_fields, "variant": "field"}))
         looked = {look.seq for look in self.looks}
         t0 = self.steps[0]["received_at"] if self.steps else 0.0
@@ -166,8 +167,12 @@ class MissionTrace:
         for position in self.path:
             effort.record(position.x, position.y, position.z, position.seq in looked)
             elapsed = (position.at - t0) if position.at is not None else 0.0
-            out.append((position.seq, elapsed, effort.p_success))
-        return out or [(0, 0.0, 0.0)]
+            out.append((position.seq, elapsed, effort.p_success, effort.p_in_searched_area))
+        return out or [(0, 0.0, 0.0, 0.0)]
+
+    def pos_over_time(self) -> list[tuple[int, float, float]]:
+        """(seq, seconds since the first step, POS so far) after the start and every step."""
+        return [(seq, at, pos) for seq, at, pos, _in_searched in self.effort_over_time()]
 
     def time_flown_s(self) -> float:
         if not self.steps:

@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "search-report",
         help="a mission's search summary (HTML or PDF) or map export, from its log",
-        description="Write a search summary (self-contained HTML, or a PDF to file) or a "
+        description="Write a search summary (self-contained HTML, or PDF) or a "
         "GeoJSON, KML or GPX export of a mission created from an area, from its log (GET "
         "/api/v1/missions/{id}/log).")
     parser.add_argument("log", type=Path, help="the mission's log, JSON lines")

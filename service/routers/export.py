@@ -1,4 +1,4 @@
-"""A mission on the map: its export (GeoJSON, KML, GPX) and its search summary (HTML).
+"""A mission on the map: its export (GeoJSON, KML, GPX) and its search summary (HTML, PDF).
 
 Both need the mission to have been created from an `area` (`docs/geo.md`): a mission
 given only a grid in local NED has no place on the globe, and is `409 no_area`.
@@ -58,12 +58,31 @@ async def export_mission(
 
 
 # Not `response_class=HTMLResponse`: the errors stay documented as JSON, as they are.
-@router.get("/{mission_id}/report",
-            responses={**NO_AREA, 200: {"content": {"text/html": {}},
-                                        "description": "a self-contained HTML page"}})
-async def report_mission(mission: OperatorMissionDep, manager: ManagerDep) -> HTMLResponse:
+@router.get("/{mission_id}/report", responses={
+    **NO_AREA,
+    200: {"content": {"text/html": {}, "application/pdf": {}},
+          "description": "a self-contained HTML page, or a PDF of A4 pages"},
+})
+async def report_mission(
+    mission: OperatorMissionDep, manager: ManagerDep,
+    format: Annotated[Literal["html", "pdf"],  # noqa: A002 - the query's name
+                      Query(description="html (a page to open) or pdf (a file to keep)")
+                      ] = "html",
+) -> Response:
     """The search summary: area, prior, path, time flown, probability of success over time,
-    cumulative POD per segment. One HTML file with inline SVG, to print or file."""
+    cumulative POD per segment. One HTML file with inline SVG to print, or a PDF to file."""
+    if format == "pdf":
+        # Imported here: matplotlib takes a second to load, which a service that never
+        # writes a PDF need not spend at start.
+        from geo.report_pdf import render_report_pdf
+
+        def build_pdf() -> bytes:
+            return render_report_pdf(_trace(manager, mission))
+
+        body = await anyio.to_thread.run_sync(build_pdf)
+        return Response(body, media_type="application/pdf", headers={
+            "Content-Disposition": f'attachment; filename="mission-{mission.id}-report.pdf"'})
+
     def build() -> str:
         return render_report(_trace(manager, mission))
 

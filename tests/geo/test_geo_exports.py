@@ -1,6 +1,6 @@
 """The exports of a scripted flight, read back with independent libraries: GeoJSON against
 a schema written from RFC 7946 (jsonschema) and by shapely, KML by fastkml, GPX by gpxpy;
-and the report's page by lxml's HTML parser."""
+the report's page by lxml's HTML parser, and the report's PDF by pypdf."""
 
 from __future__ import annotations
 
@@ -17,10 +17,12 @@ from geojson_schema import GEOJSON_SCHEMA, closed_rings
 from lxml import html
 from shapely.geometry import LinearRing, Polygon, shape
 from shapely.ops import unary_union
+from summary_pdf import html_tables, pdf_pages, segment_lines
 
 from geo.export import export, to_geojson
 from geo.plan import plan_area
 from geo.report import render_report
+from geo.report_pdf import render_report_pdf
 from geo.trace import MissionTrace
 from planner.config import ModelConfig
 from planner.world import SearchWorld
@@ -176,3 +178,43 @@ def test_the_report_is_one_page_with_its_charts_and_nothing_from_elsewhere():
     segments = tree.xpath("//table[@class='segments']//tr")[1:]
     poa = sum(float(r.xpath("string(td[3])")) for r in segments)
     assert poa == pytest.approx(1.0, abs=0.01)
+
+
+def test_the_pdf_summary_reads_back_with_pypdf_and_says_what_the_page_says():
+    _plan, trace, _target = scripted_flight()
+    page = render_report(trace)
+    facts, segments = html_tables(page)
+    reader, pages = pdf_pages(render_report_pdf(trace))
+    # The map with the prior; POS over time and the facts; the segments; the final belief.
+    assert len(pages) == 4
+    assert reader.metadata.title == "Search summary: mission m1"
+    assert facts["outcome"] == f"found at step {trace.found.seq}"
+    for text in pages:
+        assert "Search summary: mission m1" in text
+        assert f"outcome: {facts['outcome']}" in text
+    assert "Area, prior and path" in pages[0] and "metres east of home" in pages[0]
+    # The scale bar's length and the north arrow, as the HTML map labels them.
+    map_labels = html.fromstring(page).xpath("//svg[1]//text/text()")
+    scale = next(label for label in map_labels if label.endswith(" m"))
+    assert scale in pages[0].splitlines() and "N" in map_labels and "N" in pages[0].split()
+    assert "Probability of success over time" in pages[1]
+    assert "probability the subject is in the area searched so far" in pages[1]
+    lines = pages[1].splitlines()
+    for label, value in facts.items():
+        assert f"{label} {value}" in lines, label
+    assert segments and segment_lines(pages[2]) == [" ".join(row) for row in segments]
+    assert "Final belief and path" in pages[3]
+
+
+def test_the_pdf_summary_without_a_belief_has_no_belief_page():
+    _plan, flown, _target = scripted_flight(found=False)
+    trace = MissionTrace("m2", "exhausted", {"model": flown.model_fields, "area": flown.area,
+                                             "start": {"x": flown.path[0].x,
+                                                       "y": flown.path[0].y,
+                                                       "z": flown.path[0].z}},
+                         flown.steps, None)
+    reader, pages = pdf_pages(render_report_pdf(trace))
+    assert len(pages) == 3 and not any("Final belief" in text for text in pages)
+    assert "outcome: not found: the step budget ran out" in pages[0]
+    assert reader.metadata.subject == "outcome: not found: the step budget ran out"
+

@@ -231,6 +231,16 @@ def _field_scenarios(text: str, handler: Callable[..., int]) -> None:
     assert DEFAULT_SCENARIOS.as_posix().endswith(first_token(text))
 
 
+def _report_format(text: str, handler: Callable[..., int]) -> None:
+    from geo.commands import output_format
+
+    assert text == "from the output's suffix, else html"
+    assert output_format(None, Path("summary.PDF")) == "pdf"
+    assert output_format(None, Path("mission.kml")) == "kml"
+    assert output_format(None, Path("summary.txt")) == output_format(None, None) == "html"
+    assert output_format("gpx", Path("summary.pdf")) == "gpx"
+
+
 MODEL_FLAGS = (("--n", "n"), ("--p-move", "p_move"), ("--obs-accuracy", "obs_accuracy"),
                ("--r-found", "r_found"), ("--r-out", "r_out"), ("--discount", "discount"))
 
@@ -282,6 +292,7 @@ def _resolved() -> dict[tuple[str, str], Callable[[str, Callable[..., int]], Non
         ("field-bench", "--chunk"): _in_handler("4 with a search", "args.chunk or (4 if searched"),
         ("field-bench", "--report"): _in_handler("OUT/field-results.md",
                                                  'out / "field-results.md"'),
+        ("search-report", "--format"): _report_format,
         ("team-bench", "--scenarios"): _field_scenarios,
         ("team-bench", "--report"): _in_handler("OUT/team-results.md",
                                                 'out / "team-results.md"'),

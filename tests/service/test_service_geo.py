@@ -1,5 +1,6 @@
 """Missions from a search area on the map, against a real uvicorn: created from GeoJSON, KML
-or GPX, flown, exported (GeoJSON, KML, GPX) and summarised; bad input refused by name."""
+or GPX, flown, exported (GeoJSON, KML, GPX) and summarised (HTML, PDF); bad input refused by
+name."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from pyproj import CRS, Transformer
 from service_helpers import FIELD, create, error_of, fly_rest, mission_body, world_for
 from shapely.geometry import Polygon, shape
 from shapely.ops import unary_union
+from summary_pdf import html_tables, pdf_pages, segment_lines
 
 from drone_agent.runner import MissionSpec
 from geo.plan import plan_area
@@ -70,6 +72,9 @@ def test_the_old_way_is_unchanged_and_has_no_place_on_the_map(api):
     response = api.get(f"/api/v1/missions/{mission['id']}/export")
     assert response.status_code == 409 and error_of(response)["code"] == "no_area"
     assert api.get(f"/api/v1/missions/{mission['id']}/report").status_code == 409
+    pdf = api.get(f"/api/v1/missions/{mission['id']}/report", params={"format": "pdf"})
+    assert pdf.status_code == 409 and error_of(pdf)["code"] == "no_area"
+    assert mission["id"] in error_of(pdf)["message"]
 
 
 TOO_LARGE_CELL = 5
@@ -114,6 +119,8 @@ def flown(service):
         exports = {fmt: api.get(f"/api/v1/missions/{mission['id']}/export",
                                 params={"format": fmt}) for fmt in ("geojson", "kml", "gpx")}
         report = api.get(f"/api/v1/missions/{mission['id']}/report")
+        exports["pdf"] = api.get(f"/api/v1/missions/{mission['id']}/report",
+                                 params={"format": "pdf"})
     return mission, decisions, exports, report, target
 
 
@@ -194,9 +201,30 @@ def test_the_report_is_a_self_contained_page(flown):
     assert rows["steps"] == str(len(decisions))
 
 
-def test_an_unknown_export_format_is_refused_by_name(api, flown):
+def test_the_pdf_report_is_a_download_that_says_what_the_page_says(flown):
+    mission, decisions, exports, report, _target = flown
+    response = exports["pdf"]
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"] == "application/pdf"
+    assert response.headers["content-disposition"] == (
+        f'attachment; filename="mission-{mission["id"]}-report.pdf"')
+    facts, segments = html_tables(report.text)
+    reader, pages = pdf_pages(response.content)
+    assert len(pages) == 4  # the service has the belief: its map is the last page
+    assert reader.metadata.title == f"Search summary: mission {mission['id']}"
+    assert facts["outcome"] == f"found at step {len(decisions) - 1}"
+    assert all(f"outcome: {facts['outcome']}" in text for text in pages)
+    lines = pages[1].splitlines()
+    assert f"mission {mission['id']}" in lines and f"steps {len(decisions)}" in lines
+    assert f"probability of success {facts['probability of success']}" in lines
+    assert segments and segment_lines(pages[2]) == [" ".join(row) for row in segments]
+
+
+@pytest.mark.parametrize(("route", "bad"), [("export", "shp"), ("report", "docx"),
+                                            ("report", "geojson")])
+def test_an_unknown_format_is_refused_by_name(api, flown, route, bad):
     mission = flown[0]
-    response = api.get(f"/api/v1/missions/{mission['id']}/export", params={"format": "shp"})
+    response = api.get(f"/api/v1/missions/{mission['id']}/{route}", params={"format": bad})
     assert response.status_code == 422 and error_of(response)["field"] == "format"
 
 
@@ -239,6 +267,55 @@ def test_the_command_line_makes_the_report_and_exports_from_the_log(api, flown, 
     broken.write_text('{"type": "step"}\nnot json\n')
     assert main(["search-report", str(broken)]) == 2
     assert "broken.jsonl:2: not JSON" in capsys.readouterr().err
+
+
+def test_the_command_line_makes_the_pdf_from_the_log(api, flown, tmp_path, capsys):
+    from geo.commands import read_log
+    from geo.trace import MissionTrace
+    from uav_search.cli import main
+
+    mission, decisions, exports, report, _target = flown
+    log = tmp_path / "mission.jsonl"
+    log.write_bytes(api.get(f"/api/v1/missions/{mission['id']}/log").content)
+    inferred, chosen = tmp_path / "summary.pdf", tmp_path / "summary.out"
+    assert main(["search-report", str(log), "-o", str(inferred)]) == 0  # from the suffix
+    assert main(["search-report", str(log), "--format", "pdf", "-o", str(chosen)]) == 0
+    facts, segments = html_tables(report.text)
+    served = pdf_pages(exports["pdf"].content)[1]
+    for path in (inferred, chosen):
+        _reader, pages = pdf_pages(path.read_bytes())
+        assert len(pages) == 3  # a log has no belief: no belief page
+        lines = pages[1].splitlines()
+        for key in ("mission", "state", "outcome", "steps", "looks", "probability of success",
+                    "found"):
+            assert f"{key} {facts[key]}" in lines, key
+        assert segment_lines(pages[2]) == segment_lines(served[2]) == [
+            " ".join(row) for row in segments]
+    # The chart's figures are the service's own step stats, recomputed from the log.
+    mission_line, steps, end = read_log(log)
+    trace = MissionTrace(mission["id"], end["state"], mission_line["config"], steps)
+    last = next(d["stats"] for d in reversed(decisions) if "p_success" in d["stats"])
+    assert trace.effort_over_time()[-1][2:] == pytest.approx(
+        (last["p_success"], last["p_in_searched_area"]), abs=1e-9)
+
+
+def test_the_command_line_refuses_a_pdf_as_it_refuses_the_page(api, tmp_path, capsys):
+    from uav_search.cli import main
+
+    old_way = create(api, mission_body(FIELD, start={"x": 1, "y": 1, "z": 3}))
+    log = tmp_path / "old.jsonl"
+    log.write_bytes(api.get(f"/api/v1/missions/{old_way['id']}/log").content)
+    capsys.readouterr()
+    errors = {}
+    for fmt in ("html", "pdf"):
+        out = tmp_path / f"old.{fmt}"
+        assert main(["search-report", str(log), "--format", fmt, "-o", str(out)]) == 2
+        errors[fmt] = capsys.readouterr().err
+        assert not out.exists()
+    assert errors["pdf"] == errors["html"] and "not created from an area" in errors["pdf"]
+    with pytest.raises(SystemExit) as stopped:
+        main(["search-report", str(log), "--format", "docx"])
+    assert stopped.value.code == 2 and "invalid choice: 'docx'" in capsys.readouterr().err
 
 
 def test_an_area_preview_shows_the_prior_and_creates_nothing(api):

@@ -49,6 +49,10 @@ A4_INCHES = (8.27, 11.69)
 # searched, copied and read back by a PDF reader.
 RC = {"pdf.fonttype": 42, "font.family": "DejaVu Sans", "font.size": 9,
       "axes.titlesize": 11, "axes.titleweight": "bold"}
+# The cells are drawn as one image at this resolution (vectors would show seams between
+# neighbouring cells in most viewers, and weigh 10,000 paths at 101 cells a side); the
+# outline, path, looks and text stay vectors.
+RASTER_DPI = 200
 # rc_context changes matplotlib's process-wide settings for its duration: one render at a time.
 _RENDER_LOCK = threading.Lock()
 
@@ -75,8 +79,7 @@ def _draw_map(ax: Axes, trace: MissionTrace, layers: ReportMap, values: np.ndarr
     peak = float(values[shown].max()) if shown.any() else 0.0
     shading = ax.pcolormesh(layers.corners_e, layers.corners_n,
                             np.ma.masked_where(~shown, values), cmap=CELLS, vmin=0.0,
-                            vmax=peak or 1.0, shading="flat", edgecolors="face",
-                            linewidth=0.2)
+                            vmax=peak or 1.0, shading="flat", rasterized=True)
     colour_bar = figure.colorbar(shading, ax=ax, orientation="horizontal", fraction=0.04,
                                  pad=0.07, aspect=40)
     colour_bar.set_label(label)
@@ -225,5 +228,5 @@ def render_report_pdf(trace: MissionTrace) -> bytes:
                     "Producer": f"matplotlib {matplotlib.__version__}"}
         with PdfPages(buffer, metadata=metadata) as pdf:
             for figure in pages:
-                pdf.savefig(figure)
+                pdf.savefig(figure, dpi=RASTER_DPI)
     return buffer.getvalue()

@@ -218,3 +218,29 @@ def test_the_pdf_summary_without_a_belief_has_no_belief_page():
     assert "outcome: not found: the step budget ran out" in pages[0]
     assert reader.metadata.subject == "outcome: not found: the step budget ran out"
 
+
+
+def test_the_pdf_needs_no_display_and_no_pyplot(tmp_path):
+    """Rendered where no display exists and an interactive backend is asked for: the PDF
+    backend alone draws it, and pyplot (with its process-wide figure state) never loads."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    script = (
+        "import sys\n"
+        f"sys.path[:0] = [{str(here.parent / 'support')!r}, {str(here)!r}]\n"
+        "from test_geo_exports import scripted_flight\n"
+        "from geo.report_pdf import render_report_pdf\n"
+        "body = render_report_pdf(scripted_flight()[1])\n"
+        "assert body.startswith(b'%PDF-'), body[:8]\n"
+        "assert 'matplotlib.pyplot' not in sys.modules\n"
+        "print(len(body))\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MPLBACKEND"] = "TkAgg"
+    done = subprocess.run([sys.executable, "-c", script], env=env, cwd=here.parents[1],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert int(done.stdout) > 10_000

@@ -71,8 +71,8 @@ def _page(trace: MissionTrace, generated: str) -> Figure:
     return figure
 
 
-def _draw_map(ax: Axes, trace: MissionTrace, layers: ReportMap, values: np.ndarray,
-              shown: np.ndarray, label: str) -> None:
+def _draw_map(ax: Axes, layers: ReportMap, values: np.ndarray, shown: np.ndarray,
+              label: str) -> None:
     """`values` per cell (where `shown`) under the outline, LKP, rings, path, looks, find."""
     figure = ax.get_figure()
     e0, e1, n0, n1 = layers.extent
@@ -142,7 +142,7 @@ def _map_page(trace: MissionTrace, layers: ReportMap, generated: str, values: np
     figure = _page(trace, generated)
     ax = figure.add_axes((0.1, 0.3, 0.8, 0.6))
     ax.set_title(title, loc="left")
-    _draw_map(ax, trace, layers, values, shown, label)
+    _draw_map(ax, layers, values, shown, label)
     return figure
 
 

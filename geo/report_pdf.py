@@ -203,7 +203,7 @@ def _segments_page(trace: MissionTrace, segments: list[dict[str, Any]], generate
                 "the segment; POD: its cells' cumulative POD weighted by the prior; "
                 "POS = POA x POD.", fontsize=8, color="#444", va="top")
     table = figure.add_axes((0.12, 0.04, 0.8, 0.47))
-    _table(table, rows, SEGMENT_COLUMNS, [0.2] * len(SEGMENT_COLUMNS))
+    _table(table, rows, SEGMENT_COLUMNS, [0.19] * len(SEGMENT_COLUMNS))
     return figure
 
 

@@ -53,6 +53,9 @@ class MissionManager:
         self.planning = Planning(settings.planning_threads, self.policies,
                                  settings.max_decision_s)
         writing = anyio.CapacityLimiter(4)  # log writes queue on the store's lock anyway
+        # One export or report renders at a time (a PDF takes seconds): a burst of them
+        # queues as coroutines instead of taking the threads the other routes share.
+        self.rendering = anyio.CapacityLimiter(1)
         self.replayer = Replayer(self.planning, metrics)
         self.lifecycle = Lifecycle(store, settings, self.registry, self.planning, self.replayer,
                                    self.events, self.solves, writing, on_ready)

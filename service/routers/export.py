@@ -52,7 +52,7 @@ async def export_mission(
     def build() -> bytes:
         return export(_trace(manager, mission), format)
 
-    body = await anyio.to_thread.run_sync(build)
+    body = await anyio.to_thread.run_sync(build, limiter=manager.rendering)
     return Response(body, media_type=MEDIA_TYPES[format], headers={
         "Content-Disposition": f'attachment; filename="mission-{mission.id}.{format}"'})
 
@@ -72,20 +72,20 @@ async def report_mission(
     """The search summary: area, prior, path, time flown, probability of success over time,
     cumulative POD per segment. One HTML file with inline SVG to print, or a PDF to file."""
     if format == "pdf":
-        # Imported here: matplotlib takes a second to load, which a service that never
-        # writes a PDF need not spend at start.
-        from geo.report_pdf import render_report_pdf
-
         def build_pdf() -> bytes:
+            # Imported here, in the worker thread: matplotlib takes a second to load, which
+            # a service that never writes a PDF need not spend, nor the event loop wait for.
+            from geo.report_pdf import render_report_pdf
+
             return render_report_pdf(_trace(manager, mission))
 
-        body = await anyio.to_thread.run_sync(build_pdf)
+        body = await anyio.to_thread.run_sync(build_pdf, limiter=manager.rendering)
         return Response(body, media_type="application/pdf", headers={
             "Content-Disposition": f'attachment; filename="mission-{mission.id}-report.pdf"'})
 
     def build() -> str:
         return render_report(_trace(manager, mission))
 
-    page = await anyio.to_thread.run_sync(build)
+    page = await anyio.to_thread.run_sync(build, limiter=manager.rendering)
     return HTMLResponse(page, headers={
         "Content-Disposition": f'inline; filename="mission-{mission.id}-report.html"'})

@@ -289,7 +289,9 @@ def export(trace: MissionTrace, fmt: str) -> bytes:
 def preview_geojson(plan: AreaPlan) -> dict[str, Any]:
     """An area laid out, before any mission: the area, home, the last known point and its
     rings, the layers, and every cell of the area with its `prior`; the grid and its levels
-    in the collection's properties."""
+    in the collection's properties, with the area's record in grid units (`area`, as a
+    mission's `config.area`) and the prior as n * n weights (`prior`), for the page to draw
+    without any geodesy."""
     config = {"model": {"n": plan.grid.n, "levels": plan.levels, "prior": list(plan.prior)},
               "field": plan.field, "start": plan.start, "area": plan.record}
     trace = MissionTrace("preview", "preview", config, [])
@@ -305,4 +307,5 @@ def preview_geojson(plan: AreaPlan) -> dict[str, Any]:
     return {"type": "FeatureCollection", "features": out, "properties": {
         "n": plan.grid.n, "levels": plan.levels, "altitudes_m": list(plan.altitudes_m),
         "field": plan.field, "start": plan.start, "cells_in_area": plan.record["cells_in_area"],
-        "area_m2": plan.record["area_m2"], "rings_m": plan.record["rings_m"]}}
+        "area_m2": plan.record["area_m2"], "rings_m": plan.record["rings_m"],
+        "area": plan.record, "prior": list(plan.prior)}}

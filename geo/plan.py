@@ -29,6 +29,7 @@ from geo.area import (
     polygon_from_kml,
 )
 from geo.prior import area_prior, ring_radii_m
+from geo.web_mercator import mercator_to_cells
 from planner.config import MAX_N
 
 # The drone agent's ceiling (drone_agent.grid's default max_alt_m: the usual legal limit).
@@ -212,6 +213,8 @@ def plan_area(spec: Mapping[str, Any], start: Mapping[str, Any] | None = None,
         "category": category,
         "rings_m": list(ring_radii_m(category)) if category is not None else None,
         "floor": floor, "corridor": corridor_record, "searched": searched_record,
+        # Where map tiles fall on the grid (the page's offline background).
+        "mercator_to_cells": mercator_to_cells(grid),
     }
     return AreaPlan(grid=grid, mask=mask, levels=len(altitudes), altitudes_m=altitudes,
                     prior=tuple(float(w) for w in prior), start=start_cell, field=field,

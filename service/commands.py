@@ -22,6 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--policy-dir", type=Path, default=None,
                         help="folder of SARSOP .policy files that alpha-vectors missions may "
                         "name (bare file names); default: none, no alpha-vectors missions")
+    parser.add_argument("--tiles-dir", type=Path, default=None,
+                        help="folder of map tiles, {z}/{x}/{y}.png (XYZ), filled beforehand, "
+                        "that the page draws under a search area; default: none")
     parser.add_argument("--vector-dir", type=Path, default=None,
                         help="folder where solved offline vectors are kept, so that a model is "
                         "solved once (default: 'vectors' beside the mission log)")
@@ -70,6 +73,7 @@ def serve(args: argparse.Namespace) -> int:
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("db", args.db),
                                    ("policy_dir", args.policy_dir),
+                                   ("tiles_dir", args.tiles_dir),
                                    ("vector_dir", args.vector_dir))
                  if v is not None}
     try:

@@ -79,6 +79,10 @@ class Settings(BaseSettings):
     policy_dir: DirectoryPath | None = Field(None, description="folder of SARSOP .policy files "
                                              "that alpha-vectors missions may fly")
 
+    # The page's offline map background: XYZ tiles, {z}/{x}/{y}.png, never fetched elsewhere.
+    tiles_dir: DirectoryPath | None = Field(None, description="folder of map tiles "
+                                            "({z}/{x}/{y}.png) the page draws under the grid")
+
     @property
     def vector_folder(self) -> Path:
         return self.vector_dir if self.vector_dir is not None else self.db.parent / "vectors"

@@ -27,8 +27,9 @@ from service.errors import install_error_handlers
 from service.manager import MissionManager
 from service.metrics import ServiceMetrics
 from service.middleware import BodySizeLimit, OptionsAnswer
-from service.routers import areas, export, health, missions, policies, steps, websockets
+from service.routers import areas, export, health, missions, policies, steps, tiles, websockets
 from service.store import MissionStore, StoreError
+from service.tiles import TileFolder
 
 logger = logging.getLogger(__name__)
 
@@ -134,6 +135,7 @@ def create_app(settings: Settings | None = None,
     app.state.settings = settings
     app.state.on_ready = on_ready
     app.state.metrics = ServiceMetrics()
+    app.state.tiles = TileFolder(settings.tiles_dir)
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(OptionsAnswer, openapi=app.openapi)
@@ -144,6 +146,7 @@ def create_app(settings: Settings | None = None,
     app.include_router(steps.router)
     app.include_router(policies.router)
     app.include_router(websockets.router)
+    app.include_router(tiles.router)
     if assets:
         _install_offline_docs(app, assets)
     # Last, so that it never shadows an API route. The page may not be there yet.

@@ -334,6 +334,14 @@ class PolicyList(BaseModel):
         description="false: the service has no policy folder, so no alpha-vectors missions")
 
 
+class TileFolderInfo(BaseModel):
+    tiles_dir_configured: bool = Field(
+        description="false: the service has no tile folder, so the page has no map tiles")
+    zooms: list[int] = Field(description="the zoom levels the folder holds tiles for")
+    scheme: Literal["xyz"] = Field(description="`/tiles/{z}/{x}/{y}.png`, y from the north")
+    format: Literal["png"]
+
+
 class ErrorDetail(BaseModel):
     model_config = ConfigDict(extra="allow")
 

@@ -171,3 +171,22 @@ def test_the_size_limit_says_the_smallest_cell_that_fits():
     error = error_of(cell_m=5)
     smallest = float(str(error).split("cell_m of at least ")[1].split(" m")[0])
     assert plan_area(area_block(cell_m=smallest)).grid.n <= MAX_N
+
+
+@pytest.mark.parametrize(("heading", "cell_m"), [(0.0, 50.0), (30.0, 12.0), (-75.0, 100.0)])
+def test_web_mercator_metres_map_to_the_grid_within_the_stated_error(heading, cell_m):
+    """The affine map the page draws map tiles with puts every cell centre, projected to Web
+    Mercator independently, on its cell, within the error the record states."""
+    plan = plan_area(area_block(heading_deg=heading, cell_m=cell_m))
+    fit = plan.record["mercator_to_cells"]
+    (a, b, c), (d, e, f) = fit["matrix"]
+    to_mercator = Transformer.from_crs(CRS.from_epsg(4326), CRS.from_epsg(3857), always_xy=True)
+    worst = 0.0
+    for x, y in [(0, 0), (plan.grid.n - 1, 0), (0, plan.grid.n - 1), (5, 7),
+                 (plan.grid.n // 2, plan.grid.n // 3)]:
+        mx, my = to_mercator.transform(*plan.grid.centre_lonlat(x, y))
+        mx, my = mx - fit["x0"], my - fit["y0"]
+        u, v = a * mx + b * my + c, d * mx + e * my + f
+        worst = max(worst, math.hypot(u - (x + 0.5), v - (y + 0.5)))
+    assert worst <= fit["max_error_cells"] + 1e-6
+    assert fit["max_error_cells"] < 0.05

@@ -259,6 +259,9 @@ def test_an_area_preview_shows_the_prior_and_creates_nothing(api):
     prior = mission["config"]["model"]["prior"]
     assert collection["properties"]["n"] == n
     assert collection["properties"]["field"] == mission["config"]["field"]
+    # What the page draws the preview from: the mission's own record and prior.
+    assert collection["properties"]["area"] == mission["config"]["area"]
+    assert collection["properties"]["prior"] == pytest.approx(prior)
     for (x, y), value in cells.items():
         assert prior[y * n + x] == pytest.approx(value)
     assert sum(prior) - sum(cells.values()) == pytest.approx(0.0, abs=1e-12)

@@ -4,11 +4,14 @@
 //
 // It draws on its own canvas between the belief heat map and the overlay, in the same
 // grid layout, from the mission's `config.area`, whose shapes the service gives in grid
-// units (cells from the corner of cell (0, 0)): no geodesy happens here. It follows the
-// selected mission through the address's `#mission=` and redraws when the view resizes.
+// units (cells from the corner of cell (0, 0)): no geodesy happens here. Under the heat
+// map, when the service has a tile folder, it draws the map tiles (map_tiles.js); the heat
+// map is then see-through (style.css). It follows the selected mission through the
+// address's `#mission=` and redraws when the view resizes.
 
 import { fitCanvas } from "./canvas.js";
 import { gridLayout } from "./field_view.js";
+import { drawTileLayer } from "./map_tiles.js";
 import { loadToken } from "./token.js";
 
 const OUTLINE = "#08306b";
@@ -136,16 +139,29 @@ function missionIdFromHash() {
   return match ? decodeURIComponent(match[1]) : null;
 }
 
+/** Draw the map tiles of `area` on `tiles`, a canvas of the stack `stack`, which then says
+ * whether it shows them (`data-tiles`), so that the heat map over them lets them through. */
+export function drawTilesUnder(stack, tiles, layout, area) {
+  if (!tiles) return;
+  const { ctx } = fitCanvas(tiles);
+  drawTileLayer(tiles, ctx, layout, area).then(() => {
+    if (stack) stack.dataset.tiles = tiles.dataset.tiles;
+  });
+}
+
 function redraw() {
   const canvas = document.getElementById("area-layer");
   if (!canvas) return;
   const { ctx, width, height } = fitCanvas(canvas);
   canvas.dataset.area = state.area ? "drawn" : "none";
+  const layout = gridLayout(width, height, state.n ?? 1);
+  drawTilesUnder(document.getElementById("field-stack"), document.getElementById("tile-layer"),
+    layout, state.area);
   if (!state.area) {
     ctx.clearRect(0, 0, width, height);
     return;
   }
-  drawAreaLayer(ctx, gridLayout(width, height, state.n), state.area);
+  drawAreaLayer(ctx, layout, state.area);
 }
 
 async function follow() {

@@ -122,7 +122,8 @@ function percent(share) {
 function drawAxes(ctx, layout, variant) {
   const { n, cell } = layout;
   const h = (n - 1) / 2;
-  const every = Math.max(1, Math.ceil(14 / cell));
+  // Two-digit labels need more room than one-digit ones.
+  const every = Math.max(1, Math.ceil((n > 10 ? 20 : 14) / cell));
   ctx.fillStyle = INK;
   ctx.font = "12px system-ui, sans-serif";
   ctx.textAlign = "center";

@@ -128,10 +128,11 @@ export function setFieldHelp(id, text) {
 }
 
 export function clearFormErrors() {
-  for (const control of document.querySelectorAll("#create-fields [aria-invalid]")) {
+  // The whole form's: the area's fields (area_form.js) are outside #create-fields.
+  for (const control of document.querySelectorAll("#create-form [aria-invalid]")) {
     control.removeAttribute("aria-invalid");
   }
-  for (const help of document.querySelectorAll("#create-fields .field-help")) {
+  for (const help of document.querySelectorAll("#create-form .field-help")) {
     const field = help.dataset.original;
     if (field !== undefined) {
       help.textContent = field;

@@ -4,6 +4,7 @@
 // modules only get canvas contexts.
 
 import { Api, ApiError } from "./api.js";
+import { areaControlFor, initAreaForm, withArea } from "./area_form.js";
 import { fitCanvas } from "./canvas.js";
 import { drawChart } from "./chart.js";
 import { drawLegend } from "./colormap.js";
@@ -202,7 +203,7 @@ async function onCreateSubmit(event) {
   event.preventDefault();
   clearFormErrors();
   $("create-result").hidden = true;
-  const { body, errors } = buildMissionRequest(formValues());
+  const { body, errors } = withArea(buildMissionRequest(formValues()));
   const ids = Object.keys(errors);
   if (ids.length > 0) {
     for (const id of ids) markFieldError(id, errors[id]);
@@ -229,7 +230,7 @@ async function onCreateSubmit(event) {
   } catch (error) {
     if (reportApiError(error, "creating the mission")) return;
     const field = error instanceof ApiError ? error.body?.error?.field : null;
-    const id = controlForField(field);
+    const id = areaControlFor(field) ?? controlForField(field);
     if (id) markFieldError(id, error.message);
     showCreateError(error.message || "The mission could not be created.");
   } finally {
@@ -939,6 +940,7 @@ async function start() {
   if (cleanedHref !== null) history.replaceState(null, "", cleanedHref);
   await loadPlannerChoices();
   renderCreateForm();
+  initAreaForm();
   formVariant = $(controlId("model", "variant")).value;
   const legend = $("legend-canvas");
   drawLegend(legend.getContext("2d"), legend.width, legend.height);

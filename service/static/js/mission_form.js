@@ -218,7 +218,7 @@ export function buildMissionRequest(values) {
 
 /** The enum of a property of an OpenAPI schema, directly or inside `anyOf` (an optional
  * field); null when it has none. */
-function enumOf(property) {
+export function enumOf(property) {
   if (!property || typeof property !== "object") return null;
   if (Array.isArray(property.enum)) return property.enum.filter((v) => typeof v === "string");
   for (const option of property.anyOf ?? []) {

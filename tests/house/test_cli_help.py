@@ -152,6 +152,13 @@ def _serve_policy_dir(text: str, handler: Callable[..., int]) -> None:
     assert Settings.model_fields["policy_dir"].default is None
 
 
+def _serve_tiles_dir(text: str, handler: Callable[..., int]) -> None:
+    from service.config import Settings
+
+    assert first_token(text) == "none"
+    assert Settings.model_fields["tiles_dir"].default is None
+
+
 def _serve_vector_dir(text: str, handler: Callable[..., int]) -> None:
     from service.config import Settings
 
@@ -249,6 +256,7 @@ def _resolved() -> dict[tuple[str, str], Callable[[str, Callable[..., int]], Non
         ("serve", "--port"): _serve_setting("port"),
         ("serve", "--db"): _serve_db,
         ("serve", "--policy-dir"): _serve_policy_dir,
+        ("serve", "--tiles-dir"): _serve_tiles_dir,
         ("serve", "--vector-dir"): _serve_vector_dir,
         ("agent", "--token-in"): _literal_in_handler,
         ("agent", "--vehicle"): _literal_in_handler,

@@ -99,6 +99,8 @@ def test_the_form_previews_the_prior_and_creates_nothing(page: Page, service: Se
     assert pixel(page, "area-preview-area", n, 12.5, 12.5)[3] > 0  # veiled
     assert pixel(page, "area-preview-area", n, *plan.record["lkp_cells"])[3] > 0  # its cross
     page.locator("#area-preview").screenshot(path=str(artifacts / "area-form-preview.png"))
+    page.locator("#area-fields").screenshot(path=str(artifacts / "area-form.png"))
+    expect(page.locator("#f-start-x-help")).to_have_text("blank: home's cell")
     # A change after the preview says the preview is out of date.
     page.fill("#f-area-cell_m", "40")
     expect(figure).to_have_attribute("data-preview", "stale")

@@ -13,7 +13,7 @@ import { Api, ApiError } from "./api.js";
 import { drawAreaLayer, drawTilesUnder } from "./area_layer.js";
 import { fitCanvas } from "./canvas.js";
 import { drawBeliefLayer, gridLayout } from "./field_view.js";
-import { clearFormErrors, markFieldError } from "./form_view.js";
+import { clearFormErrors, markFieldError, setFieldHelp } from "./form_view.js";
 import { controlId, enumOf } from "./mission_form.js";
 import { loadToken } from "./token.js";
 
@@ -29,25 +29,25 @@ const RING_NAMES = ["25%", "50%", "75%", "95%"];
 // kind: float | int | select | text (a file's text: pasted, or loaded from `accept` files).
 export const AREA_FIELDS = [
   { name: "polygon", label: "Area (GeoJSON, KML or GPX)", kind: "text", accept: ".geojson,.json,.kml,.gpx",
-    help: "paste the area's polygon, or load a file: a GeoJSON Polygon or Feature, a KML Polygon, a GPX track around it" },
+    help: "paste the polygon or load its file: GeoJSON, KML, or a GPX track around the area" },
   { name: "cell_m", label: "Cell size (m)", kind: "float", default: "50", min: 0.5, max: 1000,
-    help: "a cell's side; the area must fit 101 cells a side" },
+    help: "at most 101 cells a side" },
   { name: "heading_deg", label: "Grid heading (°)", kind: "float", default: "0", optional: true, min: -360, max: 360,
-    help: "compass bearing of the grid's +y axis" },
+    help: "bearing of the grid's +y axis" },
   { name: "home-lat", label: "Home latitude", kind: "float", min: -89, max: 89,
-    help: "where the drone takes off, WGS 84 degrees" },
+    help: "where the drone takes off (WGS 84)" },
   { name: "home-lon", label: "Home longitude", kind: "float", min: -180, max: 180 },
   { name: "lkp-lat", label: "Last known point, lat", kind: "float", optional: true, min: -90, max: 90,
-    help: "blank (with the longitude and category): a prior uniform over the area" },
+    help: "blank: a prior uniform over the area" },
   { name: "lkp-lon", label: "Last known point, lon", kind: "float", optional: true, min: -180, max: 180 },
   { name: "category", label: "Subject category", kind: "select", optional: true,
-    help: "the lost-person category whose distance rings from the LKP weight the prior" },
+    help: "its distance rings from the LKP weight the prior" },
   { name: "floor", label: "Floor", kind: "float", optional: true, min: 0, max: 1,
-    help: "share of the prior spread evenly over the area (blank: 0)" },
+    help: "share of the prior spread evenly (blank: 0)" },
   { name: "levels", label: "Flight levels", kind: "int", optional: true, min: 1, max: 101,
     help: "blank: as many as fit under 120 m" },
   { name: "corridor", label: "Corridor (GPX or GeoJSON line)", kind: "text", optional: true, accept: ".gpx,.geojson,.json",
-    help: "a trail or river the subject is likelier near: cells within the half-width get 3 times the prior" },
+    help: "a trail or river: cells near it get 3 times the prior" },
   { name: "corridor-halfwidth_m", label: "Corridor half-width (m)", kind: "float", optional: true, min: 0, max: 10000,
     help: "blank: 50 m" },
 ];
@@ -266,6 +266,9 @@ function setMode(mode) {
   $("f-area-mode").value = mode;
   $("create-form").dataset.gridFrom = mode;
   $("area-block").hidden = mode !== "area";
+  for (const axis of ["x", "y"]) {
+    setFieldHelp(controlId("start", axis), mode === "area" ? "blank: home's cell" : "blank: centre");
+  }
   if (mode === "area") {
     const variant = $(controlId("model", "variant"));
     if (variant.value !== "field") {
@@ -388,9 +391,9 @@ export function initAreaForm() {
   fieldset.dataset.group = "area";
   fieldset.append(Object.assign(document.createElement("legend"), { textContent: "Search area" }));
   const mode = row({ name: "mode", label: "Grid from", kind: "select",
-    help: "an area on the map lays out the grid, the prior and the mapping to the world (field variant)" });
+    help: "an area lays out the grid, prior and mapping (field variant)" });
   mode.querySelector("select").replaceChildren(
-    new Option("n cells and an origin (below)", "cells"), new Option("an area on the map", "area"));
+    new Option("n cells, an origin", "cells"), new Option("an area on the map", "area"));
   const block = Object.assign(document.createElement("div"), { id: "area-block", hidden: true });
   block.append(...AREA_FIELDS.map(row));
   const actions = Object.assign(document.createElement("div"), { className: "form-actions" });

@@ -63,7 +63,9 @@ class TileFolder:
         found = []
         with os.scandir(root) as entries:
             for entry in entries:
-                if not _WHOLE.fullmatch(entry.name) or int(entry.name) > MAX_ZOOM:
+                # As a tile's path is built: "12", never "012".
+                if not _WHOLE.fullmatch(entry.name) or str(int(entry.name)) != entry.name \
+                        or int(entry.name) > MAX_ZOOM:
                     continue
                 try:
                     if entry.is_symlink() and not resolves_inside(Path(entry.path), root):

@@ -70,6 +70,7 @@ def tile_folder(root: Path) -> Path:
     (folder / "3").symlink_to(root / "outside-zoom")  # a zoom level that leads out
     (folder / "13").symlink_to("12")
     (folder / "99").mkdir()  # no such zoom
+    (folder / "012").mkdir()  # a tile's path says 12
     (folder / "notes").mkdir()
     (folder / "7").write_text("a file, not a zoom level")
     return folder

@@ -280,7 +280,10 @@ function setMode(mode) {
 
 function resetArea() {
   for (const field of AREA_FIELDS) $(areaId(field.name)).value = field.default ?? "";
-  for (const field of AREA_FIELDS.filter((f) => f.accept)) $(`${areaId(field.name)}-file`).value = "";
+  for (const field of AREA_FIELDS.filter((f) => f.accept)) {
+    $(`${areaId(field.name)}-file`).value = "";
+    $(`${areaId(field.name)}-help`).textContent = field.help ?? ""; // not "loaded NAME"
+  }
   setMode("cells");
   showPreview(null);
 }

@@ -7,15 +7,18 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable, Coroutine
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import anyio
 import anyio.to_thread
 
 from service.errors import ApiError
-from service.events import EventHub
+from service.events import Channel, EventHub
 from service.mission import Mission
 from service.store import MissionStore, StoredEvent
+
+if TYPE_CHECKING:
+    from service.team import DroneSlot
 
 logger = logging.getLogger(__name__)
 
@@ -55,25 +58,28 @@ class EventLog:
         mission.recent_events.append(stored.to_json())
         return stored
 
-    async def command(self, mission: Mission, command: str, by: str) -> StoredEvent:
-        """An operator's command: logged, forwarded to the drone's link, shown to the
-        watchers. 409 for an ended mission, 503 `no_link` with no drone link to take it
-        (nothing is queued for a drone that is not there)."""
+    async def command(self, mission: Mission, command: str, by: str,
+                      drone: DroneSlot | None = None) -> StoredEvent:
+        """An operator's command: logged, forwarded to the drone's link (`drone`: that team
+        drone's), shown to the watchers. 409 for an ended mission, 503 `no_link` with no
+        drone link to take it (nothing is queued for a drone that is not there)."""
+        channel: Channel = mission if drone is None else drone
         if mission.ended:
             raise ApiError(409, "mission_ended", f"mission {mission.id} has ended: "
                            f"{mission.state}; there is nothing to command", state=mission.state)
-        if mission.link is None:
+        if channel.link is None:
             raise ApiError(503, "no_link", f"mission {mission.id}: the drone's link is not "
                            "connected; the command was not sent", "command")
         at = time.time()
-        data: dict[str, Any] = {"command": command, "by": by, "forwarded": True}
+        tag = {} if drone is None else {"drone": drone.drone}
+        data: dict[str, Any] = {"command": command, "by": by, "forwarded": True, **tag}
         try:
             stored = await self._log_event(mission, at, "operator", "command", data)
         except Exception as error:
             logger.exception("mission %s: cannot log the command %s", mission.id, command)
             raise ApiError(503, "log_unavailable", "the mission log could not be written; "
                            "the command was not sent") from error
-        link = mission.link
+        link = channel.link
         frame = {"type": "command", "command": command, "by": by, "id": stored.id}
         if link is None or not self.events.send(link, frame):
             # The link went (or is jammed) while the command was logged: the log says so.
@@ -87,5 +93,5 @@ class EventLog:
         logger.warning("mission %s: operator command %s by %s (id %d) forwarded to the drone",
                        mission.id, command, by, stored.id)
         self.events.publish(mission, {"type": "command", "id": stored.id, "at": at,
-                                      "command": command, "by": by})
+                                      "command": command, "by": by, **tag})
         return stored

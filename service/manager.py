@@ -33,7 +33,7 @@ from service.replay import Replayer
 from service.schemas import MissionCreate
 from service.solves import SolveService
 from service.store import MissionStore, StoredEvent, StoredStep
-from service.team import TeamDrones
+from service.team import TeamDrones, slot_of
 
 if TYPE_CHECKING:
     from service.config import Settings
@@ -214,5 +214,10 @@ class MissionManager:
         await self.team.stop(mission, drone)
         return mission
 
-    async def command(self, mission: Mission, command: str, by: str) -> StoredEvent:
-        return await self.event_log.command(mission, command, by)
+    async def command(self, mission: Mission, command: str, by: str,
+                      drone: int | None = None) -> StoredEvent:
+        """An operator's command for the mission's drone (`drone`: that one of a team; the
+        routes without a drone index are drone 0's)."""
+        self.decisions.flight(mission, drone)  # no_drone
+        slot = slot_of(mission, drone or 0) if mission.team is not None else None
+        return await self.event_log.command(mission, command, by, slot)

@@ -97,6 +97,17 @@ async def command_mission(body: CommandIn, mission: OperatorMissionDep,
             "at": stored.at}
 
 
+@router.post("/{mission_id}/drones/{drone}/commands", status_code=202,
+             response_model=CommandAccepted, responses=error_responses(404, 409, 503))
+async def command_drone(body: CommandIn, mission: OperatorMissionDep, manager: ManagerDep,
+                        drone: Annotated[int, Path(ge=0, le=1000)]) -> dict[str, Any]:
+    """An operator's command for one drone of a team mission, over that drone's link (a
+    single-drone mission's drone 0: as the route without a drone index)."""
+    stored = await manager.command(mission, body.command, body.by, drone)
+    return {"id": stored.id, "mission_id": mission.id, "command": body.command, "by": body.by,
+            "at": stored.at}
+
+
 @router.get("/{mission_id}/belief", response_model=Belief, responses=error_responses(404))
 async def get_belief(mission: OperatorMissionDep) -> dict[str, Any]:
     """The current belief over target cells, for the heat map."""

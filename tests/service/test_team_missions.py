@@ -313,3 +313,25 @@ def test_a_drone_at_max_steps_is_done_and_the_last_one_ends_the_mission(api):
     assert (last["drone"], last["seq"], last["state"]) == (1, 3, "exhausted")
     assert last["stats"]["end_reason"].startswith("every drone")
     assert api.get(f"/api/v1/missions/{mission['id']}").json()["state"] == "exhausted"
+
+
+def test_an_operator_command_goes_to_one_drones_link(service, api):
+    mission = create_team(api, team_body(2))
+    url = f"/api/v1/missions/{mission['id']}/drones/1/commands"
+    no_link = api.post(url, json={"command": "hold"})
+    assert no_link.status_code == 503 and error_of(no_link)["code"] == "no_link"
+    missing = api.post(f"/api/v1/missions/{mission['id']}/drones/2/commands",
+                       json={"command": "hold"})
+    assert missing.status_code == 404 and error_of(missing)["code"] == "no_drone"
+    with link(service, mission, 0) as first, link(service, mission, 1) as second:
+        assert json.loads(first.recv(timeout=WORK_TIMEOUT_S))["type"] == "hello"
+        assert json.loads(second.recv(timeout=WORK_TIMEOUT_S))["type"] == "hello"
+        sent = api.post(url, json={"command": "land", "by": "alice"})
+        assert sent.status_code == 202, sent.text
+        command = json.loads(second.recv(timeout=WORK_TIMEOUT_S))
+        assert (command["type"], command["command"], command["id"]) == ("command", "land",
+                                                                         sent.json()["id"])
+        send_observation(first, 0, {})
+        assert [f["type"] for f in frames(first, "action")] == ["action"]  # no command
+    events = api.get(f"/api/v1/missions/{mission['id']}").json()["events"]
+    assert [(e["event"], e["data"].get("drone")) for e in events] == [("command", 1)]

@@ -7,6 +7,7 @@ import json
 import time
 
 import pytest
+from geo_areas import area_block
 from service_helpers import FIELD, error_of, frames, mission_body
 from team_helpers import TEAM_MODEL, TeamFlight, TeamSim, post_step, team_body
 from waits import WORK_TIMEOUT_S
@@ -58,6 +59,21 @@ def test_a_team_is_created_with_a_token_per_drone_stacked_over_the_start(api):
     given = create_team(api, team_body(2, starts=[{"x": 0, "y": 0, "z": 3},
                                                    {"x": 6, "y": 6, "z": 3}]))
     assert starts_of(given) == [[0, 0, 3], [6, 6, 3]]
+
+
+def test_a_team_flies_an_area_from_home_or_from_its_own_starts(api):
+    body = {"model": {"variant": "field"}, "planner": {"simulations": 50},
+            "area": area_block(), "team": {"drones": 2}}
+    stacked = create_team(api, body)
+    home = stacked["config"]["start"]
+    assert starts_of(stacked) == [[home["x"], home["y"], home["z"]],
+                                  [home["x"], home["y"], home["z"] - 1]]
+    own = create_team(api, {**body, "team": {"drones": 2, "starts": [
+        {"x": 0, "y": 0, "z": 2}, {"x": 1, "y": 0, "z": 2}]}})
+    assert starts_of(own) == [[0, 0, 2], [1, 0, 2]] and own["config"]["start"] is None
+    both = api.post("/api/v1/missions", json={**body, "start": {"x": 0, "y": 0, "z": 2},
+                                               "team": own["config"]["team"]})
+    assert both.status_code == 422 and error_of(both)["field"] == "start"
 
 
 def test_a_single_drone_mission_shows_no_team_keys(api):

@@ -220,11 +220,6 @@ def check_team_start(drone: int, start: Cell, observation: Observation) -> None:
                           f"{expected}", f"observation.{name}")
 
 
-def reserved_for(policy: Any, drone: int) -> list[list[int]]:
-    """The cells drone `drone` may not enter: every other drone's cell and reservation."""
-    return policy.others(drone)
-
-
 class TeamFlight:
     """One drone's decisions in a team mission, for `service.decisions.Decisions`: its steps,
     the checks of its report, and the update and decision (in a planning thread)."""
@@ -297,8 +292,8 @@ class TeamFlight:
             if mission.cancel.is_set() or self.planning.stopping.is_set():
                 mission.policy_stale = True  # not a decision: the planner is ahead of the log
                 raise DecisionCancelled
-        if "reserved" not in stats:
-            stats = {**stats, "reserved": reserved_for(policy, drone)}
+        if "reserved" not in stats:  # a decision without an action: what it would avoid
+            stats = {**stats, "reserved": policy.others(drone)}
         if reason is not None:
             stats = {**stats, "end_reason": reason}
         belief = belief_grid(policy.belief())

@@ -67,6 +67,12 @@ def fly(make_service, db, restart_after: int | None, land_after: int | None,
     return flight.decisions, detail
 
 
+def _drones(detail):
+    """Each drone's state, cell and reservation (not its decision's timings)."""
+    return [{k: d[k] for k in ("drone", "state", "next_seq", "cell", "reserved")}
+            for d in detail["team"]]
+
+
 def _actions(decisions):
     return [(d["drone"], d["seq"], d["action"], d["reserved"]) for d in decisions]
 
@@ -76,7 +82,7 @@ def test_a_restart_mid_team_search_decides_as_a_run_without_it(make_service, tmp
     restarted, restarted_detail = fly(make_service, tmp_path / "b.sqlite3", 14, None, 30)
     assert len(straight) == 30
     assert _actions(restarted) == _actions(straight)
-    assert restarted_detail["team"] == straight_detail["team"]
+    assert _drones(restarted_detail) == _drones(straight_detail)
     assert restarted_detail["belief"]["grid"] == straight_detail["belief"]["grid"]
 
 
@@ -85,7 +91,7 @@ def test_a_restart_after_a_landing_replays_the_landing_where_it_was(make_service
     restarted, restarted_detail = fly(make_service, tmp_path / "b.sqlite3", 15, 9, 24)
     assert _actions(restarted) == _actions(straight)
     assert [d["state"] for d in restarted_detail["team"]] == ["flying", "flying", "landed"]
-    assert restarted_detail["team"] == straight_detail["team"]
+    assert _drones(restarted_detail) == _drones(straight_detail)
     # Before drone 2 landed a decision kept clear of two other drones (a cell and a
     # reservation each); after it, of one.
     assert max(len(d["reserved"]) for d in straight[:9]) > 2

@@ -149,6 +149,9 @@ def test_two_drones_fly_to_the_target_never_told_into_a_reserved_cell(service, a
         stepped = frames(watch, "step")
         assert stepped[-1]["drone"] in (0, 1) and "reserved" in stepped[-1]
     assert all(flight.done)
+    # The search effort over every drone's looks and passes, as a single drone's: it never falls.
+    success = [d["stats"]["p_success"] for d in flight.decisions]
+    assert success == sorted(success) and 0.0 <= success[0] < success[-1] <= 1.0
     last = flight.decisions[-1]
     assert last["state"] == "found" and last["action"] is None
     assert "reported the target found" in last["stats"]["end_reason"]

@@ -74,7 +74,8 @@ def _drones(detail):
 
 
 def _actions(decisions):
-    return [(d["drone"], d["seq"], d["action"], d["reserved"]) for d in decisions]
+    return [(d["drone"], d["seq"], d["action"], d["reserved"], d["stats"]["p_success"])
+            for d in decisions]
 
 
 def test_a_restart_mid_team_search_decides_as_a_run_without_it(make_service, tmp_path):

@@ -49,6 +49,8 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 DRONE_STATES = ("flying", "stopped", "exhausted", "landed")
+# What a drone does when the team planner faults: it looks where it is.
+FALLBACK_LOOK = "look"
 EVERY_DRONE_DONE = "every drone has reached max_steps, been stopped or landed"
 # Agent events that take a drone off the grid (docs/agent.md): its cell is freed.
 LANDING_END_ACTIONS = ("land", "return")
@@ -324,11 +326,15 @@ class TeamFlight:
                 decision = policy.act(drone)
                 action, stats = int(decision.action), json_safe(decision.stats)
             except Exception as error:
-                # No fallback flies a team: the mission fails with the reason, the drones
-                # are told done and hold.
-                logger.exception("mission %s: the team planner failed for drone %d at seq %d",
-                                 mission.id, drone, seq)
-                state, reason = "failed", f"planner error: {type(error).__name__}: {error}"
+                # A fault must not ground a flight: the drone looks where it is (always
+                # legal, its own cell is nobody's reservation), and the next step rebuilds
+                # the planner from the log, which skips this decision's search.
+                logger.exception("mission %s: the team planner failed for drone %d at seq %d;"
+                                 " it looks where it is", mission.id, drone, seq)
+                mission.policy_stale = True
+                action = LOOK
+                stats = {"fallback": FALLBACK_LOOK,
+                         "planner_error": f"{type(error).__name__}: {error}"}
             if mission.cancel.is_set() or self.planning.stopping.is_set():
                 mission.policy_stale = True  # not a decision: the planner is ahead of the log
                 raise DecisionCancelled
@@ -396,8 +402,8 @@ def rebuild_team(replayer: Replayer, mission: Mission) -> None:
         elif observation.found:
             policy.update(drone, "look", observation)
         previous[drone] = step
-        if step.action is None:
-            continue
+        if step.action is None or step.stats.get("fallback") == FALLBACK_LOOK:
+            continue  # no search decided it
         policy.should_stop = planning.stop_check(mission)
         decision = policy.act(drone)
         if planning.stopping.is_set():

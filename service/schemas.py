@@ -90,7 +90,8 @@ class PlannerIn(StrictInput):
                                                   for variant, algorithm in DEFAULT_ALGORITHMS.items())
         + f"; {DEFAULT_TEAM_ALGORITHM} for a team (`team`), which flies "
         + " or ".join(TEAM_ALGORITHMS) + " only",
-        json_schema_extra={"x-default-by-variant": dict(DEFAULT_ALGORITHMS)})
+        json_schema_extra={"x-default-by-variant": dict(DEFAULT_ALGORITHMS),
+                           "x-team-algorithms": list(TEAM_ALGORITHMS)})
     time_ms: float | None = Field(
         None, gt=0.0, le=3_600_000.0,
         description="ms per decision; default 100 unless `simulations` alone is given")

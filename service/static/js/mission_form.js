@@ -233,7 +233,9 @@ export function enumOf(property) {
  * document had them; the built-in lists stay otherwise. */
 export function applyPlannerChoices(openapi) {
   const planner = openapi?.components?.schemas?.PlannerIn?.properties;
-  const algorithms = enumOf(planner?.algorithm);
+  // A team's algorithms fly a `team` block, which this form does not make.
+  const teamOnly = planner?.algorithm?.["x-team-algorithms"] ?? [];
+  const algorithms = enumOf(planner?.algorithm)?.filter((a) => !teamOnly.includes(a));
   if (!algorithms || !algorithms.length) return false;
   // Every algorithm but the offline policy decides in flight within a budget.
   ONLINE_ALGORITHMS.splice(0, ONLINE_ALGORITHMS.length, ...algorithms.filter((a) => a !== "alpha-vectors"));

@@ -44,6 +44,26 @@ export function errorMessage(body, fallback) {
   return fallback;
 }
 
+/** The file name of a Content-Disposition header (`filename*=UTF-8''...` or `filename="..."`),
+ * its last path part only (a name is never a place to write to), or null. */
+export function dispositionFilename(header) {
+  if (!header) return null;
+  let name = null;
+  const extended = /filename\*\s*=\s*UTF-8''([^;]+)/i.exec(header);
+  if (extended) {
+    try {
+      name = decodeURIComponent(extended[1].trim());
+    } catch {
+      name = null; // then the plain name, if any
+    }
+  }
+  if (name === null) {
+    const plain = /filename\s*=\s*(?:"((?:[^"\\]|\\.)*)"|([^;\s]+))/i.exec(header);
+    if (plain) name = (plain[1] ?? plain[2]).replace(/\\(.)/g, "$1");
+  }
+  return name?.split(/[\\/]/).pop() || null;
+}
+
 export class Api {
   /** `baseUrl`: the page's own address (the service serves the page and the API). */
   constructor(baseUrl, token, fetchImpl = globalThis.fetch.bind(globalThis)) {
@@ -154,6 +174,34 @@ export class Api {
     });
     if (!response.ok) throw new ApiError(response.status, `${response.status} ${response.statusText}`, null);
     return response.blob();
+  }
+
+  /**
+   * A file the service makes (an export, the search summary) as `{blob, filename}`, the
+   * name the service gives in its Content-Disposition (else `fallbackName`). A refusal is
+   * an ApiError with the service's own message, as `request` gives it.
+   */
+  async download(path, fallbackName) {
+    let response;
+    try {
+      response = await this.fetchImpl(this.url(path), {
+        headers: this.token ? { Authorization: `Bearer ${this.token}` } : {},
+        cache: "no-store",
+      });
+    } catch (error) {
+      throw new ApiError(0, `The service cannot be reached (${error.message}).`, null);
+    }
+    if (!response.ok) {
+      const text = await response.text().catch(() => "");
+      let data = null;
+      try {
+        data = text ? JSON.parse(text) : null;
+      } catch {
+        data = { detail: text };
+      }
+      throw new ApiError(response.status, errorMessage(data, `${response.status} ${response.statusText}`), data);
+    }
+    return { blob: await response.blob(), filename: dispositionFilename(response.headers.get("Content-Disposition")) ?? fallbackName };
   }
 
   /** The events websocket's address; a browser cannot set headers there, so the token rides along. */

@@ -23,6 +23,7 @@ import {
 } from "./form_view.js";
 import { Beeper, alertFor, enduranceLeftS, hideAlert, renderStrip, showAlert } from "./flight_strip.js";
 import { DEFAULT_ALGORITHMS, applyPlannerChoices, buildMissionRequest, controlId, defaultValues } from "./mission_form.js";
+import { initMissionDownloads, showMissionDownloads } from "./mission_downloads.js";
 import { renderMind, renderTelemetry } from "./panels.js";
 import { drawSideView } from "./side_view.js";
 import { FINAL_STATES, Timeline, cellCentreNed, levelAltitude, nedToCellPoint } from "./timeline.js";
@@ -774,6 +775,7 @@ function draw() {
 function drawHeader(mission, timeline) {
   $("abort-button").disabled = !mission || FINAL_STATES.has(mission.state);
   $("log-button").disabled = !mission;
+  showMissionDownloads(mission);
   const row = mission && document.querySelector(`#missions-body tr[data-mission-id="${CSS.escape(mission.id)}"]`);
   if (row) {
     row.cells[1].replaceChildren(stateBadge(mission.state));
@@ -941,6 +943,7 @@ async function start() {
   await loadPlannerChoices();
   renderCreateForm();
   initAreaForm();
+  initMissionDownloads();
   formVariant = $(controlId("model", "variant")).value;
   const legend = $("legend-canvas");
   drawLegend(legend.getContext("2d"), legend.width, legend.height);

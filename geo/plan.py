@@ -189,8 +189,11 @@ def plan_area(spec: Mapping[str, Any], start: Mapping[str, Any] | None = None,
         return [[round(float(a) / grid.cell_m, 4), round(float(b) / grid.cell_m, 4)]
                 for a, b in zip(np.atleast_1d(u), np.atleast_1d(v), strict=True)]
 
-    rings_local = [local_polygon.exterior, *local_polygon.interiors]
-    outline_cells = [in_cells(*np.asarray(ring.coords).T) for ring in rings_local]
+    def rings_in_cells(local: Any) -> list[list[list[float]]]:
+        return [in_cells(*np.asarray(ring.coords).T) for ring in (local.exterior, *local.interiors)]
+
+    outline_cells = rings_in_cells(local_polygon)
+    searched_cells = [{"pod": pod, "rings": rings_in_cells(region)} for region, pod in searched_local]
     home_cell = grid.cell_of_local(0.0, 0.0)
     assert home_cell is not None  # the grid is laid around home
     start_cell = {"x": home_cell[0], "y": home_cell[1], "z": len(altitudes), **(start or {})}
@@ -207,7 +210,8 @@ def plan_area(spec: Mapping[str, Any], start: Mapping[str, Any] | None = None,
         "cells_in_area": int(mask.sum()), "area_m2": float(local_polygon.area),
         "lkp": None if lkp is None else {"lat": float(lkp["lat"]), "lon": float(lkp["lon"])},
         "lkp_cell": None if lkp_cell is None else list(lkp_cell),
-        "outline_cells": outline_cells, "home_cells": in_cells(0.0, 0.0)[0],
+        "outline_cells": outline_cells, "searched_cells": searched_cells,
+        "home_cells": in_cells(0.0, 0.0)[0],
         "lkp_cells": None if lkp is None else in_cells(*frame.to_local(lkp["lon"],
                                                                         lkp["lat"]))[0],
         "category": category,

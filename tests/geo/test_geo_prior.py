@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
 from geo_areas import L_SHAPE, area_block, gpx_of
 
 from geo.plan import plan_area
@@ -54,6 +55,24 @@ def test_searched_regions_keep_what_their_search_missed():
     ratio = prior[plan.mask] / plain[plan.mask]
     values = sorted(set(np.round(ratio / ratio.max(), 6)))
     assert values == [0.25, 1.0]  # inside the searched region: times 1 - POD
+
+
+def test_searched_regions_are_recorded_in_grid_units_where_the_prior_falls():
+    """The page draws `searched_cells` over the grid: a cell centre inside those rings is
+    exactly a cell whose prior the region lowered."""
+    plain = grid_prior(plan_area(area_block(lkp=None, category=None)))
+    plan = plan_area(area_block(lkp=None, category=None,
+                                searched=[{"polygon": SOUTH_WEST, "pod": 0.75}]))
+    (region,) = plan.record["searched_cells"]
+    assert region["pod"] == 0.75
+    outline = shapely.Polygon(region["rings"][0], region["rings"][1:])
+    n = plan.grid.n
+    ys, xs = np.mgrid[0:n, 0:n]
+    inside = shapely.contains_xy(outline, xs + 0.5, ys + 0.5)
+    lowered = plan.mask & (grid_prior(plan) < plain * 0.5)
+    assert inside.sum() > 4
+    assert np.array_equal(inside & plan.mask, lowered)
+    assert plan_area(area_block()).record["searched_cells"] == []
 
 
 def test_a_floor_keeps_every_cell_of_the_area_possible():

@@ -12,6 +12,13 @@ L_SHAPE = [[6.8600, 45.9200], [6.8700, 45.9200], [6.8700, 45.9240], [6.8650, 45.
 POLYGON = {"type": "Polygon", "coordinates": [L_SHAPE]}
 HOME = {"lat": 45.9199, "lon": 6.8599}
 LKP = {"lat": 45.9215, "lon": 6.8630}
+# Two regions searched before, inside the L's foot: its west end and its east end.
+SEARCHED_WEST = {"type": "Polygon", "coordinates": [[[6.8600, 45.9200], [6.8630, 45.9200],
+                                                     [6.8630, 45.9225], [6.8600, 45.9225],
+                                                     [6.8600, 45.9200]]]}
+SEARCHED_EAST = {"type": "Polygon", "coordinates": [[[6.8665, 45.9200], [6.8700, 45.9200],
+                                                     [6.8700, 45.9240], [6.8665, 45.9240],
+                                                     [6.8665, 45.9200]]]}
 # A crossing outline (a bow tie): not a simple polygon.
 BOW_TIE = {"type": "Polygon", "coordinates": [[[6.86, 45.92], [6.87, 45.926], [6.87, 45.92],
                                                [6.86, 45.926], [6.86, 45.92]]]}

@@ -3,7 +3,8 @@
 //
 // The operator pastes or loads (read here, in the browser) a GeoJSON, KML or GPX polygon,
 // gives the cell size, home, and optionally the last known point with the subject's
-// category, a floor and a corridor. "Preview prior" asks the service to lay the area out
+// category, a floor, a corridor and the regions already searched, each with its probability
+// of detection (POD). "Preview prior" asks the service to lay the area out
 // (POST /api/v1/areas/preview, nothing created) and draws the area, the LKP, its rings and
 // the prior heat map, with a scale bar in metres and a north arrow, over the map tiles when
 // the service has them. Create sends the `area` block (`withArea`, called by main.js); a
@@ -25,6 +26,8 @@ const CHOICES_TIMEOUT_MS = 3000;
 // What an area mission takes from the area: the form's own fields for them are not sent.
 const REPLACED_MODEL_FIELDS = ["n", "levels", "prior"];
 const RING_NAMES = ["25%", "50%", "75%", "95%"];
+// The service takes at most this many regions searched before (geo_schemas.MAX_SEARCHED).
+export const MAX_SEARCHED = 100;
 
 // kind: float | int | select | text (a file's text: pasted, or loaded from `accept` files).
 export const AREA_FIELDS = [
@@ -50,6 +53,10 @@ export const AREA_FIELDS = [
     help: "a trail or river: cells near it get 3 times the prior" },
   { name: "corridor-halfwidth_m", label: "Corridor half-width (m)", kind: "float", optional: true, min: 0, max: 10000,
     help: "blank: 50 m" },
+  { name: "searched", label: "Searched before (GeoJSON polygons)", kind: "text", optional: true, accept: ".geojson,.json",
+    help: `areas already searched: polygons, each with its "pod" property (0..1), up to ${MAX_SEARCHED}; regions are numbered from 0 in the file's order` },
+  { name: "searched-pod", label: "POD of the searched areas", kind: "float", optional: true, min: 0, max: 1,
+    help: "for the regions without a \"pod\" of their own: the chance that search would have found the subject there" },
 ];
 
 export const areaId = (name) => `f-area-${name}`;
@@ -86,11 +93,87 @@ export function geometryOf(text, geojsonKey) {
   }
 }
 
+/** A POD as the file gives it: a number, or a numeric string (as spreadsheets write them);
+ * anything else goes to the service as it is, which names the region it refuses. */
+function podOf(value) {
+  if (typeof value === "string" && parseNumber(value.trim(), false) !== null) return Number(value.trim());
+  return value;
+}
+
+/**
+ * The regions searched before in `text` (GeoJSON: a Polygon or MultiPolygon, a Feature or a
+ * FeatureCollection of them, or the API's own list of `{polygon, pod}`), each a Polygon with
+ * its POD: its own (`properties.pod`), else `commonPod`. Returns `{regions, sources, error,
+ * podError}`: `sources[i]` says where region i's POD came from ("file" or "common").
+ */
+export function searchedRegions(text, commonPod) {
+  if (text.startsWith("<")) return { error: "expected GeoJSON polygons (a KML or GPX file is not taken here)" };
+  let data;
+  try {
+    data = JSON.parse(text);
+  } catch (error) {
+    return { error: `not GeoJSON (${error.message})` };
+  }
+  const found = []; // {polygon, pod, where}
+  const problems = [];
+  const walk = (node, pod, where) => {
+    const type = node?.type;
+    if (Array.isArray(node)) {
+      node.forEach((item, i) => {
+        if (item && typeof item === "object" && "polygon" in item) found.push({ polygon: item.polygon, pod: item.pod, where: `item ${i}` });
+        else walk(item, undefined, `item ${i}`);
+      });
+    } else if (type === "FeatureCollection" && Array.isArray(node.features)) {
+      node.features.forEach((feature, i) => walk(feature, undefined, `feature ${i}`));
+    } else if (type === "Feature") {
+      walk(node.geometry, node.properties?.pod ?? node.properties?.POD, where);
+    } else if (type === "GeometryCollection" && Array.isArray(node.geometries)) {
+      node.geometries.forEach((geometry, i) => walk(geometry, pod, `${where ? `${where}, ` : ""}geometry ${i}`));
+    } else if (type === "Polygon") {
+      found.push({ polygon: node, pod, where });
+    } else if (type === "MultiPolygon" && Array.isArray(node.coordinates)) {
+      node.coordinates.forEach((coordinates, i) => found.push({
+        polygon: { type: "Polygon", coordinates }, pod, where: `${where ? `${where}, ` : ""}part ${i}`,
+      }));
+    } else {
+      problems.push(`${where || "the file"}: ${type ? `a ${type}` : "not a GeoJSON object"}, not a polygon`);
+    }
+  };
+  walk(data, undefined, "");
+  if (problems.length > 0) return { error: problems.slice(0, 3).join("; ") };
+  if (found.length === 0) return { error: "no polygon in it" };
+  if (found.length > MAX_SEARCHED) return { error: `${found.length} regions: the service takes at most ${MAX_SEARCHED}` };
+  const regions = [];
+  const sources = [];
+  const missing = [];
+  found.forEach(({ polygon, pod, where }, i) => {
+    if (pod !== undefined && pod !== null) {
+      regions.push({ polygon, pod: podOf(pod) });
+      sources.push("file");
+    } else if (commonPod !== undefined) {
+      regions.push({ polygon, pod: commonPod });
+      sources.push("common");
+    } else {
+      missing.push(`region ${i}${where ? ` (${where})` : ""}`);
+    }
+  });
+  if (missing.length > 0) {
+    const list = missing.length > 3 ? `${missing.slice(0, 3).join(", ")} and ${missing.length - 3} more` : missing.join(", ");
+    return { podError: `${list} of the searched areas ${missing.length === 1 ? "has" : "have"} no "pod": give one POD for them here` };
+  }
+  return { regions, sources };
+}
+
+// Where each region's POD came from in the last block built: a service error about
+// `area.searched[i].pod` is shown at the field the POD was given in.
+let searchedPodSources = [];
+
 /**
  * The `area` block of the strings `values` (keyed by `areaId`). Returns `{area, errors}`:
  * `errors` maps control ids to messages. The service checks everything again.
  */
 export function buildAreaBlock(values) {
+  searchedPodSources = [];
   const errors = {};
   const read = {};
   for (const field of AREA_FIELDS) {
@@ -143,6 +226,17 @@ export function buildAreaBlock(values) {
       area.corridor.halfwidth_m = read["corridor-halfwidth_m"];
     }
   }
+  if (read.searched !== undefined) {
+    const { regions, sources, error, podError } = searchedRegions(read.searched, read["searched-pod"]);
+    if (error) errors[areaId("searched")] = error;
+    else if (podError) errors[areaId("searched-pod")] ??= podError;
+    else {
+      area.searched = regions;
+      searchedPodSources = sources;
+    }
+  } else if (read["searched-pod"] !== undefined) {
+    errors[areaId("searched-pod")] = "a POD needs the areas searched: paste or load them above, or leave this blank";
+  }
   return { area, errors };
 }
 
@@ -154,6 +248,11 @@ export function areaControlFor(field) {
   const [first, second] = text.split(/[.[\]]+/).filter(Boolean).slice(1);
   if (first === "home" || first === "lkp") return areaId(`${first}-${second === "lon" ? "lon" : "lat"}`);
   if (first === "corridor") return areaId(second === "halfwidth_m" ? "corridor-halfwidth_m" : "corridor");
+  if (first === "searched") {
+    const third = text.split(/[.[\]]+/).filter(Boolean)[3];
+    const fromCommon = third === "pod" && searchedPodSources[Number(second)] === "common";
+    return areaId(fromCommon ? "searched-pod" : "searched");
+  }
   const own = { cell_m: "cell_m", heading_deg: "heading_deg", category: "category", floor: "floor",
     levels: "levels", altitudes_m: "levels", footprints_m: "levels" };
   // The polygon's file (kml, gpx), and the area as a whole (what it led to: a grid too
@@ -305,6 +404,12 @@ function caption(properties) {
   ];
   if (Array.isArray(area.rings_m)) {
     parts.push(`${area.category} rings ${area.rings_m.map((r, i) => `${RING_NAMES[i]} ${metres(r)}`).join(", ")}`);
+  }
+  const searched = area.searched ?? [];
+  if (searched.length > 0) {
+    const pods = searched.map((region) => region.pod);
+    const [low, high] = [Math.min(...pods), Math.max(...pods)];
+    parts.push(`${searched.length} area${searched.length === 1 ? "" : "s"} searched before, POD ${low === high ? low : `${low} to ${high}`}`);
   }
   return parts.join(" · ");
 }

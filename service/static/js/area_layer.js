@@ -1,6 +1,7 @@
 // The search area over the field view, for a mission created from an area on the map
 // (docs/geo.md): the cells outside the area veiled, the area's outline, home, the last
-// known point with its distance rings, a scale bar in metres and a north arrow.
+// known point with its distance rings, the areas searched before with their POD, a scale
+// bar in metres and a north arrow.
 //
 // It draws on its own canvas between the belief heat map and the overlay, in the same
 // grid layout, from the mission's `config.area`, whose shapes the service gives in grid
@@ -17,6 +18,8 @@ import { loadToken } from "./token.js";
 const OUTLINE = "#08306b";
 const VEIL = "rgba(90, 90, 90, 0.35)";
 const RINGS = ["25%", "50%", "75%", "95%"];
+const SEARCHED = "#2b5fa8";
+const SEARCHED_FILL = "rgba(43, 95, 168, 0.18)";
 
 /** A round length near `metres`: 1, 2 or 5 times a power of ten. */
 export function niceLength(metres) {
@@ -54,6 +57,7 @@ export function drawAreaLayer(ctx, layout, area) {
   ctx.strokeStyle = OUTLINE;
   ctx.lineWidth = 2.5;
   ctx.stroke();
+  drawSearched(ctx, layout, area.searched_cells);
   // The rings around the last known point, then the point itself.
   if (Array.isArray(area.lkp_cells)) {
     const [x, y] = gridPoint(layout, area.lkp_cells);
@@ -88,6 +92,48 @@ export function drawAreaLayer(ctx, layout, area) {
   ctx.restore();
   drawScaleBar(ctx, layout, area.cell_m);
   drawNorthArrow(ctx, layout, area.heading_deg ?? 0);
+}
+
+/** The regions searched before (`searched_cells`: each `{pod, rings}` in grid units):
+ * tinted, outlined dashed, and labelled with their POD. */
+function drawSearched(ctx, layout, regions) {
+  if (!Array.isArray(regions)) return;
+  ctx.save();
+  ctx.font = "bold 11px sans-serif";
+  for (const region of regions) {
+    const rings = region?.rings;
+    if (!Array.isArray(rings) || rings.length === 0) continue;
+    ctx.beginPath();
+    for (const ring of rings) {
+      ring.forEach((point, i) => {
+        const [x, y] = gridPoint(layout, point);
+        if (i === 0) ctx.moveTo(x, y); else ctx.lineTo(x, y);
+      });
+      ctx.closePath();
+    }
+    ctx.fillStyle = SEARCHED_FILL;
+    ctx.fill("evenodd");
+    ctx.setLineDash([5, 3]);
+    ctx.lineWidth = 1.5;
+    ctx.strokeStyle = SEARCHED;
+    ctx.stroke();
+    ctx.setLineDash([]);
+    // The label at the outer ring's mean vertex (the closing vertex repeats the first).
+    const outer = rings[0].slice(0, -1);
+    if (outer.length > 0) {
+      const u = outer.reduce((sum, p) => sum + p[0], 0) / outer.length;
+      const v = outer.reduce((sum, p) => sum + p[1], 0) / outer.length;
+      const [x, y] = gridPoint(layout, [u, v]);
+      const label = `POD ${region.pod}`;
+      ctx.fillStyle = "rgba(255, 255, 255, 0.8)";
+      ctx.fillRect(x - ctx.measureText(label).width / 2 - 2, y - 8, ctx.measureText(label).width + 4, 14);
+      ctx.fillStyle = SEARCHED;
+      ctx.textAlign = "center";
+      ctx.fillText(label, x, y + 3);
+      ctx.textAlign = "start";
+    }
+  }
+  ctx.restore();
 }
 
 function drawScaleBar(ctx, layout, cellM) {

@@ -127,3 +127,29 @@ def test_a_bad_pod_is_shown_at_its_field_and_nothing_is_created(
     assert count(service) == before
     unexpected = [e for e in console_errors if "status of 422" not in e]
     assert unexpected == []
+
+
+def test_the_files_shapes_become_regions_one_polygon_each(page: Page, service: Service) -> None:
+    """searchedRegions, as the page reads a file: a MultiPolygon's parts are regions of their
+    own, a POD written as text is a number, and what is not a polygon is refused by name."""
+    page.goto(service.page_url(token=service.token))
+    two_parts = {"type": "Feature", "properties": {"pod": "0.4"}, "geometry": {
+        "type": "MultiPolygon", "coordinates": [SEARCHED_EAST["coordinates"],
+                                                SEARCHED_WEST["coordinates"]]}}
+    line = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": SEARCHED_WEST},
+        {"type": "Feature", "properties": {},
+         "geometry": {"type": "LineString", "coordinates": [[6.86, 45.92], [6.87, 45.93]]}}]}
+    many = [{"polygon": SEARCHED_EAST, "pod": 0.1}] * 101
+    read = page.evaluate("""async (texts) => {
+      const { searchedRegions } = await import('./js/area_form.js');
+      return texts.map(([text, pod]) => searchedRegions(text, pod ?? undefined));
+    }""", [[json.dumps(two_parts), None], [json.dumps(line), 0.3], [json.dumps(many), None],
+           [json.dumps([{"polygon": SEARCHED_EAST, "pod": 0.2}]), 0.9], ["<kml/>", 0.5]])
+    assert read[0]["regions"] == [{"polygon": SEARCHED_EAST, "pod": 0.4},
+                                  {"polygon": SEARCHED_WEST, "pod": 0.4}]
+    assert read[0]["sources"] == ["file", "file"]
+    assert read[1]["error"] == "feature 1: a LineString, not a polygon"
+    assert read[2]["error"] == "101 regions: the service takes at most 100"
+    assert read[3]["regions"] == [{"polygon": SEARCHED_EAST, "pod": 0.2}]  # its own POD kept
+    assert "KML" in read[4]["error"]

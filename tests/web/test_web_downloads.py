@@ -164,3 +164,18 @@ def test_a_refusal_is_shown_on_the_page_and_the_button_comes_back(
     assert saved.value.suggested_filename == "ridge-search.gpx"
     unexpected = [e for e in console_errors if not any(r in e for r in REFUSALS)]
     assert unexpected == []
+
+
+def test_the_file_name_is_read_from_the_header_and_never_a_path(page: Page,
+                                                                service: Service) -> None:
+    page.goto(service.page_url(token=service.token))
+    names = page.evaluate("""async (headers) => {
+      const { dispositionFilename } = await import('./js/api.js');
+      return headers.map(dispositionFilename);
+    }""", ['attachment; filename="mission-a1-report.pdf"',
+           "inline; filename=mission-a1.kml",
+           "attachment; filename=\"x.gpx\"; filename*=UTF-8''Gr%C3%BCnhorn%20search.gpx",
+           'attachment; filename="../../etc/passwd"',
+           "attachment", None])
+    assert names == ["mission-a1-report.pdf", "mission-a1.kml", "Grünhorn search.gpx",
+                     "passwd", None, None]

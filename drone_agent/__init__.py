@@ -8,6 +8,7 @@ Runs on the drone's companion computer (a 64-bit Raspberry Pi OS) with the
 - `mavsdk_vehicle`: `MavsdkVehicle`, the only module that imports `mavsdk`.
 - `detectors`: simulated, file-driven, and the camera hook.
 - `link`: the websocket client of the service's drone link (resend by seq, de-dup).
+- `team`: a drone's index in a team mission (`--drone`).
 - `agent`: the mission loop, its failsafes and its watchdog.
 
 Simulated vehicles (in process, and PX4-like on MAVLink) and the demo live in

@@ -41,6 +41,9 @@ mutation in `tests/drone_agent/mutations.py`):
   reported (telemetry event), and the step's observation is the cell the drone
   is still in, which is also what the model says of such a move; every setpoint
   of every kind goes through one fence check (`_set_setpoint`);
+- on a team mission, a move into a cell that the decision's `reserved` names (held
+  or reserved by another drone) is refused the same way; a decision whose
+  `reserved` is malformed, or a team decision without it, is not flown: `on_fault`;
 - battery below `low_battery_percent`: `on_low_battery` (return);
 - the operator's abort: `on_abort` (return or land);
 - the measured position outside the geofence: `on_fault`;
@@ -242,6 +245,43 @@ class AgentResult:
         return self.outcome in ("found", "exhausted")
 
 
+def reserved_cells(decision: Mapping[str, Any], grid: GridMapping, drone: int | None) -> frozenset[Cell]:
+    """The cells a decision says the other drones hold or have reserved: its `reserved`, checked.
+
+    A decision that names its drone (`drone`) is a team decision: it must be this agent's
+    drone's (`drone`, None being drone 0 on the single-drone routes) and carry `reserved`,
+    a list of [x, y, z] cells of the field. A single-drone decision names neither and
+    reserves nothing. Anything else is a fault of the service's answer: a ValueError that
+    names the field, and the decision is not flown (a drone that cannot tell where the
+    others are must not move blindly).
+    """
+    if "drone" in decision:
+        named = decision["drone"]
+        mine = 0 if drone is None else drone
+        if isinstance(named, bool) or not isinstance(named, int) or named != mine:
+            raise ValueError(f"drone: the decision is for drone {named!r}, this agent flies drone {mine}")
+        if "reserved" not in decision:
+            raise ValueError("reserved: missing from a team decision: the other drones' cells are unknown")
+    raw = decision.get("reserved", [])
+    if not isinstance(raw, list):
+        raise ValueError(f"reserved: {raw!r:.80} is not a list of [x, y, z] cells")
+    cells = set()
+    for i, item in enumerate(raw):
+        if not (isinstance(item, list) and len(item) == 3
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in item)):
+            raise ValueError(f"reserved[{i}]: {item!r:.80} is not an [x, y, z] cell of three integers")
+        cell = Cell(*item)
+        if not grid.in_bounds(cell):
+            raise ValueError(f"reserved[{i}]: {item} is outside the field "
+                             f"(x, y in 0..{grid.n - 1}, z in 1..{grid.levels})")
+        cells.add(cell)
+    return frozenset(cells)
+
+
+def _cell_list(cells: frozenset[Cell]) -> list[list[int]]:
+    return [[cell.x, cell.y, cell.z] for cell in sorted(cells)]
+
+
 class Failsafe(Exception):
     """A condition that ends the flight with `action` (`release`: touch nothing)."""
 
@@ -349,7 +389,8 @@ class StepJournal:
 
 
 class Agent:
-    """Flies one mission. `run()` returns an `AgentResult` and never raises for a flight fault."""
+    """Flies one mission (one drone of a team mission: the link's `drone`). `run()` returns an
+    `AgentResult` and never raises for a flight fault."""
 
     def __init__(
         self,
@@ -530,7 +571,10 @@ class Agent:
                 "exhausted": config.on_exhausted,
             }.get(ending.state, config.on_fault)
             result.reason = f"the service ended the mission: {ending.state}"
-            if ending.state == "found" and self.cell is not None:
+            # On a team mission another drone may have found it: the target is this drone's
+            # only when its own last observation was the find.
+            found_here = bool(result.steps) and bool(result.steps[-1].observation.get("found"))
+            if ending.state == "found" and found_here and self.cell is not None:
                 result.target = self._target(self.cell)
                 logger.info("agent: target found at %s", result.target.to_dict())
                 self._event("target", f"target found under cell ({self.cell.x}, {self.cell.y})",
@@ -720,6 +764,7 @@ class Agent:
             observed = entry["observation"]
             made_at = Cell(int(observed["x"]), int(observed["y"]), int(observed["z"]))
             action = action_index(entry["action"])
+            reserved = reserved_cells({"reserved": entry.get("reserved", [])}, self.grid, None)
         except (KeyError, TypeError, ValueError) as error:
             raise NotStarted(f"the journal's step {seq - 1} is unusable: {error}") from None
         logger.warning("agent: taking over the mission at step %d (decision %d: %s at %s)",
@@ -727,7 +772,7 @@ class Agent:
         self._event("resume", f"agent restarted: taking over at step {seq}")
         if status.flight_mode not in ("hold", "offboard"):
             self._yield_to(f"the restarted agent found the vehicle in {status.flight_mode}", status.flight_mode)
-        cell, observation = await self._carry_out(made_at, action, regain_first=True)
+        cell, observation = await self._carry_out(made_at, action, reserved, regain_first=True)
         self.cell = cell
         await self._step_loop(cell, seq, observation)
 
@@ -748,7 +793,8 @@ class Agent:
         entry = None if self.journal is None else (await asyncio.to_thread(self.journal.load)).get(next_seq - 1)
         last = hello.get("last_decision")
         if entry is not None and "action" not in entry and isinstance(last, dict) and last.get("seq") == next_seq - 1:
-            entry = {**entry, "action": last.get("action")}  # decided, but the answer never arrived
+            # Decided, but the answer never arrived.
+            entry = {**entry, "action": last.get("action"), "reserved": last.get("reserved", [])}
         if entry is None or entry.get("action") is None:
             raise NotStarted(
                 f"the mission is already at step {next_seq} and this agent's journal does not have "
@@ -795,20 +841,28 @@ class Agent:
                 action = action_index(answer["action"])
             except (ValueError, KeyError) as error:
                 raise Failsafe("fault", config.on_fault, f"unusable decision {answer!r}: {error}") from None
+            try:
+                reserved = reserved_cells(answer, self.grid, self.link.drone)
+            except ValueError as error:
+                raise Failsafe("fault", config.on_fault,
+                               f"the service's decision {seq} is unusable, not flown: {error}") from None
             self._record(seq, observation, ACTION_NAMES[action], cell)
             if self.journal is not None:
                 # Before acting on it: a restarted agent must know what it was doing.
                 await asyncio.to_thread(
-                    self.journal.append, {"seq": seq, "observation": observation, "action": ACTION_NAMES[action]}
+                    self.journal.append, {"seq": seq, "observation": observation, "action": ACTION_NAMES[action],
+                                          "reserved": _cell_list(reserved)}
                 )
             if seq + 1 >= config.max_steps:
                 raise MissionOver("exhausted", {"reason": f"agent max_steps {config.max_steps}"})
-            cell, observation = await self._carry_out(cell, action)
+            cell, observation = await self._carry_out(cell, action, reserved)
             self.cell = cell
             seq += 1
 
-    async def _carry_out(self, made_at: Cell, action: int, *, regain_first: bool = False) -> tuple[Cell, dict[str, Any]]:
-        """Carry out the decision `action` made at `made_at`; its observation says what happened.
+    async def _carry_out(self, made_at: Cell, action: int, reserved: frozenset[Cell] = frozenset(), *,
+                         regain_first: bool = False) -> tuple[Cell, dict[str, Any]]:
+        """Carry out the decision `action` made at `made_at`, with the cells the other drones
+        hold or have reserved (`reserved`); its observation says what happened.
 
         A takeover, a lost vehicle or a pause interrupts it (`Suspended`): once the agent
         may fly again it re-centres on the nearest cell. Still at `made_at`, the decision
@@ -819,7 +873,7 @@ class Agent:
         while True:
             try:
                 if cell == made_at:
-                    return await self._execute(made_at, action)
+                    return await self._execute(made_at, action, reserved)
                 return cell, await self._arrival(cell)
             except Suspended:
                 cell = await self._regain()
@@ -851,7 +905,8 @@ class Agent:
         if self.on_step is not None:
             self.on_step(record)
 
-    async def _execute(self, cell: Cell, action: int) -> tuple[Cell, dict[str, Any]]:
+    async def _execute(self, cell: Cell, action: int,
+                       reserved: frozenset[Cell] = frozenset()) -> tuple[Cell, dict[str, Any]]:
         self._require_flight()
         if action == LOOK:
             detection = await self._detect(cell)
@@ -864,8 +919,12 @@ class Agent:
             reason = f"{ACTION_NAMES[action]} from {cell.to_dict()} would leave the field"
         elif not self.grid.fence.contains(self.grid.setpoint(commanded)):
             reason = f"{ACTION_NAMES[action]} from {cell.to_dict()}: the setpoint is outside the geofence"
+        elif commanded in reserved:
+            reason = (f"{ACTION_NAMES[action]} from {cell.to_dict()} would enter {commanded.to_dict()}, "
+                      "which another drone holds or has reserved")
         if reason is not None:
-            # Refused: the drone stays, which is also the model's outcome of an out-of-bounds move.
+            # Refused: the drone stays, which is also the model's outcome of an out-of-bounds move
+            # (and, on a team, what the reservation rule allows: nobody reserves a held cell).
             logger.warning("agent: refused: %s", reason)
             self.result.refusals.append(reason)
             self._event("refused", reason, action=ACTION_NAMES[action], cell=cell.to_dict())

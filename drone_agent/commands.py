@@ -9,6 +9,8 @@ import os
 import sys
 from typing import Any
 
+from drone_agent.team import MAX_DRONES, check_drone
+
 EXIT_OK, EXIT_FLIGHT_ENDED, EXIT_USAGE = 0, 1, 2
 
 
@@ -23,7 +25,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     agent.add_argument("--config", help="a JSON or TOML file with any of these options")
     agent.add_argument("--service", help="the service's address, e.g. http://10.0.0.2:8765")
     agent.add_argument("--mission", help="the mission id")
-    agent.add_argument("--token", help="the mission token (or UAV_SEARCH_MISSION_TOKEN)")
+    agent.add_argument("--token", help="the mission token, on a team mission this drone's own "
+                       "(tokens[I]) (or UAV_SEARCH_MISSION_TOKEN)")
+    agent.add_argument("--drone", type=int, metavar="I",
+                       help=f"this drone's index in a team mission, 0..{MAX_DRONES - 1}: the agent flies "
+                       "its own drone's routes and start cell (without it: the single-drone routes, "
+                       "which are drone 0's on a team mission)")
     agent.add_argument("--token-in", choices=("query", "header"), help="how the token is sent (default query)")
     agent.add_argument("--vehicle", help="MAVSDK address (default udpin://0.0.0.0:14540; serial:///dev/ttyAMA0:921600), "
                        "or 'sim' for the in-process simulated vehicle")
@@ -33,9 +40,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     agent.add_argument("--detector", help="sim:X,Y | file:PATH | follow:PATH | camera:module:Class")
     agent.add_argument("--seed", type=int, help="seed of the simulated vehicle and detector")
     agent.add_argument("--journal", help="the agent's step journal, with which a restarted agent takes the "
-                       "mission over in flight (default: $XDG_STATE_HOME/uav-search/agent-MISSION.jsonl)")
+                       "mission over in flight (default: $XDG_STATE_HOME/uav-search/agent-MISSION.jsonl, "
+                       "agent-MISSION-droneI.jsonl with --drone)")
     agent.add_argument("--control", help="the local socket for operator commands from this computer "
-                       "(default: $XDG_RUNTIME_DIR/uav-search/agent-MISSION.sock); see agent-command")
+                       "(default: $XDG_RUNTIME_DIR/uav-search/agent-MISSION.sock, agent-MISSION-droneI.sock with "
+                       "--drone); see agent-command")
     agent.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     agent.set_defaults(func=run_agent)
 
@@ -48,6 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     command.add_argument("command", choices=("hold", "resume", "return", "land", "release"))
     command.add_argument("--mission", help="the mission id (finds the agent's default control socket)")
+    command.add_argument("--drone", type=int, metavar="I",
+                         help="with --mission: the agent of drone I of a team mission")
     command.add_argument("--control", help="the agent's control socket (instead of --mission)")
     command.add_argument("--by", help="who asks (default: the login name)")
     command.set_defaults(func=run_agent_command)
@@ -58,7 +69,12 @@ def run_agent_command(args: argparse.Namespace) -> int:
 
     if not args.control and not args.mission:
         return _fail("agent-command: give --mission or --control")
-    path = args.control or default_control_path(args.mission)
+    try:
+        check_drone(args.drone)
+    except ValueError as error:
+        return _fail(f"agent-command: --drone {args.drone}: {error}")
+    name = args.mission if args.drone is None else f"{args.mission}-drone{args.drone}"
+    path = args.control or default_control_path(name)
     try:
         send_command(path, args.command, args.by)
     except ValueError as error:
@@ -94,6 +110,10 @@ def _pick(args: argparse.Namespace, file: dict[str, Any], name: str, env: str | 
 def run_agent(args: argparse.Namespace) -> int:
     _setup_logging(args.log_level)
     try:
+        check_drone(args.drone)
+    except ValueError as error:
+        return _fail(f"agent: --drone {args.drone}: {error}")
+    try:
         import websockets  # noqa: F401
     except ModuleNotFoundError:
         return _fail("the agent needs its extra: pip install 'uav-search[agent]'")
@@ -108,6 +128,7 @@ def run_agent(args: argparse.Namespace) -> int:
 
     try:
         file = load_config_file(args.config) if args.config else {}
+        drone = check_drone(_pick(args, file, "drone"))
         service = _pick(args, file, "service")
         mission_id = _pick(args, file, "mission")
         token = _pick(args, file, "token", "UAV_SEARCH_MISSION_TOKEN")
@@ -124,7 +145,7 @@ def run_agent(args: argparse.Namespace) -> int:
                 return _fail("agent: give --mission-config FILE (the mission's body) or --operator-token "
                              "to read it from the service")
             mission_config = fetch_mission_config(service, str(mission_id), operator)
-        spec = MissionSpec.from_config(mission_config, file.get("field"))
+        spec = MissionSpec.from_config(mission_config, file.get("field"), drone)
         config = AgentConfig.from_dict(file.get("agent"))
         seed = _pick(args, file, "seed")
         detector_spec = _pick(args, file, "detector")
@@ -132,10 +153,15 @@ def run_agent(args: argparse.Namespace) -> int:
             return _fail("agent: missing --detector (sim:X,Y, file:PATH, follow:PATH or camera:module:Class)")
         detector = make_detector(detector_spec, spec, seed)
         address = _pick(args, file, "vehicle", default="udpin://0.0.0.0:14540")
-        link = LinkClient(service, str(mission_id), token, token_in=_pick(args, file, "token_in", default="query"))
+        link = LinkClient(service, str(mission_id), token, token_in=_pick(args, file, "token_in", default="query"),
+                          drone=drone)
+        # Two drones' agents on one computer (a bench, the demo) keep apart journals and sockets.
+        name = str(mission_id) if drone is None else f"{mission_id}-drone{drone}"
         state_home = os.environ.get("XDG_STATE_HOME") or os.path.expanduser("~/.local/state")
-        journal = StepJournal(_pick(args, file, "journal",
-                                    default=os.path.join(state_home, "uav-search", f"agent-{mission_id}.jsonl")))
+        default_journal = os.path.join(state_home, "uav-search", f"agent-{mission_id}.jsonl")
+        if drone is not None:
+            default_journal = default_journal.removesuffix(".jsonl") + f"-drone{drone}.jsonl"
+        journal = StepJournal(_pick(args, file, "journal", default=default_journal))
     except ValueError as error:
         return _fail(str(error))
     if address == "sim":
@@ -153,7 +179,7 @@ def run_agent(args: argparse.Namespace) -> int:
 
     from drone_agent.control import default_control_path, serve_control
 
-    control = _pick(args, file, "control", default=str(default_control_path(str(mission_id))))
+    control = _pick(args, file, "control", default=str(default_control_path(name)))
 
     async def fly() -> Any:
         async with vehicle, asyncio.TaskGroup() as group:

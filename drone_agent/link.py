@@ -1,5 +1,10 @@
 """The drone's link to the service: `GET /api/v1/missions/{id}/link`, a websocket.
 
+A drone of a team mission (`drone` given) has its own link,
+`/api/v1/missions/{id}/drones/{drone}/link`; without `drone` the single-drone
+path is used, which is drone 0's on a team mission and the only one an older
+service knows.
+
 The agent sends `{"type": "observation", "seq": k, "observation": {...}}` and
 waits for the decision with the same `seq`: `{"type": "action", "seq": k,
 "action": "down", ...}`; the service ends a mission with `{"type": "done",
@@ -39,6 +44,8 @@ from typing import Any
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus, InvalidURI
 
+from drone_agent.team import check_drone
+
 logger = logging.getLogger(__name__)
 
 # Close codes after which retrying cannot help: policy violation, and the 4xxx
@@ -51,19 +58,23 @@ class LinkRejected(RuntimeError):
     """The service refused this agent for good (bad token, unknown mission)."""
 
 
-def link_url(service_url: str, mission_id: str, token: str | None = None) -> str:
-    """The websocket address of a mission's drone link, from the service's http(s) address."""
+def link_url(service_url: str, mission_id: str, token: str | None = None, drone: int | None = None) -> str:
+    """The websocket address of a mission's drone link, from the service's http(s) address:
+    drone `drone`'s link of a team mission, or the single-drone link when `drone` is None."""
     parts = urllib.parse.urlsplit(service_url.rstrip("/"))
     if parts.scheme not in ("http", "https", "ws", "wss") or not parts.netloc:
         raise ValueError(f"service: {service_url!r} is not an http(s):// or ws(s):// address")
     scheme = {"http": "ws", "https": "wss"}.get(parts.scheme, parts.scheme)
-    path = f"{parts.path}/api/v1/missions/{urllib.parse.quote(str(mission_id), safe='')}/link"
+    path = f"{parts.path}/api/v1/missions/{urllib.parse.quote(str(mission_id), safe='')}"
+    drone = check_drone(drone)
+    path += "/link" if drone is None else f"/drones/{drone}/link"
     query = urllib.parse.urlencode({"token": token}) if token else ""
     return urllib.parse.urlunsplit((scheme, parts.netloc, path, query, ""))
 
 
 class LinkClient:
-    """One mission's link. Run `run()` as a task; use `exchange()` for each step."""
+    """One mission's link (one drone's, with `drone`). Run `run()` as a task; use
+    `exchange()` for each step."""
 
     def __init__(
         self,
@@ -72,6 +83,7 @@ class LinkClient:
         token: str,
         *,
         token_in: str = "query",
+        drone: int | None = None,
         backoff_initial_s: float = 0.2,
         backoff_max_s: float = 5.0,
         open_timeout_s: float = 5.0,
@@ -81,7 +93,8 @@ class LinkClient:
     ) -> None:
         if token_in not in ("query", "header"):
             raise ValueError(f"token_in: {token_in!r} is not 'query' or 'header'")
-        self.url = link_url(service_url, mission_id, token if token_in == "query" else None)
+        self.drone = check_drone(drone)
+        self.url = link_url(service_url, mission_id, token if token_in == "query" else None, self.drone)
         self.headers = {"Authorization": f"Bearer {token}"} if token_in == "header" else {}
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s

@@ -1,7 +1,8 @@
 """Build and run an agent from a mission's config: what `uav-search agent` and `demo` share.
 
 The agent needs the mission's grid (model `n`, `levels`), its `field` and its
-`start`. They come from the JSON body the mission was created with (the same
+`start`; on a team mission (a `team` block), its own drone's start: `team.starts[i]`,
+or by default the mission's start column (x, y) at level top - i. They come from the JSON body the mission was created with (the same
 file can be given to the agent, `--mission-config`), or from the service
 itself (`GET /api/v1/missions/{id}`, which needs the operator token). The
 service's operator routes are plain HTTP: `urllib` is enough, and keeps the
@@ -23,22 +24,27 @@ from typing import Any
 
 from drone_agent.detectors import CameraDetector, Detector, FileDetector, SimulatedDetector
 from drone_agent.grid import Cell, FieldConfig, GridMapping
+from drone_agent.team import MAX_DRONES, check_drone
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class MissionSpec:
-    """What the agent must know of a mission: the grid, the field, the start cell."""
+    """What the agent must know of a mission: the grid, the field, the start cell (of its drone),
+    and how many drones fly it."""
 
     grid: GridMapping
     start: Cell
     p_move: float
     obs_accuracy: float
+    drones: int = 1
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any], field_overrides: Mapping[str, Any] | None = None) -> MissionSpec:
-        """From a mission body or the service's `config` ({model, planner, start, field})."""
+    def from_config(cls, config: Mapping[str, Any], field_overrides: Mapping[str, Any] | None = None,
+                    drone: int | None = None) -> MissionSpec:
+        """From a mission body or the service's `config` ({model, planner, start, field, team}),
+        for drone `drone` of a team mission (None: the single drone, or drone 0)."""
         if not isinstance(config, Mapping):
             raise ValueError("mission: expected an object with model, start and field")
         model = config.get("model")
@@ -52,12 +58,41 @@ class MissionSpec:
         n = model.get("n", 7)
         field = FieldConfig.from_dict({**(config.get("field") or {}), **(field_overrides or {})})
         grid = GridMapping(field, n, model.get("levels"))
+        index = check_drone(drone) or 0
+        team = config.get("team")
+        if team is None:
+            if index != 0:
+                raise ValueError(f"drone: {index}: the mission has no team block, so one drone (drone 0)")
+            drones, start = 1, grid.start_cell(config.get("start"))
+        else:
+            drones, start = _team_start(team, grid, config.get("start"), index)
         return cls(
             grid=grid,
-            start=grid.start_cell(config.get("start")),
+            start=start,
             p_move=float(model.get("p_move", 0.88)),
             obs_accuracy=float(model.get("obs_accuracy", 0.88)),
+            drones=drones,
         )
+
+
+def _team_start(team: Any, grid: GridMapping, start: Mapping[str, Any] | None, drone: int) -> tuple[int, Cell]:
+    """(drones, drone `drone`'s start cell) of a team block (`docs/api.md`)."""
+    if not isinstance(team, Mapping):
+        raise ValueError("mission.team: expected an object with drones (and starts)")
+    drones = team.get("drones")
+    if isinstance(drones, bool) or not isinstance(drones, int) or not 1 <= drones <= MAX_DRONES:
+        raise ValueError(f"mission.team.drones: {drones!r} is not a number of drones in 1..{MAX_DRONES}")
+    if drone >= drones:
+        raise ValueError(f"drone: {drone}: the mission has {drones} drone{'s' if drones > 1 else ''} "
+                         f"(0..{drones - 1})")
+    starts = team.get("starts")
+    if starts is not None:
+        if not isinstance(starts, list) or len(starts) != drones:
+            raise ValueError(f"mission.team.starts: expected {drones} cells, one per drone")
+        return drones, grid.start_cell(starts[drone])
+    column = grid.start_cell(start)
+    cell = Cell(column.x, column.y, grid.levels - drone)
+    return drones, grid.check_cell(cell, f"drone {drone}'s start (level top - {drone})")
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:

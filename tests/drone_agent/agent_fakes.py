@@ -72,6 +72,9 @@ class FakeLink:
     drop_after_answer: set[int] = field(default_factory=set)  # answer seq, then close, once
     silent_from_seq: int | None = None  # receive, never answer from this seq on (hung planner)
     refuse_status: int | None = None  # refuse every handshake with this HTTP status
+    drone: int | None = None  # serve drone `drone`'s link of a team mission, not the single-drone one
+    # extra(seq, observation) -> fields added to the action frame of seq (a team's `drone`, `reserved`)
+    extra: Callable[[int, dict[str, Any]], dict[str, Any]] | None = None
     observations: list[tuple[int, dict[str, Any]]] = field(default_factory=list)  # every frame received
     decisions: dict[int, dict[str, Any]] = field(default_factory=dict)
     telemetry: list[dict[str, Any]] = field(default_factory=list)
@@ -99,7 +102,8 @@ class FakeLink:
         if self.refuse_status is not None:
             return connection.respond(HTTPStatus(self.refuse_status), "refused\n")
         parts = urllib.parse.urlsplit(request.path)
-        if parts.path != f"/api/v1/missions/{self.mission_id}/link":
+        route = "link" if self.drone is None else f"drones/{self.drone}/link"
+        if parts.path != f"/api/v1/missions/{self.mission_id}/{route}":
             return connection.respond(HTTPStatus.NOT_FOUND, "unknown mission\n")
         token = urllib.parse.parse_qs(parts.query).get("token", [None])[0]
         header = request.headers.get("Authorization", "")
@@ -117,6 +121,8 @@ class FakeLink:
         else:
             self.state = "flying"
             frame = {"type": "action", "seq": seq, "action": action, "state": "flying", "stats": {}}
+            if self.extra is not None:
+                frame.update(self.extra(seq, observation))
         self.decisions[seq] = frame
         return frame
 
@@ -258,9 +264,10 @@ def make_agent(
     token: str = "mission-token",
     mission_id: str = "m1",
     journal: Any = None,
+    drone: int | None = None,
     **config: Any,
 ) -> Agent:
-    link = LinkClient(link_url, mission_id, token, backoff_initial_s=0.05, backoff_max_s=0.2,
+    link = LinkClient(link_url, mission_id, token, drone=drone, backoff_initial_s=0.05, backoff_max_s=0.2,
                       open_timeout_s=2.0, resend_interval_s=0.3)
     return Agent(
         vehicle=vehicle or make_vehicle(grid),

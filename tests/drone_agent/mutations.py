@@ -32,6 +32,7 @@ AGENT = "drone_agent/agent.py"
 AUTHORITY = "tests/drone_agent/test_authority.py"
 FAILSAFES = "tests/drone_agent/test_failsafes.py"
 POSITIONS = "tests/drone_agent/test_positions.py"
+TEAM = "tests/drone_agent/test_team_agent.py"
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,18 @@ MUTATIONS = (
         "settle-tolerance", "a fixed 1 m settle tolerance", AGENT,
         (("        return min(tolerance, 0.45 * self.grid.field.cell_m)", "        return 1.0"),),
         (f"{POSITIONS}::test_a_vehicle_held_off_by_wind_still_settles_at_every_step",),
+    ),
+    Mutation(
+        "reservation", "a move into a cell another drone holds or has reserved is flown", AGENT,
+        (("        elif commanded in reserved:\n", "        elif False:\n"),),
+        (f"{TEAM}::test_a_move_into_a_reserved_cell_is_refused_and_the_drone_stays",
+         f"{TEAM}::test_a_restarted_drone_refuses_its_owed_move_into_a_journaled_reservation"),
+    ),
+    Mutation(
+        "reserved-cells", "a malformed cell of `reserved` is skipped, not a fault", AGENT,
+        (("            raise ValueError(f\"reserved[{i}]: {item!r:.80} is not an [x, y, z] cell of three integers\")",
+          "            continue"),),
+        (f"{TEAM}::test_a_malformed_reserved_is_a_fault_of_the_answer_and_nothing_is_flown",),
     ),
 )
 

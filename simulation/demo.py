@@ -12,6 +12,14 @@ page at the printed address shows the flight live.
 A flight is repeatable with `target` and `seed`: the planner runs on a
 simulation budget (not a time budget), and the vehicle's and detector's noise
 are seeded from `seed`.
+
+With `drones` (1 to 4) the mission is a team search (`team: {"drones": k}`, its
+default planner, drone i starting over the start column at level top - i), and k
+agents fly it at once, each with its own vehicle (in process, or with `mavlink` its
+own PX4-like fake on its own UDP port), detector, token and drone link. Each drone's
+noise is seeded (drone i from `seed + 101 i`), but the order in which the drones'
+steps reach the service is the event loop's and the machine's: a team flight is not
+repeatable step for step.
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ from drone_agent.detectors import SimulatedDetector
 from drone_agent.grid import GridMapping, NedPoint
 from drone_agent.link import LinkClient
 from drone_agent.runner import MissionSpec
+from drone_agent.team import MAX_DRONES
 from simulation.vehicle import MoveNoise, SimulatedVehicle
 
 logger = logging.getLogger(__name__)
@@ -60,6 +69,16 @@ class DemoOptions:
     port: int | None = None
     keep_serving: bool = False
     ready_timeout_s: float = 600.0  # a cold numba cache compiles the planner first
+    drones: int | None = None  # None: a single-drone mission; k: a team mission of k drones
+
+    def __post_init__(self) -> None:
+        if self.drones is not None and (isinstance(self.drones, bool) or not isinstance(self.drones, int)
+                                        or not 1 <= self.drones <= MAX_DRONES):
+            raise ValueError(f"drones: {self.drones!r}: expected 1..{MAX_DRONES} drones")
+
+
+# How far apart the drones' seeds are: drone i's vehicle and detector from seed + 101 i.
+DRONE_SEED_STRIDE = 101
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -120,7 +139,7 @@ class ServiceProcess:
 
 def mission_body(options: DemoOptions) -> dict[str, Any]:
     n = options.n
-    return {
+    body: dict[str, Any] = {
         "model": {"variant": "field", "n": n, "p_move": options.p_move, "obs_accuracy": options.obs_accuracy,
                   "max_steps": options.max_steps},
         "planner": {"algorithm": "pomcp", "time_ms": None, "simulations": options.simulations,
@@ -129,6 +148,11 @@ def mission_body(options: DemoOptions) -> dict[str, Any]:
         "field": {"origin_ned_m": [0, 0], "heading_deg": 0, "cell_m": 10, "altitudes_m": None,
                   "camera_hfov_deg": 70, "min_alt_m": 5},
     }
+    if options.drones is not None:
+        # A team flies a team planner: the service's default for a team mission (team-search).
+        del body["planner"]["algorithm"]
+        body["team"] = {"drones": options.drones}
+    return body
 
 
 def describe(record: StepRecord) -> str:
@@ -147,7 +171,7 @@ def describe(record: StepRecord) -> str:
 
 
 @contextlib.contextmanager
-def _px4_like_vehicle(options: DemoOptions, grid: GridMapping) -> Iterator[str | None]:
+def _px4_like_vehicle(options: DemoOptions, grid: GridMapping, seed: int | None = None) -> Iterator[str | None]:
     if not options.mavlink:
         yield None
         return
@@ -155,7 +179,8 @@ def _px4_like_vehicle(options: DemoOptions, grid: GridMapping) -> Iterator[str |
         from simulation.px4_like import FakePx4
     except ModuleNotFoundError as error:
         raise RuntimeError(f"--mavlink needs pymavlink and mavsdk: pip install pymavlink 'mavsdk==4.1.0' ({error})") from None
-    noise = MoveNoise(grid, options.p_move, random.Random(options.seed))
+    seed = options.seed if seed is None else seed
+    noise = MoveNoise(grid, options.p_move, random.Random(seed))
 
     def disturb(position: tuple[float, float, float], setpoint: tuple[float, float, float]) -> tuple[float, float, float]:
         flown = noise.apply(NedPoint(*position), NedPoint(*setpoint))
@@ -166,12 +191,16 @@ def _px4_like_vehicle(options: DemoOptions, grid: GridMapping) -> Iterator[str |
     # and GPS noise as outdoors; the battery drains as in flight (1% a minute).
     with FakePx4(port, speed_m_s=options.speed_m_s, speed_scale=20.0 if options.fast else 1.0, rtl_alt_m=30.0,
                  offboard_loss_mode="hold", setpoint_filter=disturb, wind_m=(0.8, -0.5),
-                 position_noise_m=0.2, seed=options.seed, battery_drain_per_s=1.0 / 60.0):
+                 position_noise_m=0.2, seed=seed, battery_drain_per_s=1.0 / 60.0):
         yield f"udpin://127.0.0.1:{port}"
 
 
-def run_demo(options: DemoOptions, out: Callable[[str], None]) -> AgentResult:
-    """Fly one demo search; `out` gets the lines to show the user."""
+@contextlib.contextmanager
+def _demo_service(options: DemoOptions, out: Callable[[str], None]
+                  ) -> Iterator[tuple[ServiceProcess, dict[str, Any], contextlib.ExitStack]]:
+    """The service started, the demo's mission created: (the service, the create answer, the
+    stack the vehicles' fakes go on). On leaving, after `keep_serving`'s wait, the fakes and
+    then the service are stopped."""
     with contextlib.ExitStack() as stack:
         workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="uav-search-demo-")))
         port = options.port or free_port()
@@ -183,11 +212,28 @@ def run_demo(options: DemoOptions, out: Callable[[str], None]) -> AgentResult:
         status, created = service.request("POST", "/api/v1/missions", mission_body(options))
         if status != 201:
             raise RuntimeError(f"creating the mission failed: HTTP {status}: {created}")
+        out(f"operator page: {service.url}/?token={token}#mission={created['id']}")
+        yield service, created, stack
+        if options.keep_serving:
+            out(f"the service keeps running at {service.url}/?token={token}#mission={created['id']}; "
+                "Ctrl-C stops it")
+            with contextlib.suppress(KeyboardInterrupt):
+                service.process.wait()
+
+
+def _target(options: DemoOptions) -> tuple[int, int]:
+    rng = random.Random(options.seed)
+    return options.target or (rng.randrange(options.n), rng.randrange(options.n))
+
+
+def run_demo(options: DemoOptions, out: Callable[[str], None]) -> AgentResult:
+    """Fly one demo search; `out` gets the lines to show the user."""
+    if options.drones is not None:
+        raise ValueError("demo: a team demo (drones) is flown by run_team_demo")
+    with _demo_service(options, out) as (service, created, stack):
         mission_id, mission_token = created["id"], created["token"]
-        out(f"operator page: {service.url}/?token={token}#mission={mission_id}")
         spec = MissionSpec.from_config(mission_body(options))
-        rng = random.Random(options.seed)
-        target = options.target or (rng.randrange(options.n), rng.randrange(options.n))
+        target = _target(options)
         out(f"mission {mission_id}: {options.n}x{options.n} field of 10 m cells, start {spec.start.to_dict()}, "
             f"hidden target at x={target[0]} y={target[1]} (seed {options.seed})")
         vehicle_address = stack.enter_context(_px4_like_vehicle(options, spec.grid))
@@ -206,37 +252,102 @@ def run_demo(options: DemoOptions, out: Callable[[str], None]) -> AgentResult:
         else:
             out(f"the flight ended without finding the target: {result.outcome} ({result.reason}); "
                 f"end action {result.end_action}")
-        if options.keep_serving:
-            out(f"the service keeps running at {service.url}/?token={token}#mission={mission_id}; Ctrl-C stops it")
-            with contextlib.suppress(KeyboardInterrupt):
-                service.process.wait()
         return result
+
+
+def run_team_demo(options: DemoOptions, out: Callable[[str], None]) -> list[AgentResult]:
+    """Fly one demo team search, `options.drones` agents at once; each drone's result."""
+    if options.drones is None:
+        raise ValueError("demo: run_team_demo flies a team: give drones")
+    k = options.drones
+    with _demo_service(options, out) as (service, created, stack):
+        mission_id, tokens = created["id"], created.get("tokens")
+        if not isinstance(tokens, list) or len(tokens) != k:
+            raise RuntimeError(f"the service created no team of {k} (its answer has no {k} drone tokens: "
+                               f"{sorted(created)}): does it fly team missions?")
+        specs = [MissionSpec.from_config(mission_body(options), drone=i) for i in range(k)]
+        target = _target(options)
+        starts = ", ".join(f"drone {i} at {spec.start.to_dict()}" for i, spec in enumerate(specs))
+        out(f"mission {mission_id}: {options.n}x{options.n} field of 10 m cells, {k} drones ({starts}), "
+            f"hidden target at x={target[0]} y={target[1]} (seed {options.seed})")
+        addresses = [stack.enter_context(_px4_like_vehicle(options, spec.grid, options.seed + DRONE_SEED_STRIDE * i))
+                     for i, spec in enumerate(specs)]
+        started = time.monotonic()
+        results = asyncio.run(_fly_team(options, specs, service.url, mission_id, tokens, target, addresses, out))
+        elapsed = time.monotonic() - started
+        finder = next((i for i, r in enumerate(results) if r.outcome == "found" and r.target is not None), None)
+        flown = "; ".join(
+            f"drone {i}: {len(r.steps)} steps ({sum(1 for s in r.steps if s.action not in (None, 'look'))} moves, "
+            f"{sum(1 for s in r.steps if s.action == 'look')} looks, {len(r.refusals)} refused), {r.outcome}, "
+            f"end action {r.end_action}" for i, r in enumerate(results))
+        if finder is not None:
+            t = results[finder].target
+            assert t is not None
+            out(f"found the target under cell x={t.cell.x} y={t.cell.y} by drone {finder} in {elapsed:.0f} s: "
+                f"latitude {t.latitude_deg:.6f}, longitude {t.longitude_deg:.6f}, NED north {t.ned.north_m:.1f} m "
+                f"east {t.ned.east_m:.1f} m; drone {finder} holds over it")
+        else:
+            out("the team's flight ended without finding the target")
+        out(flown)
+        return results
+
+
+def _demo_config() -> AgentConfig:
+    return AgentConfig(settle_still_s=0.3, answer_timeout_s=15.0, link_lost_s=30.0,
+                       telemetry_interval_s=0.5, poll_s=0.05)
+
+
+def _demo_vehicle(options: DemoOptions, spec: MissionSpec, seed: int, vehicle_address: str | None,
+                  out: Callable[[str], None], who: str = "") -> Any:
+    if vehicle_address is None:
+        speed = options.speed_m_s or (200.0 if options.fast else 5.0)  # PX4's cruise, MPC_XY_CRUISE
+        return SimulatedVehicle(spec.grid, spec.p_move, seed=seed, speed_m_s=speed, tick_s=0.05,
+                                takeoff_speed_m_s=speed if options.fast else 1.5,
+                                battery_drain_per_s=1.0 / 60.0)
+    from drone_agent.mavsdk_vehicle import MavsdkVehicle
+
+    out(f"{who}flying through MAVSDK against the PX4-like fake at {vehicle_address}")
+    return MavsdkVehicle(vehicle_address, yaw_deg=spec.grid.field.heading_deg)
 
 
 async def _fly(options: DemoOptions, spec: MissionSpec, service_url: str, mission_id: str, token: str,
                target: tuple[int, int], vehicle_address: str | None, out: Callable[[str], None]) -> AgentResult:
     seed = options.seed
-    config = AgentConfig(settle_still_s=0.3, answer_timeout_s=15.0, link_lost_s=30.0,
-                         telemetry_interval_s=0.5, poll_s=0.05)
-    vehicle: Any
-    if vehicle_address is None:
-        speed = options.speed_m_s or (200.0 if options.fast else 5.0)  # PX4's cruise, MPC_XY_CRUISE
-        vehicle = SimulatedVehicle(spec.grid, spec.p_move, seed=seed, speed_m_s=speed, tick_s=0.05,
-                                   takeoff_speed_m_s=speed if options.fast else 1.5,
-                                   battery_drain_per_s=1.0 / 60.0)
-    else:
-        from drone_agent.mavsdk_vehicle import MavsdkVehicle
-
-        vehicle = MavsdkVehicle(vehicle_address, yaw_deg=spec.grid.field.heading_deg)
-        out(f"flying through MAVSDK against the PX4-like fake at {vehicle_address}")
+    vehicle = _demo_vehicle(options, spec, seed, vehicle_address, out)
     agent = Agent(
         vehicle=vehicle,
         detector=SimulatedDetector(target, spec.obs_accuracy, seed=seed + 1),
         link=LinkClient(service_url, mission_id, token),
         grid=spec.grid,
         start=spec.start,
-        config=config,
+        config=_demo_config(),
         on_step=lambda record: out(describe(record)),
     )
     async with vehicle:
         return await agent.run()
+
+
+async def _fly_team(options: DemoOptions, specs: list[MissionSpec], service_url: str, mission_id: str,
+                    tokens: list[str], target: tuple[int, int], vehicle_addresses: list[str | None],
+                    out: Callable[[str], None]) -> list[AgentResult]:
+    """Every drone's agent at once, each on its own vehicle, detector, token and link."""
+
+    async def fly(drone: int) -> AgentResult:
+        spec = specs[drone]
+        seed = options.seed + DRONE_SEED_STRIDE * drone
+        vehicle = _demo_vehicle(options, spec, seed, vehicle_addresses[drone], out, f"drone {drone}: ")
+        agent = Agent(
+            vehicle=vehicle,
+            detector=SimulatedDetector(target, spec.obs_accuracy, seed=seed + 1),
+            link=LinkClient(service_url, mission_id, tokens[drone], drone=drone),
+            grid=spec.grid,
+            start=spec.start,
+            config=_demo_config(),
+            on_step=lambda record: out(f"drone {drone} {describe(record)}"),
+        )
+        async with vehicle:
+            return await agent.run()
+
+    async with asyncio.TaskGroup() as group:
+        flights = [group.create_task(fly(i), name=f"drone {i}") for i in range(len(specs))]
+    return [flight.result() for flight in flights]

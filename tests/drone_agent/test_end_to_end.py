@@ -299,3 +299,38 @@ def test_demo_through_mavsdk_and_the_px4_fake_finds_the_target():
     assert completed.returncode == 0, completed.stdout + completed.stderr
     assert "flying through MAVSDK against the PX4-like fake at udpin://127.0.0.1:" in completed.stdout
     assert "found the target under cell x=1 y=5" in completed.stdout
+
+
+def _team_demo(*extra: str) -> list[str]:
+    completed = subprocess.run(
+        [sys.executable, "-m", "uav_search", "demo", "--drones", "2", "--target", "1,5", "--seed", "3", "--fast",
+         "--simulations", "1000", *extra],
+        capture_output=True, text=True, timeout=600, cwd=Path(__file__).parents[2],
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    return completed.stdout.splitlines()
+
+
+def test_team_demo_flies_two_drones_at_once_to_the_target():
+    lines = _team_demo()
+    assert any(line.startswith("operator page: http://127.0.0.1:") for line in lines)
+    assert any("2 drones (drone 0 at {'x': 3, 'y': 3, 'z': 7}, drone 1 at {'x': 3, 'y': 3, 'z': 6})" in line
+               for line in lines), lines
+    found = [line for line in lines if line.startswith("found the target under cell x=1 y=5 by drone ")]
+    assert len(found) == 1, lines
+    # both drones flew the mission, each its own steps from seq 0
+    for drone in (0, 1):
+        steps = [line for line in lines if line.startswith(f"drone {drone} step ")]
+        assert steps and steps[0].startswith(f"drone {drone} step   0  at x=3 y=3 z={7 - drone}"), lines
+    summary = lines[-1]
+    assert summary.startswith("drone 0: ") and "; drone 1: " in summary
+
+
+def test_team_demo_through_mavsdk_gives_each_drone_its_own_px4_fake():
+    pytest.importorskip("mavsdk")
+    pytest.importorskip("pymavlink")
+    lines = _team_demo("--mavlink")
+    addresses = [line.rsplit(" ", 1)[-1] for line in lines
+                 if "flying through MAVSDK against the PX4-like fake at udpin://127.0.0.1:" in line]
+    assert len(addresses) == 2 and addresses[0] != addresses[1], lines
+    assert any(line.startswith("found the target under cell x=1 y=5 by drone ") for line in lines), lines

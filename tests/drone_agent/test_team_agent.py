@@ -198,9 +198,27 @@ def test_a_drone_the_mission_does_not_have_is_refused(body, drone, message):
      "agent: --drone 4: drone: 4 is not a drone index in 0..3"),
     (["agent", "--drone", "-1"], "agent: --drone -1: drone: -1 is not a drone index in 0..3"),
     (["agent-command", "hold", "--mission", "m", "--drone", "9"], "agent-command: --drone 9"),
+    (["demo", "--drones", "0"], "demo: --drones 0: expected 1..4 drones"),
+    (["demo", "--drones", "5", "--mavlink"], "demo: --drones 5: expected 1..4 drones"),
 ])
 def test_a_drone_index_out_of_range_is_a_clear_cli_error(arguments, message):
     completed = subprocess.run([sys.executable, "-m", "uav_search", *arguments],
                                capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert completed.returncode == 2, completed.stderr
     assert message in completed.stderr
+
+
+def test_the_team_demo_asks_for_a_team_mission_and_each_drone_its_own_start():
+    from simulation.demo import DemoOptions, mission_body
+
+    single = mission_body(DemoOptions(n=5))
+    assert "team" not in single and single["planner"]["algorithm"] == "pomcp"
+    team = mission_body(DemoOptions(n=5, drones=2, simulations=400, seed=4))
+    assert team["team"] == {"drones": 2}
+    # the team's planner is the service's default for a team mission; the budget is the demo's
+    assert "algorithm" not in team["planner"]
+    assert team["planner"] == {"time_ms": None, "simulations": 400, "seed": 4}
+    assert [MissionSpec.from_config(team, drone=i).start for i in range(2)] == [Cell(2, 2, 5), Cell(2, 2, 4)]
+    for bad in (0, MAX_DRONES + 1, True):
+        with pytest.raises(ValueError, match="expected 1..4 drones"):
+            DemoOptions(drones=bad)

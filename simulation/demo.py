@@ -16,7 +16,9 @@ are seeded from `seed`.
 With `drones` (1 to 4) the mission is a team search (`team: {"drones": k}`, its
 default planner, drone i starting over the start column at level top - i), and k
 agents fly it at once, each with its own vehicle (in process, or with `mavlink` its
-own PX4-like fake on its own UDP port), detector, token and drone link. Each drone's
+own PX4-like fake on its own UDP port), detector, token and drone link; the vehicles
+share an `Airspace`, their collision avoidance (a move that noise would carry into a
+cell another vehicle is in or flying to is held, as in the team model). Each drone's
 noise is seeded (drone i from `seed + 101 i`), but the order in which the drones'
 steps reach the service is the event loop's and the machine's: a team flight is not
 repeatable step for step.
@@ -49,6 +51,7 @@ from drone_agent.grid import GridMapping, NedPoint
 from drone_agent.link import LinkClient
 from drone_agent.runner import MissionSpec
 from drone_agent.team import MAX_DRONES
+from simulation.airspace import Airspace
 from simulation.vehicle import MoveNoise, SimulatedVehicle
 
 logger = logging.getLogger(__name__)
@@ -171,7 +174,8 @@ def describe(record: StepRecord) -> str:
 
 
 @contextlib.contextmanager
-def _px4_like_vehicle(options: DemoOptions, grid: GridMapping, seed: int | None = None) -> Iterator[str | None]:
+def _px4_like_vehicle(options: DemoOptions, grid: GridMapping, seed: int | None = None,
+                      airspace: Airspace | None = None, drone: int = 0) -> Iterator[str | None]:
     if not options.mavlink:
         yield None
         return
@@ -180,7 +184,13 @@ def _px4_like_vehicle(options: DemoOptions, grid: GridMapping, seed: int | None 
     except ModuleNotFoundError as error:
         raise RuntimeError(f"--mavlink needs pymavlink and mavsdk: pip install pymavlink 'mavsdk==4.1.0' ({error})") from None
     seed = options.seed if seed is None else seed
-    noise = MoveNoise(grid, options.p_move, random.Random(seed))
+    fakes: list[Any] = []  # the fake, once started: the airspace reads its position
+
+    def position() -> NedPoint | None:
+        return NedPoint(*fakes[0].position_now()) if fakes else None
+
+    avoidance = None if airspace is None else airspace.member(drone, position)
+    noise = MoveNoise(grid, options.p_move, random.Random(seed), avoidance)
 
     def disturb(position: tuple[float, float, float], setpoint: tuple[float, float, float]) -> tuple[float, float, float]:
         flown = noise.apply(NedPoint(*position), NedPoint(*setpoint))
@@ -191,7 +201,8 @@ def _px4_like_vehicle(options: DemoOptions, grid: GridMapping, seed: int | None 
     # and GPS noise as outdoors; the battery drains as in flight (1% a minute).
     with FakePx4(port, speed_m_s=options.speed_m_s, speed_scale=20.0 if options.fast else 1.0, rtl_alt_m=30.0,
                  offboard_loss_mode="hold", setpoint_filter=disturb, wind_m=(0.8, -0.5),
-                 position_noise_m=0.2, seed=seed, battery_drain_per_s=1.0 / 60.0):
+                 position_noise_m=0.2, seed=seed, battery_drain_per_s=1.0 / 60.0) as fake:
+        fakes.append(fake)
         yield f"udpin://127.0.0.1:{port}"
 
 
@@ -270,10 +281,14 @@ def run_team_demo(options: DemoOptions, out: Callable[[str], None]) -> list[Agen
         starts = ", ".join(f"drone {i} at {spec.start.to_dict()}" for i, spec in enumerate(specs))
         out(f"mission {mission_id}: {options.n}x{options.n} field of 10 m cells, {k} drones ({starts}), "
             f"hidden target at x={target[0]} y={target[1]} (seed {options.seed})")
-        addresses = [stack.enter_context(_px4_like_vehicle(options, spec.grid, options.seed + DRONE_SEED_STRIDE * i))
+        # The vehicles' collision avoidance: a move that noise would carry into another's cell is held.
+        airspace = Airspace(specs[0].grid)
+        addresses = [stack.enter_context(_px4_like_vehicle(options, spec.grid, options.seed + DRONE_SEED_STRIDE * i,
+                                                           airspace, i))
                      for i, spec in enumerate(specs)]
         started = time.monotonic()
-        results = asyncio.run(_fly_team(options, specs, service.url, mission_id, tokens, target, addresses, out))
+        results = asyncio.run(_fly_team(options, specs, service.url, mission_id, tokens, target, addresses,
+                                        airspace, out))
         elapsed = time.monotonic() - started
         finder = next((i for i, r in enumerate(results) if r.outcome == "found" and r.target is not None), None)
         flown = "; ".join(
@@ -289,6 +304,7 @@ def run_team_demo(options: DemoOptions, out: Callable[[str], None]) -> list[Agen
         else:
             out("the team's flight ended without finding the target")
         out(flown)
+        out(f"moves held by the vehicles' collision avoidance: {airspace.held}")
         return results
 
 
@@ -329,13 +345,15 @@ async def _fly(options: DemoOptions, spec: MissionSpec, service_url: str, missio
 
 async def _fly_team(options: DemoOptions, specs: list[MissionSpec], service_url: str, mission_id: str,
                     tokens: list[str], target: tuple[int, int], vehicle_addresses: list[str | None],
-                    out: Callable[[str], None]) -> list[AgentResult]:
+                    airspace: Airspace, out: Callable[[str], None]) -> list[AgentResult]:
     """Every drone's agent at once, each on its own vehicle, detector, token and link."""
 
     async def fly(drone: int) -> AgentResult:
         spec = specs[drone]
         seed = options.seed + DRONE_SEED_STRIDE * drone
         vehicle = _demo_vehicle(options, spec, seed, vehicle_addresses[drone], out, f"drone {drone}: ")
+        if isinstance(vehicle, SimulatedVehicle):
+            vehicle.noise.avoidance = airspace.member(drone, lambda: vehicle.position)
         agent = Agent(
             vehicle=vehicle,
             detector=SimulatedDetector(target, spec.obs_accuracy, seed=seed + 1),

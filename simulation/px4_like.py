@@ -227,6 +227,12 @@ class FakePx4:
                 commands=list(self._commands),
             )
 
+    def position_now(self) -> tuple[float, float, float]:
+        """The position (north, east, down, m) as it stands, read without the lock: for code
+        that runs under another fake's lock (a team's `simulation.airspace`), where taking
+        this one's too could deadlock."""
+        return (self._position[0], self._position[1], self._position[2])
+
     def rc_takeover(self) -> None:
         """A pilot flips the mode switch: position mode, offboard setpoints ignored."""
         with self._lock:

@@ -14,6 +14,7 @@ import math
 import random
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from types import TracebackType
 
@@ -38,14 +39,20 @@ class MoveNoise:
     probability `p_move`, else replaced by the centre of one of the other in-bounds
     neighbours, each equally likely (`docs/model.md`, Moves). Any other setpoint is
     returned as it is. `moves` records (from, commanded, flown) for each move.
+
+    `avoidance` (a team's `simulation.airspace.Airspace` member): given the cell the
+    vehicle is in and the one the move would land in, the cell it flies to; a landing
+    another vehicle has is not flown, and the vehicle holds its cell.
     """
 
-    def __init__(self, grid: GridMapping, p_move: float, rng: random.Random) -> None:
+    def __init__(self, grid: GridMapping, p_move: float, rng: random.Random,
+                 avoidance: Callable[[Cell, Cell], Cell] | None = None) -> None:
         if not 0.0 < p_move <= 1.0:
             raise ValueError(f"p_move: {p_move!r} is outside (0, 1]")
         self.grid = grid
         self.p_move = p_move
         self.rng = rng
+        self.avoidance = avoidance
         self.moves: list[tuple[Cell, Cell, Cell]] = []
 
     def apply(self, position: NedPoint, setpoint: NedPoint) -> NedPoint:
@@ -70,6 +77,8 @@ class MoveNoise:
         flown = commanded
         if others and self.rng.random() >= self.p_move:
             flown = others[self.rng.randrange(len(others))]
+        if self.avoidance is not None:
+            flown = self.avoidance(here, flown)
         self.moves.append((here, commanded, flown))
         return grid.setpoint(flown)
 

@@ -322,8 +322,9 @@ def test_team_demo_flies_two_drones_at_once_to_the_target():
     for drone in (0, 1):
         steps = [line for line in lines if line.startswith(f"drone {drone} step ")]
         assert steps and steps[0].startswith(f"drone {drone} step   0  at x=3 y=3 z={7 - drone}"), lines
-    summary = lines[-1]
-    assert summary.startswith("drone 0: ") and "; drone 1: " in summary
+    summary = [line for line in lines if line.startswith("drone 0: ")]
+    assert len(summary) == 1 and "; drone 1: " in summary[0], lines
+    assert any(line.startswith("moves held by the vehicles' collision avoidance: ") for line in lines)
 
 
 def test_team_demo_through_mavsdk_gives_each_drone_its_own_px4_fake():

@@ -216,9 +216,13 @@ class LinkClient:
                 pending[2].set_result(frame)
         elif kind == "error":
             self.errors.append(frame)
+            if frame.get("code") == "mission_ended":
+                # What a team's other drones hear once one has found the target: no fault.
+                logger.info("link: the mission has ended (%s); a done frame follows", frame.get("state"))
+                return
             logger.warning("link: the service reports an error: %s", frame)
-            if frame.get("status") == 429 or frame.get("code") == "mission_ended":
-                return  # busy: the periodic resend retries; ended: a `done` frame follows
+            if frame.get("status") == 429:
+                return  # busy: the periodic resend retries
             seq = frame.get("seq")
             if pending is not None and not pending[2].done() and seq == pending[0]:
                 pending[2].set_result(frame)

@@ -308,9 +308,13 @@ def run_team_demo(options: DemoOptions, out: Callable[[str], None]) -> list[Agen
         return results
 
 
-def _demo_config() -> AgentConfig:
+def _demo_config(options: DemoOptions) -> AgentConfig:
+    # A move the vehicles' avoidance holds leaves the drone where it was, which the agent
+    # takes as a move not yet settled until `settle_timeout_s`: at --fast speeds every
+    # motion takes a second at most, so the wait is cut short.
     return AgentConfig(settle_still_s=0.3, answer_timeout_s=15.0, link_lost_s=30.0,
-                       telemetry_interval_s=0.5, poll_s=0.05)
+                       telemetry_interval_s=0.5, poll_s=0.05,
+                       settle_timeout_s=10.0 if options.fast and options.drones else 60.0)
 
 
 def _demo_vehicle(options: DemoOptions, spec: MissionSpec, seed: int, vehicle_address: str | None,
@@ -336,7 +340,7 @@ async def _fly(options: DemoOptions, spec: MissionSpec, service_url: str, missio
         link=LinkClient(service_url, mission_id, token),
         grid=spec.grid,
         start=spec.start,
-        config=_demo_config(),
+        config=_demo_config(options),
         on_step=lambda record: out(describe(record)),
     )
     async with vehicle:
@@ -360,7 +364,7 @@ async def _fly_team(options: DemoOptions, specs: list[MissionSpec], service_url:
             link=LinkClient(service_url, mission_id, tokens[drone], drone=drone),
             grid=spec.grid,
             start=spec.start,
-            config=_demo_config(),
+            config=_demo_config(options),
             on_step=lambda record: out(f"drone {drone} {describe(record)}"),
         )
         async with vehicle:

@@ -335,3 +335,58 @@ def test_team_demo_through_mavsdk_gives_each_drone_its_own_px4_fake():
                  if "flying through MAVSDK against the PX4-like fake at udpin://127.0.0.1:" in line]
     assert len(addresses) == 2 and addresses[0] != addresses[1], lines
     assert any(line.startswith("found the target under cell x=1 y=5 by drone ") for line in lines), lines
+
+
+def test_two_agents_fly_one_team_mission_and_no_two_drones_ever_share_a_cell(service):
+    from simulation.airspace import Airspace
+
+    body = mission_body(DemoOptions(n=5, simulations=500, max_steps=200, seed=4, drones=2))
+    status, created = service.request("POST", "/api/v1/missions", body)
+    assert status == 201, created
+    assert len(created["tokens"]) == 2 and created["token"] == created["tokens"][0]
+    # each agent reads its own start from the mission's config as the service shows it
+    specs = [MissionSpec.from_config(created["config"], drone=i) for i in range(2)]
+    assert [spec.start for spec in specs] == [MissionSpec.from_config(body, drone=i).start for i in range(2)]
+    target = (0, 4)
+    airspace = Airspace(specs[0].grid)
+
+    async def main():
+        vehicles = [make_vehicle(spec.grid, spec.p_move, seed=5 + i) for i, spec in enumerate(specs)]
+        for i, vehicle in enumerate(vehicles):
+            vehicle.noise.avoidance = airspace.member(i, lambda vehicle=vehicle: vehicle.position)
+        agents = [Agent(vehicle=vehicles[i], detector=SimulatedDetector(target, spec.obs_accuracy, seed=6 + i),
+                        link=LinkClient(service.url, created["id"], created["tokens"][i], drone=i,
+                                        backoff_initial_s=0.05, backoff_max_s=0.2, resend_interval_s=0.5),
+                        grid=spec.grid, start=spec.start,
+                        config=fast_config(answer_timeout_s=5.0, link_lost_s=20.0, settle_timeout_s=2.0))
+                  for i, spec in enumerate(specs)]
+        async with vehicles[0], vehicles[1]:
+            return await asyncio.gather(*(agent.run() for agent in agents))
+
+    results = asyncio.run(main())
+    finders = [i for i, r in enumerate(results) if r.target is not None]
+    assert len(finders) == 1, [(r.outcome, r.reason) for r in results]
+    assert (results[finders[0]].target.cell.x, results[finders[0]].target.cell.y) == target
+    assert all(r.outcome == "found" for r in results), [(r.outcome, r.reason) for r in results]
+    status, mission = service.request("GET", f"/api/v1/missions/{created['id']}")
+    assert status == 200 and mission["state"] == "found" and mission["drones"] == 2
+    history = mission["history"]
+    for drone, result in enumerate(results):
+        mine = [step for step in history if step["drone"] == drone]
+        assert [step["seq"] for step in mine] == list(range(len(mine)))
+        flown = result.steps
+        if drone not in finders:
+            # its last report came after the find: answered `done`, not logged
+            assert flown[-1].action is None and flown[-1].seq == len(mine), flown[-1]
+            flown = flown[:-1]
+        assert [r.seq for r in flown] == [step["seq"] for step in mine]
+        for step, record in zip(mine, flown, strict=True):
+            assert step["action"] == record.action
+            assert normalised(step["observation"]) == normalised(record.observation)
+    # the steps in arrival order: after each, every drone's last reported cell differs
+    cells: dict[int, tuple] = {}
+    for step in history:
+        observation = step["observation"]
+        if not observation.get("found"):
+            cells[step["drone"]] = (observation["x"], observation["y"], observation["z"])
+        assert len(set(cells.values())) == len(cells), (step, cells)

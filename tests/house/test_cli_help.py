@@ -152,6 +152,13 @@ def _serve_policy_dir(text: str, handler: Callable[..., int]) -> None:
     assert Settings.model_fields["policy_dir"].default is None
 
 
+def _serve_tiles_dir(text: str, handler: Callable[..., int]) -> None:
+    from service.config import Settings
+
+    assert first_token(text) == "none"
+    assert Settings.model_fields["tiles_dir"].default is None
+
+
 def _serve_vector_dir(text: str, handler: Callable[..., int]) -> None:
     from service.config import Settings
 
@@ -231,6 +238,16 @@ def _field_scenarios(text: str, handler: Callable[..., int]) -> None:
     assert DEFAULT_SCENARIOS.as_posix().endswith(first_token(text))
 
 
+def _report_format(text: str, handler: Callable[..., int]) -> None:
+    from geo.commands import output_format
+
+    assert text == "from the output's suffix, else html"
+    assert output_format(None, Path("summary.PDF")) == "pdf"
+    assert output_format(None, Path("mission.kml")) == "kml"
+    assert output_format(None, Path("summary.txt")) == output_format(None, None) == "html"
+    assert output_format("gpx", Path("summary.pdf")) == "gpx"
+
+
 MODEL_FLAGS = (("--n", "n"), ("--p-move", "p_move"), ("--obs-accuracy", "obs_accuracy"),
                ("--r-found", "r_found"), ("--r-out", "r_out"), ("--discount", "discount"))
 
@@ -249,6 +266,7 @@ def _resolved() -> dict[tuple[str, str], Callable[[str, Callable[..., int]], Non
         ("serve", "--port"): _serve_setting("port"),
         ("serve", "--db"): _serve_db,
         ("serve", "--policy-dir"): _serve_policy_dir,
+        ("serve", "--tiles-dir"): _serve_tiles_dir,
         ("serve", "--vector-dir"): _serve_vector_dir,
         ("agent", "--token-in"): _literal_in_handler,
         ("agent", "--vehicle"): _literal_in_handler,
@@ -282,6 +300,7 @@ def _resolved() -> dict[tuple[str, str], Callable[[str, Callable[..., int]], Non
         ("field-bench", "--chunk"): _in_handler("4 with a search", "args.chunk or (4 if searched"),
         ("field-bench", "--report"): _in_handler("OUT/field-results.md",
                                                  'out / "field-results.md"'),
+        ("search-report", "--format"): _report_format,
         ("team-bench", "--scenarios"): _field_scenarios,
         ("team-bench", "--report"): _in_handler("OUT/team-results.md",
                                                 'out / "team-results.md"'),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -390,3 +391,36 @@ def test_two_agents_fly_one_team_mission_and_no_two_drones_ever_share_a_cell(ser
         if not observation.get("found"):
             cells[step["drone"]] = (observation["x"], observation["y"], observation["z"])
         assert len(set(cells.values())) == len(cells), (step, cells)
+
+
+def test_one_agent_command_per_drone_flies_a_team_mission_from_the_service_s_config(service, tmp_path):
+    # p_move 1: two agents in two processes share no airspace, and noise could bring them together
+    body = mission_body(DemoOptions(n=5, simulations=500, max_steps=200, seed=8, p_move=1.0, drones=2))
+    status, created = service.request("POST", "/api/v1/missions", body)
+    assert status == 201, created
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state"), "XDG_RUNTIME_DIR": str(tmp_path / "run"),
+           "UAV_SEARCH_TOKEN": OPERATOR_TOKEN}
+    env.pop("UAV_SEARCH_MISSION_TOKEN", None)
+    agents = []
+    for drone in (0, 1):
+        config_file = tmp_path / f"agent-{drone}.toml"
+        config_file.write_text("[agent]\nsettle_still_s = 0.1\npoll_s = 0.05\n")
+        agents.append(subprocess.Popen(
+            [sys.executable, "-m", "uav_search", "agent", "--config", str(config_file), "--service", service.url,
+             "--mission", created["id"], "--drone", str(drone), "--token", created["tokens"][drone],
+             "--vehicle", "sim", "--detector", "sim:4,0", "--seed", str(3 + drone), "--log-level", "warning"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        ))
+    outputs = [agent.communicate(timeout=300) for agent in agents]
+    assert [agent.returncode for agent in agents] == [0, 0], outputs
+    summaries = [err.strip().splitlines()[-1] for _, err in outputs]
+    assert all(s.startswith("uav-search agent: found: ") for s in summaries), summaries
+    assert sum("; target " in s for s in summaries) == 1, summaries  # one drone found it, the other was told
+    status, mission = service.request("GET", f"/api/v1/missions/{created['id']}")
+    assert mission["state"] == "found"
+    from drone_agent.agent import StepJournal
+
+    for drone in (0, 1):
+        journal = StepJournal(tmp_path / "state" / "uav-search" / f"agent-{created['id']}-drone{drone}.jsonl")
+        logged = [step for step in mission["history"] if step["drone"] == drone]
+        assert logged and sorted(journal.load())[:len(logged)] == [step["seq"] for step in logged]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -299,3 +300,127 @@ def test_demo_through_mavsdk_and_the_px4_fake_finds_the_target():
     assert completed.returncode == 0, completed.stdout + completed.stderr
     assert "flying through MAVSDK against the PX4-like fake at udpin://127.0.0.1:" in completed.stdout
     assert "found the target under cell x=1 y=5" in completed.stdout
+
+
+def _team_demo(*extra: str) -> list[str]:
+    completed = subprocess.run(
+        [sys.executable, "-m", "uav_search", "demo", "--drones", "2", "--target", "1,5", "--seed", "3", "--fast",
+         "--simulations", "1000", *extra],
+        capture_output=True, text=True, timeout=600, cwd=Path(__file__).parents[2],
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    return completed.stdout.splitlines()
+
+
+def test_team_demo_flies_two_drones_at_once_to_the_target():
+    lines = _team_demo()
+    assert any(line.startswith("operator page: http://127.0.0.1:") for line in lines)
+    assert any("2 drones (drone 0 at {'x': 3, 'y': 3, 'z': 7}, drone 1 at {'x': 3, 'y': 3, 'z': 6})" in line
+               for line in lines), lines
+    found = [line for line in lines if line.startswith("found the target under cell x=1 y=5 by drone ")]
+    assert len(found) == 1, lines
+    # both drones flew the mission, each its own steps from seq 0
+    for drone in (0, 1):
+        steps = [line for line in lines if line.startswith(f"drone {drone} step ")]
+        assert steps and steps[0].startswith(f"drone {drone} step   0  at x=3 y=3 z={7 - drone}"), lines
+    summary = [line for line in lines if line.startswith("drone 0: ")]
+    assert len(summary) == 1 and "; drone 1: " in summary[0], lines
+    assert any(line.startswith("moves held by the vehicles' collision avoidance: ") for line in lines)
+
+
+def test_team_demo_through_mavsdk_gives_each_drone_its_own_px4_fake():
+    pytest.importorskip("mavsdk")
+    pytest.importorskip("pymavlink")
+    lines = _team_demo("--mavlink")
+    addresses = [line.rsplit(" ", 1)[-1] for line in lines
+                 if "flying through MAVSDK against the PX4-like fake at udpin://127.0.0.1:" in line]
+    assert len(addresses) == 2 and addresses[0] != addresses[1], lines
+    assert any(line.startswith("found the target under cell x=1 y=5 by drone ") for line in lines), lines
+
+
+def test_two_agents_fly_one_team_mission_and_no_two_drones_ever_share_a_cell(service):
+    from simulation.airspace import Airspace
+
+    body = mission_body(DemoOptions(n=5, simulations=500, max_steps=200, seed=4, drones=2))
+    status, created = service.request("POST", "/api/v1/missions", body)
+    assert status == 201, created
+    assert len(created["tokens"]) == 2 and created["token"] == created["tokens"][0]
+    # each agent reads its own start from the mission's config as the service shows it
+    specs = [MissionSpec.from_config(created["config"], drone=i) for i in range(2)]
+    assert [spec.start for spec in specs] == [MissionSpec.from_config(body, drone=i).start for i in range(2)]
+    target = (0, 4)
+    airspace = Airspace(specs[0].grid)
+
+    async def main():
+        vehicles = [make_vehicle(spec.grid, spec.p_move, seed=5 + i) for i, spec in enumerate(specs)]
+        for i, vehicle in enumerate(vehicles):
+            vehicle.noise.avoidance = airspace.member(i, lambda vehicle=vehicle: vehicle.position)
+        agents = [Agent(vehicle=vehicles[i], detector=SimulatedDetector(target, spec.obs_accuracy, seed=6 + i),
+                        link=LinkClient(service.url, created["id"], created["tokens"][i], drone=i,
+                                        backoff_initial_s=0.05, backoff_max_s=0.2, resend_interval_s=0.5),
+                        grid=spec.grid, start=spec.start,
+                        config=fast_config(answer_timeout_s=5.0, link_lost_s=20.0, settle_timeout_s=2.0))
+                  for i, spec in enumerate(specs)]
+        async with vehicles[0], vehicles[1]:
+            return await asyncio.gather(*(agent.run() for agent in agents))
+
+    results = asyncio.run(main())
+    finders = [i for i, r in enumerate(results) if r.target is not None]
+    assert len(finders) == 1, [(r.outcome, r.reason) for r in results]
+    assert (results[finders[0]].target.cell.x, results[finders[0]].target.cell.y) == target
+    assert all(r.outcome == "found" for r in results), [(r.outcome, r.reason) for r in results]
+    status, mission = service.request("GET", f"/api/v1/missions/{created['id']}")
+    assert status == 200 and mission["state"] == "found" and mission["drones"] == 2
+    history = mission["history"]
+    for drone, result in enumerate(results):
+        mine = [step for step in history if step["drone"] == drone]
+        assert [step["seq"] for step in mine] == list(range(len(mine)))
+        flown = result.steps
+        if drone not in finders:
+            # its last report came after the find: answered `done`, not logged
+            assert flown[-1].action is None and flown[-1].seq == len(mine), flown[-1]
+            flown = flown[:-1]
+        assert [r.seq for r in flown] == [step["seq"] for step in mine]
+        for step, record in zip(mine, flown, strict=True):
+            assert step["action"] == record.action
+            assert normalised(step["observation"]) == normalised(record.observation)
+    # the steps in arrival order: after each, every drone's last reported cell differs
+    cells: dict[int, tuple] = {}
+    for step in history:
+        observation = step["observation"]
+        if not observation.get("found"):
+            cells[step["drone"]] = (observation["x"], observation["y"], observation["z"])
+        assert len(set(cells.values())) == len(cells), (step, cells)
+
+
+def test_one_agent_command_per_drone_flies_a_team_mission_from_the_service_s_config(service, tmp_path):
+    # p_move 1: two agents in two processes share no airspace, and noise could bring them together
+    body = mission_body(DemoOptions(n=5, simulations=500, max_steps=200, seed=8, p_move=1.0, drones=2))
+    status, created = service.request("POST", "/api/v1/missions", body)
+    assert status == 201, created
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state"), "XDG_RUNTIME_DIR": str(tmp_path / "run"),
+           "UAV_SEARCH_TOKEN": OPERATOR_TOKEN}
+    env.pop("UAV_SEARCH_MISSION_TOKEN", None)
+    agents = []
+    for drone in (0, 1):
+        config_file = tmp_path / f"agent-{drone}.toml"
+        config_file.write_text("[agent]\nsettle_still_s = 0.1\npoll_s = 0.05\n")
+        agents.append(subprocess.Popen(
+            [sys.executable, "-m", "uav_search", "agent", "--config", str(config_file), "--service", service.url,
+             "--mission", created["id"], "--drone", str(drone), "--token", created["tokens"][drone],
+             "--vehicle", "sim", "--detector", "sim:4,0", "--seed", str(3 + drone), "--log-level", "warning"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        ))
+    outputs = [agent.communicate(timeout=300) for agent in agents]
+    assert [agent.returncode for agent in agents] == [0, 0], outputs
+    summaries = [err.strip().splitlines()[-1] for _, err in outputs]
+    assert all(s.startswith("uav-search agent: found: ") for s in summaries), summaries
+    assert sum("; target " in s for s in summaries) == 1, summaries  # one drone found it, the other was told
+    status, mission = service.request("GET", f"/api/v1/missions/{created['id']}")
+    assert mission["state"] == "found"
+    from drone_agent.agent import StepJournal
+
+    for drone in (0, 1):
+        journal = StepJournal(tmp_path / "state" / "uav-search" / f"agent-{created['id']}-drone{drone}.jsonl")
+        logged = [step for step in mission["history"] if step["drone"] == drone]
+        assert logged and sorted(journal.load())[:len(logged)] == [step["seq"] for step in logged]

@@ -120,6 +120,11 @@ export class Api {
     return this.request("POST", `missions/${encodeURIComponent(id)}/abort`);
   }
 
+  /** Stop one drone of a team mission: its next decision is done, the others fly on. */
+  stopDrone(id, drone) {
+    return this.request("POST", `missions/${encodeURIComponent(id)}/drones/${drone}/abort`);
+  }
+
   /** An operator's command for the mission's drone (hold, resume, return, land, release): 202 `{id, ...}`. */
   sendCommand(id, command) {
     return this.request("POST", `missions/${encodeURIComponent(id)}/commands`, { command });

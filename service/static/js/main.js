@@ -24,6 +24,7 @@ import {
 import { Beeper, alertFor, enduranceLeftS, hideAlert, renderStrip, showAlert } from "./flight_strip.js";
 import { DEFAULT_ALGORITHMS, applyPlannerChoices, buildMissionRequest, controlId, defaultValues } from "./mission_form.js";
 import { renderMind, renderTelemetry } from "./panels.js";
+import { TeamPanel } from "./team_panel.js";
 import { drawSideView } from "./side_view.js";
 import { FINAL_STATES, Timeline, cellCentreNed, levelAltitude, nedToCellPoint } from "./timeline.js";
 import { forgetToken, saveToken, takeToken } from "./token.js";
@@ -65,6 +66,7 @@ const page = {
   armedCommand: null, // {command, until}: Return and Land take a second press
   armedTimer: null,
   beeper: null,
+  team: null, // TeamPanel: a team mission's other drones, their table and their stops
 };
 
 // ---------------------------------------------------------------- token and errors
@@ -316,6 +318,7 @@ async function selectMission(id) {
     page.timeline?.close();
     page.timeline = null;
     page.telemetry = null;
+    page.team.reset();
     page.batteryFirst = null;
     page.batteryLatest = null;
     page.droneEvents = [];
@@ -363,8 +366,10 @@ async function loadMission(id) {
 function applyMission(mission) {
   page.mission = mission;
   if (!page.timeline) page.timeline = newTimeline(mission);
-  for (const record of mission.history ?? []) page.timeline.ingest(record);
-  if (mission.belief) page.timeline.setBelief(mission.belief.seq ?? page.timeline.lastSeq, mission.belief);
+  page.team.takeMission(mission);
+  // A team's other drones count their own seq: their steps go to the team, not the timeline.
+  for (const record of mission.history ?? []) if (!page.team.takeRecord(record)) page.timeline.ingest(record);
+  if (mission.belief && !page.team.active) page.timeline.setBelief(mission.belief.seq ?? page.timeline.lastSeq, mission.belief);
   page.timeline.fillEntropy(); // the chart's earlier steps (a page opened mid-mission)
   if (Array.isArray(mission.events) && page.droneEvents.length === 0) {
     // The log's latest events (a page opened mid-mission, or a finished one), newest first.
@@ -413,7 +418,7 @@ async function loadLog(id) {
     const log = await page.api.getLog(id);
     // Records: {"type": "mission"}, then {"type": "step", ...} for each step, then {"type": "end"}.
     for (const row of log) {
-      if (row?.type === "step") page.timeline.ingest(row);
+      if (row?.type === "step" && !page.team.takeRecord(row)) page.timeline.ingest(row);
     }
     page.logLoadedFor = id;
     page.timeline.fillEntropy();
@@ -484,12 +489,21 @@ function handleFrame(frame) {
   const type = frame.type;
   let changed = false;
   const record = frame.step ?? frame.record ?? (Number.isInteger(frame.seq) && (type === "step" || type === "decision" || frame.observation) ? frame : null);
-  if (record && timeline.ingest(record)) changed = true;
-  if (frame.belief && typeof frame.belief === "object") {
+  // Another drone of a team: its table row, path and the live belief, not drone 0's views.
+  const other = page.team.takeFrame(frame, page.mission);
+  if (other) changed = true;
+  if (record && page.team.takeRecord(record, frame.belief)) {
+    page.mission.step = Math.max(page.mission.step ?? 0, page.team.tracks.arrivals);
+  } else if (record && timeline.ingest(record)) changed = true;
+  if (other) {
+    if (type === "telemetry" && typeof frame.event === "string") {
+      page.droneEvents = [{ ...frame, event: `drone ${frame.drone}: ${frame.event}` }, ...page.droneEvents].slice(0, 6);
+    }
+  } else if (frame.belief && typeof frame.belief === "object") {
     const belief = frame.belief;
     const seq = Number.isInteger(belief.seq) ? belief.seq : Number.isInteger(frame.seq) ? frame.seq : timeline.lastSeq;
     if (timeline.setBelief(seq, belief)) changed = true;
-  } else if (record) {
+  } else if (record && !page.team.active) {
     requestBelief();
   }
   const alert = alertFor(frame, page.telemetry);
@@ -500,7 +514,7 @@ function handleFrame(frame) {
     page.droneEvents = [line, ...page.droneEvents].slice(0, 6);
     changed = true;
   }
-  if (type === "telemetry") {
+  if (type === "telemetry" && !other) {
     trackAuthority(frame);
     page.telemetry = frame;
     page.telemetryAtMs = performance.now();
@@ -521,8 +535,8 @@ function handleFrame(frame) {
     changed = true;
     if (FINAL_STATES.has(state)) loadMission(page.selectedId);
   }
-  if (record && page.mission) {
-    page.mission.step = Math.max(page.mission.step ?? 0, timeline.lastSeq + 1);
+  if (record && page.mission && !other) {
+    page.mission.step = Math.max(page.mission.step ?? 0, timeline.lastSeq + 1, page.team.tracks?.arrivals ?? 0);
     page.mission.next_action = timeline.records[timeline.lastSeq]?.action ?? null;
   }
   if (type === "snapshot" && frame.mission) {
@@ -530,7 +544,8 @@ function handleFrame(frame) {
     applyMission({ ...page.mission, ...frame.mission });
   }
   if (type === "link" && page.mission) {
-    page.mission.link_connected = Boolean(frame.connected);
+    // A team's link is connected while any of its drones' is.
+    page.mission.link_connected = page.team.active ? page.mission.team.some((e) => e.link) : Boolean(frame.connected);
     changed = true;
   }
   if (changed) scheduleDraw();
@@ -757,12 +772,17 @@ function draw() {
   $("slider-value").textContent = last < 0 ? "–" : `${seq} / ${last}`;
   $("live-button").disabled = page.followLive || isFinal();
   $("replay-status").textContent =
-    last < 0 ? "Waiting for the first observation." : isFinal() ? "Replay of the finished mission." : page.followLive ? "Following live." : "Replaying an earlier step.";
+    (last < 0 ? "Waiting for the first observation." : isFinal() ? "Replay of the finished mission." : page.followLive ? "Following live." : "Replaying an earlier step.")
+    + (page.team.active ? " The slider steps through drone 0's decisions." : "");
 
   const snapshot = timeline.snapshot(seq);
   const config = timeline.config;
   drawFound(mission, timeline);
-  drawField(config, snapshot);
+  // A team, live: the belief after the latest report from any drone, and its find.
+  const live = page.followLive ? page.team.liveBelief() : null;
+  const target = snapshot.target ?? (page.followLive || isFinal() ? page.team.tracks?.target ?? null : null);
+  drawField(config, live ? { ...snapshot, belief: live.belief, beliefSeq: snapshot.seq, beliefSource: live.drone === null ? "mission" : `drone ${live.drone}`, target } : { ...snapshot, target });
+  page.team.render(mission, isFinal());
   drawSide(config, snapshot);
   const record = snapshot.record;
   renderMind(record, record ? timeline.records[record.seq - 1] ?? null : null, config.planner.algorithm ?? mission?.algorithm);
@@ -802,13 +822,14 @@ function drawHeader(mission, timeline) {
 /** Where the target is, once found: the cell, and where to send a ground team. */
 function drawFound(mission, timeline) {
   const banner = $("found-banner");
-  const found = timeline.snapshot(timeline.lastSeq);
+  const found = { ...timeline.snapshot(timeline.lastSeq) };
+  found.target = found.target ?? page.team.tracks?.target ?? null;
   if (!mission || mission.state !== "found" || !found.target) {
     banner.hidden = true;
     return;
   }
   const { config } = timeline;
-  const steps = timeline.derive().foundSeq;
+  const steps = page.team.active ? mission.step : timeline.derive().foundSeq;
   if (config.variant !== "field") {
     banner.textContent = `Target found, under the drone, after ${steps} actions (paper variant: no ground position).`;
   } else {
@@ -848,6 +869,7 @@ function drawField(config, snapshot) {
     target: snapshot.target,
     live,
   });
+  page.team.drawOverlay(overlay.ctx, layout, $("overlay-layer"));
   const pose = snapshot.pose ?? {};
   const overlayCanvas = $("overlay-layer");
   overlayCanvas.dataset.live = live ? `${live.x.toFixed(1)},${live.y.toFixed(1)}` : "";
@@ -972,6 +994,14 @@ async function start() {
     button.addEventListener("click", onCommandClick);
   }
   page.beeper = new Beeper();
+  page.team = new TeamPanel({
+    section: $("team-section"),
+    body: $("team-body"),
+    status: $("team-status"),
+    api: () => page.api,
+    onChanged: scheduleDraw,
+    onStopped: (id) => loadMission(id),
+  });
   showMute();
   $("mute-button").addEventListener("click", onMuteClick);
   $("alert-dismiss").addEventListener("click", hideAlert);

@@ -127,6 +127,20 @@ def conflict(cells: Sequence[Cell], reserved: Sequence[Cell | None], i: int,
     return None
 
 
+def others_reservations(drones: int, i: int, wheres: Sequence[int | None],
+                        reserved: Sequence[Cell | None]) -> list[Cell | None]:
+    """The standing reservations drone i decides against, when drones decide at their own
+    pace: the others' (its own left out); `ValueError` for a drone index outside the team,
+    a deciding drone with no cell (landed), or not one reservation per drone."""
+    if not 0 <= i < drones:
+        raise ValueError(f"drone: {i!r} is outside [0, {drones - 1}]")
+    if len(wheres) == drones and wheres[i] is None:
+        raise ValueError(f"wheres[{i}]: the drone that decides needs its cell")
+    if len(reserved) != drones:
+        raise ValueError(f"reserved: expected {drones} entries, one per drone")
+    return [None if j == i else cell for j, cell in enumerate(reserved)]
+
+
 def check_actions(actions: Sequence[int], drones: int) -> list[int]:
     if isinstance(actions, str | bytes) or not isinstance(actions, Sequence) \
             or len(actions) != drones:

@@ -18,7 +18,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from planner.field_baselines import step_toward
-from planner.team import Cell, cell_of, check_cells, check_drones, intended_cell
+from planner.team import (
+    Cell,
+    cell_of,
+    check_cells,
+    check_drones,
+    intended_cell,
+    others_reservations,
+)
 from planner.team_search import legal_action, strip_order, strips
 
 
@@ -108,13 +115,7 @@ class SectorLawnmower:
         """Drone i's action alone, when drones decide at their own pace: legal against every
         drone's cell and the others' standing reservations (`reserved[i]` is ignored); a
         landed drone's `wheres` entry is None."""
-        if not 0 <= i < self.drones:
-            raise ValueError(f"drone: {i!r} is outside [0, {self.drones - 1}]")
-        if len(wheres) == self.drones and wheres[i] is None:
-            raise ValueError(f"wheres[{i}]: the drone that decides needs its cell")
-        if len(reserved) != self.drones:
-            raise ValueError(f"reserved: expected {self.drones} entries, one per drone")
+        others = others_reservations(self.drones, i, wheres, reserved)
         cells = self._cells(wheres)
-        others = [None if j == i else cell for j, cell in enumerate(reserved)]
         action, replaced = self._plan_drone(i, cells, others)
         return action, {"simulations": 0, "replaced": bool(replaced)}

@@ -64,7 +64,15 @@ from planner.models import (
     KIND_FIELD,
     detector_accuracy,
 )
-from planner.team import Cell, cell_of, check_drones, conflict, intended_cell, where_of
+from planner.team import (
+    Cell,
+    cell_of,
+    check_drones,
+    conflict,
+    intended_cell,
+    others_reservations,
+    where_of,
+)
 
 
 @dataclass(frozen=True)
@@ -475,14 +483,8 @@ class TeamSearch:
         None. The whole budget is drone i's; the others' intentions age by 1/k of a round,
         one drone's step of time."""
         began = time.perf_counter_ns()
-        if not 0 <= i < self.drones:
-            raise ValueError(f"drone: {i!r} is outside [0, {self.drones - 1}]")
-        if len(wheres) == self.drones and wheres[i] is None:
-            raise ValueError(f"wheres[{i}]: the drone that decides needs its cell")
-        if len(reserved) != self.drones:
-            raise ValueError(f"reserved: expected {self.drones} entries, one per drone")
+        others = others_reservations(self.drones, i, wheres, reserved)
         cells = self._check(belief, wheres)
-        others = [None if j == i else cell for j, cell in enumerate(reserved)]
         action, stats, replaced = self._plan_drone(i, cells, others, steps_left, time_ms,
                                                    simulations)
         if self.settings.coordination == "arrival":

@@ -7,7 +7,7 @@ import re
 from typing import Any
 
 from playwright.sync_api import Page, expect
-from web_helpers import Flight, Service
+from web_helpers import Flight, Service, overlay_pixel_at
 from websockets.sync.client import connect
 
 from planner.config import ModelConfig
@@ -18,27 +18,6 @@ DRONE_BLUE = (11, 79, 156)
 
 def canvas_png(page: Page, selector: str) -> str:
     return page.eval_on_selector(selector, "canvas => canvas.toDataURL('image/png')")
-
-
-def overlay_pixel_at_drone(page: Page) -> tuple[int, int, int]:
-    """The overlay's colour at the centre of the drone's cell, as the page placed it."""
-    return tuple(page.evaluate(
-        """() => {
-          const canvas = document.getElementById('overlay-layer');
-          const [x, y] = canvas.dataset.drone.split(',').map(Number);
-          const n = Number(document.getElementById('belief-layer').dataset.n);
-          const ratio = canvas.width / canvas.clientWidth;
-          const margin = { left: 26, bottom: 22, top: 8, right: 8 };
-          const size = Math.min(canvas.clientWidth - margin.left - margin.right,
-                                canvas.clientHeight - margin.top - margin.bottom);
-          const cell = size / n;
-          const px = (margin.left + (x + 0.5) * cell) * ratio;
-          // Just off the centre, away from the level digit drawn there.
-          const py = (margin.top + (n - 1 - y + 0.5) * cell - cell * 0.18) * ratio;
-          const data = canvas.getContext('2d').getImageData(Math.round(px), Math.round(py), 1, 1).data;
-          return [data[0], data[1], data[2]];
-        }"""
-    ))
 
 
 def fill_form(page: Page, values: dict[str, str]) -> None:
@@ -89,7 +68,7 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     expect(page.locator("#mission-state")).to_have_text("flying")
     expect(page.locator("#overlay-layer")).to_have_attribute("data-drone", "1,1,4")
     expect(page.locator("#belief-layer")).to_have_attribute("data-belief-seq", "0")
-    assert overlay_pixel_at_drone(page) == DRONE_BLUE
+    assert overlay_pixel_at(page) == DRONE_BLUE
     heat_before = canvas_png(page, "#belief-layer")
     overlay_before = canvas_png(page, "#overlay-layer")
     drone_before = page.locator("#overlay-layer").get_attribute("data-drone")
@@ -111,7 +90,7 @@ def test_live_mission_from_form_to_found(page: Page, service: Service, console_e
     assert any(f"likeliest {cell}" in legend for cell in peaks), (legend, peaks)
     assert canvas_png(page, "#overlay-layer") != overlay_before
     if page.locator("#overlay-layer").get_attribute("data-drone") != drone_before:
-        assert overlay_pixel_at_drone(page) == DRONE_BLUE
+        assert overlay_pixel_at(page) == DRONE_BLUE
     # The planner's mind: seven root actions with visit counts that add up to the simulations.
     expect(page.locator("#mind-body tr")).to_have_count(7)
     visits = [int(v.replace(",", "")) for v in page.locator("#mind-body tr td:nth-child(3)").all_inner_texts()]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from playwright.sync_api import Page, expect
-from web_helpers import Service
+from web_helpers import Service, overlay_pixel_at
 
 from planner.team import intended_cell
 
@@ -63,25 +63,6 @@ def team_mission(service: Service) -> TeamFlight:
     return TeamFlight(service, created)
 
 
-def pixel_at_drone(page: Page, drone: int) -> tuple[int, int, int]:
-    """The overlay's colour just off the centre of drone `drone`'s cell, as the page placed it."""
-    return tuple(page.evaluate(
-        """(drone) => {
-          const canvas = document.getElementById('overlay-layer');
-          const [x, y] = canvas.dataset.team.split(';')[drone].split(',').map(Number);
-          const n = Number(document.getElementById('belief-layer').dataset.n);
-          const ratio = canvas.width / canvas.clientWidth;
-          const margin = { left: 26, bottom: 22, top: 8, right: 8 };
-          const size = Math.min(canvas.clientWidth - margin.left - margin.right,
-                                canvas.clientHeight - margin.top - margin.bottom);
-          const cell = size / n;
-          const px = (margin.left + (x + 0.5) * cell) * ratio;
-          const py = (margin.top + (n - 1 - y + 0.5) * cell - cell * 0.18) * ratio;
-          const data = canvas.getContext('2d').getImageData(Math.round(px), Math.round(py), 1, 1).data;
-          return [data[0], data[1], data[2]];
-        }""", drone))
-
-
 def team_cells(flight: TeamFlight) -> str:
     return ";".join(",".join(str(v) for v in cell) for cell in flight.cells)
 
@@ -100,7 +81,7 @@ def test_every_drone_in_its_colour_and_one_stopped_while_the_other_flies(
     expect(page.locator('#team-body tr[data-drone="1"]')).to_have_attribute("data-state", "flying")
     overlay = page.locator("#overlay-layer")
     expect(overlay).to_have_attribute("data-team", team_cells(flight))
-    assert pixel_at_drone(page, 1) == DRONE_1_ORANGE
+    assert overlay_pixel_at(page, "team", 1) == DRONE_1_ORANGE
 
     # Live: drone 1's report moves drone 1 only, and the heat map shows the belief after it.
     flight.step(1)

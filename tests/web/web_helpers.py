@@ -23,6 +23,27 @@ OPERATOR_TOKEN = "web-test-operator-token"
 START_TIMEOUT_S = 0.9 * WORK_TIMEOUT_S
 
 
+def overlay_pixel_at(page: Any, attribute: str = "drone", index: int = 0) -> tuple[int, int, int]:
+    """The overlay's colour just off the centre of a drone's cell, as the page placed it: the
+    cell in the overlay canvas's `data-drone` ("x,y,z"), or entry `index` of `data-team`
+    ("x,y,z;x,y,z"). Off the centre: the level's digit is drawn there."""
+    return tuple(page.evaluate(
+        """([attribute, index]) => {
+          const canvas = document.getElementById('overlay-layer');
+          const [x, y] = canvas.dataset[attribute].split(';')[index].split(',').map(Number);
+          const n = Number(document.getElementById('belief-layer').dataset.n);
+          const ratio = canvas.width / canvas.clientWidth;
+          const margin = { left: 26, bottom: 22, top: 8, right: 8 };
+          const size = Math.min(canvas.clientWidth - margin.left - margin.right,
+                                canvas.clientHeight - margin.top - margin.bottom);
+          const cell = size / n;
+          const px = (margin.left + (x + 0.5) * cell) * ratio;
+          const py = (margin.top + (n - 1 - y + 0.5) * cell - cell * 0.18) * ratio;
+          const data = canvas.getContext('2d').getImageData(Math.round(px), Math.round(py), 1, 1).data;
+          return [data[0], data[1], data[2]];
+        }""", [attribute, index]))
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))

@@ -8,7 +8,7 @@
 // heat map is the belief over where the target lies relative to it.
 
 import { cssColour, heatColour, textColourOn } from "./colormap.js";
-import { DRONE, INK, drawDroneDisc, drawLookMarker, drawStar } from "./markers.js";
+import { DRONE, INK, drawDroneDisc, drawLookMarker, drawPathLine, drawStar } from "./markers.js";
 
 const PATH = DRONE;
 
@@ -177,18 +177,9 @@ export function drawOverlay(ctx, layout, view) {
     ctx.setLineDash([]);
   }
 
-  // The path so far, with a white halo so that it reads over the dark cells.
+  // The path so far.
   if (field && view.path && view.path.length > 1) {
-    const points = view.path.map((p) => cellCentre(layout, p.x, p.y));
-    for (const [style, width] of [["#ffffff", 6], [PATH, 3]]) {
-      ctx.strokeStyle = style;
-      ctx.lineWidth = width;
-      ctx.lineJoin = "round";
-      ctx.lineCap = "round";
-      ctx.beginPath();
-      points.forEach(([px, py], i) => (i === 0 ? ctx.moveTo(px, py) : ctx.lineTo(px, py)));
-      ctx.stroke();
-    }
+    drawPathLine(ctx, view.path.map((p) => cellCentre(layout, p.x, p.y)), PATH);
   }
 
   // Where the path began: a hollow square, so that the way the search went reads at a glance.

@@ -6,16 +6,29 @@ export const DRONE = "#0b4f9c";
 export const SEEN = "#0a8a3a";
 export const TARGET = "#d4001c";
 
-/** The drone: a blue disc with a white rim, which reads over any cell colour. */
-export function drawDroneDisc(ctx, cx, cy, r) {
+/** The drone: a disc (blue, or a team drone's colour) with a white rim, which reads over any cell colour. */
+export function drawDroneDisc(ctx, cx, cy, r, colour = DRONE) {
   ctx.beginPath();
   ctx.arc(cx, cy, r + 2, 0, 2 * Math.PI);
   ctx.fillStyle = "#ffffff";
   ctx.fill();
   ctx.beginPath();
   ctx.arc(cx, cy, r, 0, 2 * Math.PI);
-  ctx.fillStyle = DRONE;
+  ctx.fillStyle = colour;
   ctx.fill();
+}
+
+/** A flown path through cell centres (`points`: canvas [x, y]), over a white halo so that it reads over dark cells. */
+export function drawPathLine(ctx, points, colour) {
+  for (const [style, width] of [["#ffffff", 6], [colour, 3]]) {
+    ctx.strokeStyle = style;
+    ctx.lineWidth = width;
+    ctx.lineJoin = "round";
+    ctx.lineCap = "round";
+    ctx.beginPath();
+    points.forEach(([px, py], i) => (i === 0 ? ctx.moveTo(px, py) : ctx.lineTo(px, py)));
+    ctx.stroke();
+  }
 }
 
 export function drawLookMarker(ctx, cx, cy, r, seen) {

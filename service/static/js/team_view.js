@@ -6,7 +6,7 @@
 // `renderTeamTable`, through the elements it is given.
 
 import { cellCentre, cellOrigin } from "./field_view.js";
-import { DRONE, drawLookMarker } from "./markers.js";
+import { DRONE, drawDroneDisc, drawLookMarker, drawPathLine } from "./markers.js";
 import { normaliseBelief } from "./timeline.js";
 
 // Drone 0 keeps the single-drone blue; the others are told apart by hue, each dark
@@ -124,18 +124,7 @@ export function drawTeamOverlay(ctx, layout, tracks, { from = 1 } = {}) {
   for (let drone = from; drone < tracks.drones; drone += 1) {
     const colour = DRONE_COLOURS[drone % DRONE_COLOURS.length];
     const { path, looks, pose } = tracks.track(drone);
-    if (path.length > 1) {
-      const points = path.map((p) => cellCentre(layout, p.x, p.y));
-      for (const [style, width] of [["#ffffff", 6], [colour, 3]]) {
-        ctx.strokeStyle = style;
-        ctx.lineWidth = width;
-        ctx.lineJoin = "round";
-        ctx.lineCap = "round";
-        ctx.beginPath();
-        points.forEach(([px, py], i) => (i === 0 ? ctx.moveTo(px, py) : ctx.lineTo(px, py)));
-        ctx.stroke();
-      }
-    }
+    if (path.length > 1) drawPathLine(ctx, path.map((p) => cellCentre(layout, p.x, p.y)), colour);
     if (!pose) continue;
     const reach = Math.max(0, pose.z - 1);
     const x0 = Math.max(0, pose.x - reach);
@@ -152,14 +141,7 @@ export function drawTeamOverlay(ctx, layout, tracks, { from = 1 } = {}) {
     ctx.setLineDash([]);
     const r = Math.max(7, Math.min(22, cell * 0.3));
     const [cx, cy] = cellCentre(layout, pose.x, pose.y);
-    ctx.beginPath();
-    ctx.arc(cx, cy, r + 2, 0, 2 * Math.PI);
-    ctx.fillStyle = "#ffffff";
-    ctx.fill();
-    ctx.beginPath();
-    ctx.arc(cx, cy, r, 0, 2 * Math.PI);
-    ctx.fillStyle = colour;
-    ctx.fill();
+    drawDroneDisc(ctx, cx, cy, r, colour);
     ctx.fillStyle = "#ffffff";
     ctx.font = `bold ${Math.round(r * 1.05)}px system-ui, sans-serif`;
     ctx.textAlign = "center";

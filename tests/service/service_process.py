@@ -38,6 +38,12 @@ class ServiceProcess:
         self.port = 0
         self.process: subprocess.Popen[bytes] | None = None
 
+    @classmethod
+    def started_in(cls, folder: Path, env: dict[str, str]) -> ServiceProcess:
+        """Another service, started with its log and database in `folder` and `env`'s
+        settings (a policy or tile folder), beside a module's plain one."""
+        return cls(folder / "missions.sqlite3", folder / "service.log", env=env).start()
+
     @property
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"

@@ -213,8 +213,7 @@ def policy_service(service, tmp_path_factory):
     (policies / "sub").mkdir()
     write_policy(random_vectors(1), policies / "sub" / "search.policy")
     write_policy(random_vectors(1), folder / "search.policy")  # beside the folder: ../
-    with_folder = type(service)(folder / "missions.sqlite3", folder / "service.log",
-                                env={"UAV_SEARCH_POLICY_DIR": str(policies)}).start()
+    with_folder = type(service).started_in(folder, {"UAV_SEARCH_POLICY_DIR": str(policies)})
     with_folder.policies = policies
     yield with_folder
     with_folder.stop()

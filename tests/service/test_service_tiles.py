@@ -82,8 +82,7 @@ def tiles_service(service, tmp_path_factory):
     """A service with the folder above (`service`, the module's plain one, has none)."""
     root = tmp_path_factory.mktemp("tiles")
     folder = tile_folder(root)
-    with_folder = type(service)(root / "missions.sqlite3", root / "service.log",
-                                env={"UAV_SEARCH_TILES_DIR": str(folder)}).start()
+    with_folder = type(service).started_in(root, {"UAV_SEARCH_TILES_DIR": str(folder)})
     with_folder.folder = folder
     yield with_folder
     with_folder.stop()

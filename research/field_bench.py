@@ -230,6 +230,9 @@ def policy_label(planner: Mapping[str, Any], fields: Mapping[str, Any]) -> str:
             budget.append(f"{planner['simulations']}sims")
         label += "@" + "/".join(budget)
     shown = {k: v for k, v in fields.items() if k not in ("time_ms", "simulations", "seed")}
+    nested = shown.pop("settings", None)
+    if isinstance(nested, Mapping):
+        shown.update(nested)
     if shown:
         label += "[" + ",".join(f"{k}={v}" for k, v in sorted(shown.items())) + "]"
     return label
@@ -253,14 +256,20 @@ def build_settings(scenarios: Sequence[Scenario], policies: Sequence[PolicySpec]
         for spec in policies:
             if spec.algorithm not in ALGORITHMS:
                 raise ValueError(f"--policies: {spec.algorithm!r} is not one of {ALGORITHMS}")
+            fields = dict(spec.fields)
+            # field-search's knobs are not planner fields: `settings` carries them.
+            search_settings = fields.pop("settings", None) if spec.algorithm == "field-search" \
+                else None
             data: dict[str, Any] = {"algorithm": spec.algorithm, "seed": seed}
             if spec.algorithm in UNBUDGETED:
                 data["time_ms"] = None
             else:
                 data["time_ms"] = time_ms
                 data["simulations"] = simulations
-            data.update(spec.fields)
+            data.update(fields)
             try:
+                field_settings = field_search_settings(search_settings) \
+                    if spec.algorithm == "field-search" else None
                 planner = PlannerConfig.from_dict(data)
                 # Fails here, not in a worker, for a policy that cannot fly this model.
                 make_policy(scenario.model, planner, start=scenario.start)
@@ -275,12 +284,28 @@ def build_settings(scenarios: Sequence[Scenario], policies: Sequence[PolicySpec]
 
                 from planner.field_search import FIELD_SEARCH_VERSION, FieldSearchSettings
 
-                # Its knobs are not planner fields: the defaults and the code's version are.
-                key["search"] = {"settings": asdict(FieldSearchSettings()),
+                # Its knobs are not planner fields: the settings flown and the code's version are.
+                key["search"] = {"settings": asdict(field_settings or FieldSearchSettings()),
                                  "version": FIELD_SEARCH_VERSION}
             settings.append(Setting(f"{scenario.name}/{policy_label(planner.to_dict(), spec.fields)}",
                                     model_dict, planner.to_dict(), key))
     return settings
+
+
+def field_search_settings(fields: Any) -> Any:
+    """`FieldSearchSettings` from a policy's `settings` object (None: the defaults);
+    `ValueError` naming the knob for a bad one."""
+    from planner.field_search import FieldSearchSettings
+
+    if fields is None:
+        return FieldSearchSettings()
+    if not isinstance(fields, Mapping):
+        raise ValueError("settings: expected a JSON object of FieldSearchSettings fields")
+    known = set(FieldSearchSettings.__dataclass_fields__)
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise ValueError(f"settings: {unknown[0]!r} is not one of {sorted(known)}")
+    return FieldSearchSettings(**fields)
 
 
 def oracle_record(model: Any, seed: int, index: int, start: Mapping[str, int]) -> Any:
@@ -316,7 +341,13 @@ def run_field_chunk(setting: Setting, indices: Sequence[int],
             out.append(record_to_dict(record, time.perf_counter() - began))
         return out
     planner = PlannerConfig.from_dict(setting.planner)
-    policy = build_policy(model, planner, start=start)
+    if planner.algorithm == "field-search":
+        from planner.field_policy import FieldSearchPolicy
+
+        settings = field_search_settings(setting.extra_key["search"]["settings"])
+        policy = FieldSearchPolicy(model, planner, start=start, settings=settings)
+    else:
+        policy = build_policy(model, planner, start=start)
     for index in indices:
         began = time.perf_counter()
         record = run_episode(model, planner, int(index), start=start, policy=policy)

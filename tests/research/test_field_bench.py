@@ -271,3 +271,38 @@ def test_field_search_episodes_are_keyed_by_its_settings_and_code_version(tmp_pa
     monkeypatch.setattr(field_search, "FIELD_SEARCH_VERSION", field_search.FIELD_SEARCH_VERSION + 1)
     (_, after) = build_settings([scenario], specs, time_ms=100.0, seed=5)
     assert after.key != before.key
+
+
+def test_field_search_settings_are_flown_keyed_and_checked(tmp_path: Path) -> None:
+    """`field-search:{"settings": {...}}` flies those FieldSearchSettings, under its own key."""
+    from planner.config import PlannerConfig
+    from planner.field_policy import FieldSearchPolicy
+    from planner.field_search import FieldSearchSettings
+    from research.episodes import run_episode
+    from research.field_bench import build_settings, parse_policy, run_field_chunk
+
+    (scenario,) = load_scenarios(_write(tmp_path, TINY), ["tiny-uniform"])
+    specs = [parse_policy("field-search"),
+             parse_policy('field-search:{"settings": {"tour_cells": 2, "repeats": 1}}')]
+    (default, variant) = build_settings([scenario], specs, time_ms=None, simulations=5000,
+                                        seed=5, oracle=False)
+    assert variant.key != default.key
+    assert "repeats=1" in variant.label and "tour_cells=2" in variant.label
+    assert variant.extra_key["search"]["settings"]["tour_cells"] == 2
+    assert "settings" not in variant.planner
+    flown = run_field_chunk(variant, [0, 1, 2])
+    planner = PlannerConfig.from_dict(variant.planner)
+    policy = FieldSearchPolicy(scenario.model, planner, start=scenario.start,
+                               settings=FieldSearchSettings(tour_cells=2, repeats=1))
+    by_hand = [run_episode(scenario.model, planner, i, start=scenario.start, policy=policy)
+               for i in range(3)]
+    assert [(r["steps"], r["simulations"]) for r in flown] == \
+        [(r.steps, r.simulations) for r in by_hand]
+    # The default's repeated looks value more leaves: the variant's knobs were the ones flown.
+    assert [r["simulations"] for r in run_field_chunk(default, [0, 1, 2])] != \
+        [r["simulations"] for r in flown]
+    with pytest.raises(ValueError, match=r"^--policies: field-search on scenario tiny-uniform: "
+                                         r"settings: 'tour' is not one of"):
+        build_settings([scenario], [parse_policy('field-search:{"settings": {"tour": 2}}')])
+    with pytest.raises(ValueError, match=r"tour_cells: 0 is outside"):
+        build_settings([scenario], [parse_policy('field-search:{"settings": {"tour_cells": 0}}')])

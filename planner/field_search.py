@@ -115,6 +115,11 @@ class FieldSearchSettings:
         default: the sweep's fixed cost of finding a seen target misleads the plan (the
         same study).
     sweep_halving_steps: that cost's steps per halving of the footprint's cells.
+    zoom_levels: after a look at z >= 3 that saw the target, the repeated looks may also
+        value one look from a lower level z' (z - zoom_levels <= z' < z, z' >= 2) at the
+        footprint's centre or one of its four corners (`zoom_looks`): the zoom-in that
+        the plan flies after a sighting from high up, which the level-1 tour alone does not
+        credit to a wide look. 0, none, the default.
     """
 
     candidates: int = 96
@@ -126,6 +131,7 @@ class FieldSearchSettings:
     repeats: int = 3
     sweep_levels: int = 0
     sweep_halving_steps: float = 2.0
+    zoom_levels: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -150,6 +156,9 @@ class FieldSearchSettings:
         if not isinstance(self.sweep_halving_steps, int | float) \
                 or not 0.0 <= self.sweep_halving_steps <= 100.0:
             raise ValueError(f"sweep_halving_steps: {self.sweep_halving_steps!r} is outside [0, 100]")
+        if isinstance(self.zoom_levels, bool) or not isinstance(self.zoom_levels, int) \
+                or not 0 <= self.zoom_levels <= 4:
+            raise ValueError(f"zoom_levels: {self.zoom_levels!r} is outside [0, 4]")
         if self.sweep_levels > 0 and self.depth != 1:
             raise ValueError("sweep_levels: look sweeps need depth 1")
         if not isinstance(self.motion, bool):
@@ -629,17 +638,17 @@ def _look_factors(accuracy: float, seen: bool) -> tuple[float, float]:
 
 @jit
 def _second_look(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
-                 candidates: np.ndarray, n_candidates: int, accuracies: np.ndarray,
+                 candidates: np.ndarray, lo: int, hi: int, accuracies: np.ndarray,
                  rects: np.ndarray, f_in: np.ndarray, f_out: np.ndarray, z1: float,
                  mass1: float, x: int, y: int, z: int, t0: float, tour_cells: int,
                  sweep_cells: int, move_cost: float, log_gamma: float, remaining: float,
                  p_target_move: float, r_found: float, sel_c: np.ndarray, sel_w: np.ndarray,
                  first: np.ndarray, stamp: np.ndarray, tokens: np.ndarray, ids: np.ndarray,
                  lists: np.ndarray, lengths: np.ndarray, leaves: np.ndarray) -> float:
-    """max over second looks of their expected tour value, after one look (rects[0], f[0])
-    whose posterior has normaliser z1."""
+    """max over second looks (candidates lo..hi-1) of their expected tour value, after one
+    look (rects[0], f[0]) whose posterior has normaliser z1."""
     best = -1.0
-    for u in range(n_candidates):
+    for u in range(lo, hi):
         cx = candidates[u, 0]
         cy = candidates[u, 1]
         cz = candidates[u, 2]
@@ -722,7 +731,7 @@ def look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
                                 tokens, ids, lists, lengths)
             if depth >= 2:
                 branch = max(branch, _second_look(
-                    belief, order, sat, n, candidates, n_candidates, accuracies, rects, f_in,
+                    belief, order, sat, n, candidates, 0, n_candidates, accuracies, rects, f_in,
                     f_out, z1, mass, cx, cy, cz, t, tour_cells, sweep_cells, move_cost,
                     log_gamma, remaining, p_target_move, r_found, sel_c, sel_w, first, stamp,
                     tokens, ids, lists, lengths, leaves))
@@ -739,14 +748,17 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
                          tokens: np.ndarray, lists: np.ndarray, lengths: np.ndarray,
                          sweep_tiles: np.ndarray, sweep_counts: np.ndarray,
                          sweep_levels: np.ndarray, sweep_localise: np.ndarray,
-                         false_alarm: float, out: np.ndarray, leaves: np.ndarray) -> None:
+                         false_alarm: float, zoom_lo: np.ndarray, zoom_hi: np.ndarray,
+                         out: np.ndarray, leaves: np.ndarray) -> None:
     """out[u] <- the value of look candidate u when the drone may look up to `repeats` times
     from the same cell, choosing after each look between the tour and one more look (an
     exact expectimax over the counts: after k looks of which s saw the target, a cell in the
     footprint has the factor a^s (1 - a)^(k - s) and one outside (1 - a)^s a^(k - s), so the
     posterior is one look's with those factors); leaves[0] += the leaves valued. With sweep
     levels (sweep_levels[j], its tiles sweep_tiles[j, :sweep_counts[j]]), a node is worth the
-    better of the tour and the best look sweep (`look_sweep_value`)."""
+    better of the tour and the best look sweep (`look_sweep_value`). After a first look that
+    saw the target, the node may also take the best zoom look, candidates
+    zoom_lo[u]..zoom_hi[u]-1 (`zoom_looks`), valued by its outcomes' tours."""
     rects = np.zeros((MAX_LOOKS, 4), dtype=np.int64)
     f_in = np.ones(MAX_LOOKS)
     f_out = np.ones(MAX_LOOKS)
@@ -796,6 +808,12 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
                 if k < repeats and t + 1.0 <= remaining:
                     seen = (a * f_in[0] * mass + (1.0 - a) * f_out[0] * (1.0 - mass)) / z_k
                     value = max(value, seen * later[s + 1] + (1.0 - seen) * later[s])
+                if k == 1 and s == 1 and zoom_hi[u] > zoom_lo[u]:
+                    value = max(value, _second_look(
+                        belief, order, sat, n, candidates, zoom_lo[u], zoom_hi[u], accuracies,
+                        rects, f_in, f_out, z_k, mass, cx, cy, cz, t, tour_cells, sweep_cells,
+                        move_cost, log_gamma, remaining, p_target_move, r_found, sel_c, sel_w,
+                        first, stamp, tokens, ids, lists, lengths, leaves))
                 now[s] = value
             for s in range(k + 1):
                 later[s] = now[s]
@@ -841,6 +859,19 @@ def sweep_localise_steps(level: int, move_cost: float, halving_steps: float) -> 
     return move_cost * (level - 1) + halving_steps * math.log2((2 * level - 1) ** 2)
 
 
+def zoom_looks(n: int, cx: int, cy: int, z: int, zoom_levels: int) -> list[tuple[int, int, int]]:
+    """The looks that zoom into the footprint of a look at (cx, cy, z): from each level z'
+    with z - zoom_levels <= z' < z and z' >= 2, at the footprint's centre and at its four
+    corners (the lower footprint's edge on the upper one's, offset z - z'), kept in the field."""
+    looks = []
+    for level in range(z - 1, max(2, z - zoom_levels) - 1, -1):
+        offset = z - level
+        for dx, dy in ((0, 0), (-1, -1), (1, -1), (-1, 1), (1, 1)):
+            looks.append((min(max(cx + dx * offset, 0), n - 1),
+                          min(max(cy + dy * offset, 0), n - 1), level))
+    return looks
+
+
 def step_toward(x0: int, y0: int, z0: int, cx: int, cy: int, cz: int) -> int:
     """The first primitive action of flying to (cx, cy, cz): climb, then across (the longer
     axis first), then down; LOOK_ACTION when already there."""
@@ -883,6 +914,12 @@ class FieldSearch:
         m = self.n * self.n
         self._sat = np.zeros((self.n + 1) ** 2)
         capacity = self.settings.candidates + self.levels + 1
+        self._capacity = capacity
+        # Rows past `capacity`: the zoom looks of each candidate (at most 5 per level zoomed).
+        zooms = capacity * 5 * self.settings.zoom_levels if self.settings.depth == 1 else 0
+        self._zoom_lo = np.zeros(capacity, dtype=np.int64)
+        self._zoom_hi = np.zeros(capacity, dtype=np.int64)
+        capacity += zooms
         self._candidates = np.zeros((capacity, 3), dtype=np.int64)
         self._values = np.zeros(capacity)
         self._leaves = np.zeros(1, dtype=np.int64)
@@ -918,7 +955,7 @@ class FieldSearch:
         owned = (self._sat, self._candidates, self._values, self._leaves, self._first,
                  self._stamp, self._tokens, self._lists, self._lengths, self.accuracies,
                  self._sweep_levels, self._sweep_tiles, self._sweep_counts,
-                 self._sweep_localise, self._sweep_scratch)
+                 self._sweep_localise, self._sweep_scratch, self._zoom_lo, self._zoom_hi)
         return sum(a.nbytes for a in owned) + self._scratch_bytes
 
     def reset(self) -> None:
@@ -954,7 +991,20 @@ class FieldSearch:
             if not any(tuple(self._candidates[j]) == self.macro for j in range(count)):
                 self._candidates[count] = (cx, cy, cz)
                 count += 1
-        footprint_lists(belief, n, self._candidates, count, self._lists, self._lengths)
+        self._zoom_lo[:] = 0
+        self._zoom_hi[:] = 0
+        rows = count
+        zoomed = settings.zoom_levels > 0 and settings.depth == 1
+        if zoomed:
+            for u in range(count):
+                cx, cy, cz = (int(v) for v in self._candidates[u])
+                looks = zoom_looks(n, cx, cy, cz, settings.zoom_levels)
+                self._zoom_lo[u] = rows
+                if looks:
+                    self._candidates[rows: rows + len(looks)] = looks
+                    rows += len(looks)
+                self._zoom_hi[u] = rows
+        footprint_lists(belief, n, self._candidates, rows, self._lists, self._lengths)
         args = (settings.sweep_cells, self.move_cost, self.log_gamma, remaining,
                 self.p_target_move, self.r_found, self._stamp, self._tokens)
         self._leaves[0] = 1
@@ -968,15 +1018,22 @@ class FieldSearch:
         repeats = settings.repeats
         # A simulation budget caps the repeats so that the leaves stay within it (at least one
         # look per candidate is always valued).
+        zoom_leaves = 2 * (rows - count)
+        if simulations is not None and zoomed \
+                and 1 + count * repeats * (repeats + 3) // 2 + zoom_leaves > simulations:
+            # The zoom looks go first: the repeated looks are the default's.
+            self._zoom_hi[:] = self._zoom_lo
+            zoomed = False
         while simulations is not None and repeats > 1 \
                 and 1 + count * repeats * (repeats + 3) // 2 > simulations:
             repeats -= 1
-        if settings.depth == 1 and (repeats > 1 or settings.sweep_levels > 0):
+        if settings.depth == 1 and (repeats > 1 or settings.sweep_levels > 0 or zoomed):
             repeated_look_values(belief, order, self._sat, n, self._candidates, count,
                                  self.accuracies, x0, y0, z0, repeats,
                                  settings.tour_cells, *args, self._sweep_tiles,
                                  self._sweep_counts, self._sweep_levels, self._sweep_localise,
-                                 FALSE_ALARM_STEPS, values, self._leaves)
+                                 FALSE_ALARM_STEPS, self._zoom_lo, self._zoom_hi, values,
+                                 self._leaves)
         else:
             look_values(belief, order, self._sat, n, self._candidates, count, everyone,
                         self.accuracies, x0, y0, z0, 1, settings.tour_cells, *args, values,

@@ -29,6 +29,7 @@ from planner.field_search import (
     step_toward,
     summed_area,
     sweep_tiles,
+    zoom_looks,
 )
 from planner.models import detector_accuracy
 from planner.policy import make_policy
@@ -303,9 +304,11 @@ def test_look_values_match_a_slow_expectimax(depth: int, motion: float) -> None:
 
 
 def _slow_repeated_look_value(b, n, cand, u, x0, y0, z0, repeats, cells, sweep, move_cost,
-                              log_gamma, remaining, p, acc, sweeps=()):
+                              log_gamma, remaining, p, acc, sweeps=(), zooms=()):
     """Looks from one cell, outcome by outcome on explicit posteriors (the filter's update of
-    each look in turn): after each, the better of the leaf and one more look, to `repeats`."""
+    each look in turn): after each, the better of the leaf and one more look, to `repeats`;
+    after a first look that saw the target, also each of the looks `zooms` (x, y, z), valued
+    by its two outcomes' leaves."""
     cx, cy, cz = (int(c) for c in cand[u])
     t = move_cost * (abs(cx - x0) + abs(cy - y0) + abs(cz - z0)) + 1
     if t > remaining:
@@ -333,7 +336,28 @@ def _slow_repeated_look_value(b, n, cand, u, x0, y0, z0, repeats, cells, sweep, 
                                                   remaining, 10.0))
             if made + 1 < repeats and t + 1 <= remaining:
                 best = max(best, after_look(posterior, made + 1, t + 1))
+            if made == 0 and seen:
+                for zx, zy, zz in zooms:
+                    best = max(best, zoom_value(posterior, zx, zy, zz, t))
             value += z * best
+        return value
+
+    def zoom_value(post, zx, zy, zz, t):
+        t2 = t + move_cost * (abs(zx - cx) + abs(zy - cy) + abs(zz - cz)) + 1
+        if t2 > remaining:
+            return -1.0
+        rects[1] = footprint(n, zx, zy, zz)
+        q = rects[1]
+        inner = (q[0] <= xx) & (xx <= q[1]) & (q[2] <= yy) & (yy <= q[3])
+        value = 0.0
+        for seen in (False, True):
+            a2 = acc[zz]
+            joint = post * np.where(inner, a2 if seen else 1 - a2, 1 - a2 if seen else a2)
+            z = joint.sum()
+            if z <= 0:
+                continue
+            value += z * _slow_leaf(joint / z, n, zx, zy, zz, t2, cells, sweep, move_cost,
+                                    log_gamma, remaining, p, 10.0, root=b, rects=rects, count=2)
         return value
 
     return after_look(b, 0, t)
@@ -367,9 +391,10 @@ def test_repeated_looks_match_a_slow_expectimax(repeats: int, motion: float, swe
             sweep_args[0][j, :len(t)] = t
         no_sweep = (np.zeros((0, 1, 6), dtype=np.int64), np.zeros(0, dtype=np.int64),
                     np.zeros(0, dtype=np.int64), np.zeros(0), 3.0)
+        no_zoom = (np.zeros(4, dtype=np.int64), np.zeros(4, dtype=np.int64))
         out, leaves = np.zeros(4), np.zeros(1, dtype=np.int64)
         repeated_look_values(b, order, sat, n, cand, 4, acc, x0, y0, z0, repeats, *kernel_args,
-                             *sweep_args, out, leaves)
+                             *sweep_args, *no_zoom, out, leaves)
         slow_sweeps = [(level, [tuple(int(v) for v in row) for row in t], 6.0)
                        for level, t in zip(levels_swept, tiles, strict=True)]
         expected = [_slow_repeated_look_value(b, n, cand, u, x0, y0, z0, repeats, 6, 30, 1.1,
@@ -380,12 +405,77 @@ def test_repeated_looks_match_a_slow_expectimax(repeats: int, motion: float, swe
         # One look from a cell is the one-look expectimax.
         single, depth_one = np.zeros(4), np.zeros(4)
         repeated_look_values(b, order, sat, n, cand, 4, acc, x0, y0, z0, 1, *kernel_args,
-                             *no_sweep, single, np.zeros(1, dtype=np.int64))
+                             *no_sweep, *no_zoom, single, np.zeros(1, dtype=np.int64))
         look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, 1,
                     *kernel_args[:9], kernel_args[9], kernel_args[10], depth_one,
                     np.zeros(1, dtype=np.int64))
         np.testing.assert_allclose(single, depth_one, rtol=1e-12)
         assert (out >= single - 1e-12).all()
+
+
+@pytest.mark.parametrize(("repeats", "motion"), [(1, 0.0), (3, 0.0), (2, 0.05)])
+def test_zoom_looks_match_a_slow_expectimax(repeats: int, motion: float) -> None:
+    rng = np.random.default_rng(31 + repeats)
+    n, levels = 9, 4
+    acc = np.array([1.0] + [detector_accuracy(0.85, z) for z in range(1, levels + 1)])
+    for _ in range(3):
+        b = _random_belief(rng, n)
+        sat = np.zeros((n + 1) ** 2)
+        summed_area(b, n, sat)
+        order = np.argsort(-b, kind="stable")[: np.count_nonzero(b)].astype(np.int64)
+        cand = [(int(rng.integers(n)), int(rng.integers(n)), int(rng.integers(2, levels + 1)))
+                for _ in range(4)]
+        zooms = [zoom_looks(n, *c, 2) for c in cand]
+        rows = np.array(cand + [look for z in zooms for look in z], dtype=np.int64)
+        lo = np.cumsum([0] + [len(z) for z in zooms])[:4] + 4
+        hi = lo + [len(z) for z in zooms]
+        x0, y0, z0 = int(rng.integers(n)), int(rng.integers(n)), int(rng.integers(1, levels + 1))
+        lists = np.zeros((len(rows), 49), dtype=np.int64)
+        lengths = np.zeros(len(rows), dtype=np.int64)
+        footprint_lists(b, n, rows, len(rows), lists, lengths)
+        remaining = 30.0
+        kernel_args = (6, 30, 1.1, math.log(0.95), remaining, motion, 10.0,
+                       np.zeros(n * n, dtype=np.int64), np.zeros(1, dtype=np.int64), lists, lengths)
+        no_sweep = (np.zeros((0, 1, 6), dtype=np.int64), np.zeros(0, dtype=np.int64),
+                    np.zeros(0, dtype=np.int64), np.zeros(0), 3.0)
+        out, plain = np.zeros(4), np.zeros(4)
+        repeated_look_values(b, order, sat, n, rows, 4, acc, x0, y0, z0, repeats, *kernel_args,
+                             *no_sweep, lo.astype(np.int64), hi.astype(np.int64), out,
+                             np.zeros(1, dtype=np.int64))
+        expected = [_slow_repeated_look_value(b, n, rows, u, x0, y0, z0, repeats, 6, 30, 1.1,
+                                              math.log(0.95), remaining, motion, acc,
+                                              zooms=zooms[u]) for u in range(4)]
+        np.testing.assert_allclose(out, expected, rtol=1e-9, atol=1e-12)
+        repeated_look_values(b, order, sat, n, rows, 4, acc, x0, y0, z0, repeats, *kernel_args,
+                             *no_sweep, lo.astype(np.int64), lo.astype(np.int64), plain,
+                             np.zeros(1, dtype=np.int64))
+        assert (out >= plain - 1e-12).all()
+        # The zoom is an option after a sighting from z >= 3: some value rises, none at z = 2.
+        assert any(out[u] > plain[u] + 1e-9 for u in range(4) if cand[u][2] >= 3) \
+            or all(c[2] == 2 for c in cand)
+        assert all(out[u] == plain[u] for u in range(4) if cand[u][2] == 2)
+
+
+def test_zoom_looks_cover_the_footprint_from_lower_levels() -> None:
+    n = 41
+    for cx, cy, z in ((20, 20, 6), (20, 20, 4), (2, 39, 5), (0, 0, 3)):
+        looks = zoom_looks(n, cx, cy, z, 2)
+        assert {level for _, _, level in looks} == set(range(max(2, z - 2), z))
+        upper = footprint(n, cx, cy, z)
+        for level in range(max(2, z - 2), z):
+            covered = set()
+            for x, y, zz in looks:
+                if zz != level:
+                    continue
+                x_lo, x_hi, y_lo, y_hi = footprint(n, x, y, zz)
+                assert upper[0] <= x_lo and x_hi <= upper[1] and upper[2] <= y_lo and y_hi <= upper[3]
+                covered |= {(i, j) for i in range(x_lo, x_hi + 1) for j in range(y_lo, y_hi + 1)}
+            whole = {(i, j) for i in range(upper[0], upper[1] + 1)
+                     for j in range(upper[2], upper[3] + 1)}
+            # The four corners meet when the lower side is at least half the upper one.
+            assert (covered == whole) == (2 * (2 * level - 1) >= 2 * z - 1 or level == z - 1)
+    assert zoom_looks(n, 5, 5, 2, 2) == []
+    assert zoom_looks(n, 5, 5, 6, 0) == []
 
 
 def test_posterior_rectangle_masses_match_explicit_posteriors() -> None:
@@ -582,7 +672,8 @@ def test_a_simulation_budget_gives_the_same_flight_twice() -> None:
     assert LOOK in first  # it uses the camera, not only the walk
     assert first != _fly(settings, 3, 20)  # the budget bounds the search: depth one only
     for repeated in (FieldSearchSettings(candidates=8, tour_cells=8),
-                     FieldSearchSettings(candidates=8, tour_cells=8, sweep_levels=2)):
+                     FieldSearchSettings(candidates=8, tour_cells=8, sweep_levels=2),
+                     FieldSearchSettings(candidates=8, tour_cells=8, zoom_levels=2)):
         flight = _fly(repeated, 3, 400)
         assert flight == _fly(repeated, 3, 400)
         assert LOOK in flight

@@ -37,7 +37,8 @@ class FieldSearchPolicy(SearchPolicy):
         assert self._search is not None
         steps_left = max(self.model.max_steps - self.steps, 1)
         action, stats = self._search.plan(self._exact.probabilities, self.where, steps_left,
-                                          self.config.simulations, self.config.time_ms)
+                                          self.config.simulations, self.config.time_ms,
+                                          sighted=bool(self.last_detection))
         stats["action"] = ACTION_NAMES[action]
         return Decision(action, stats)
 

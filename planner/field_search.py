@@ -913,7 +913,9 @@ class FieldSearch:
                                             for z in range(1, self.levels + 1)])
         m = self.n * self.n
         self._sat = np.zeros((self.n + 1) ** 2)
-        capacity = self.settings.candidates + self.levels + 1
+        # The drone's column at every level, the macro flown, and after a sighting with
+        # zoom_levels the zoom looks from where it looked.
+        capacity = self.settings.candidates + self.levels + 1 + 5 * self.settings.zoom_levels
         self._capacity = capacity
         # Rows past `capacity`: the zoom looks of each candidate (at most 5 per level zoomed).
         zooms = capacity * 5 * self.settings.zoom_levels if self.settings.depth == 1 else 0
@@ -962,9 +964,11 @@ class FieldSearch:
         self.macro = None
 
     def plan(self, belief: np.ndarray, where: int, steps_left: int, simulations: int | None,
-             time_ms: float | None) -> tuple[int, dict]:
+             time_ms: float | None, sighted: bool = False) -> tuple[int, dict]:
         """The action to take from `where` with `belief` over the target (normalised n*n), with
-        `steps_left` steps of flight budget."""
+        `steps_left` steps of flight budget; `sighted`: the last step was a look from `where`
+        that saw the target (with zoom_levels, its zoom looks are then candidates: the plan
+        flies the zoom it valued)."""
         began = time.perf_counter_ns()
         deadline = None if time_ms is None else began + int(time_ms * 1e6)
         n, levels, settings = self.n, self.levels, self.settings
@@ -991,6 +995,13 @@ class FieldSearch:
             if not any(tuple(self._candidates[j]) == self.macro for j in range(count)):
                 self._candidates[count] = (cx, cy, cz)
                 count += 1
+        if sighted and settings.zoom_levels > 0 and settings.depth == 1:
+            present = {tuple(int(v) for v in self._candidates[j]) for j in range(count)}
+            for look in zoom_looks(n, x0, y0, z0, settings.zoom_levels):
+                if look not in present:
+                    present.add(look)
+                    self._candidates[count] = look
+                    count += 1
         self._zoom_lo[:] = 0
         self._zoom_hi[:] = 0
         rows = count

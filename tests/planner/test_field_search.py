@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner.belief import ExactBelief, _predict_target_motion
-from planner.config import DOWN, LOOK, ModelConfig, PlannerConfig
+from planner.config import DOWN, LOOK, ModelConfig, Observation, PlannerConfig
 from planner.field_policy import FieldSearchPolicy
 from planner.field_search import (
     FieldSearch,
@@ -728,3 +728,19 @@ def test_the_bench_measures_it_along_flown_searches() -> None:
     assert row["algorithm"] == "field-search" and row["n"] == 9
     assert row["simulations_per_decision_p50"] > 0
     assert row["latency_p50_ms"] > 0 and row["memory_mb"] > 0
+
+
+def test_after_a_sighting_the_zoom_looks_are_candidates() -> None:
+    problem = SearchProblem(ModelConfig(variant="field", n=15, levels=5))
+    belief = np.full(15 * 15, 1.0 / (15 * 15))
+    where = problem.where_of(Observation(x=7, y=7, z=4))
+    plain = FieldSearch(problem, FieldSearchSettings(candidates=12, zoom_levels=1))
+    _, quiet = plain.plan(belief, where, 100, None, None, sighted=False)
+    _, seen = plain.plan(belief, where, 100, None, None, sighted=True)
+    looks = zoom_looks(15, 7, 7, 4, 1)
+    rows = {tuple(int(v) for v in r) for r in plain._candidates[: seen["candidates"]]}
+    assert set(looks) <= rows
+    assert quiet["candidates"] < seen["candidates"] <= quiet["candidates"] + len(looks)
+    off = FieldSearch(problem, FieldSearchSettings(candidates=12))
+    assert off.plan(belief, where, 100, None, None, sighted=True)[1]["candidates"] == \
+        quiet["candidates"]

@@ -13,6 +13,8 @@ the target's cell before the step. `diagnose` reads a list of traces:
   look (the end of the search if never), and how many of those steps were at level 1;
 - misses (a look whose footprint held the target and saw nothing), and the steps from the
   first miss to the end of the search;
+- the steps before the first look whose footprint held the target (coverage), and from it
+  to the find (localisation);
 - the belief's mass on the target's cell, and its rank among the cells, along the search.
 """
 
@@ -149,6 +151,9 @@ def diagnose(traces: Sequence[Trace], max_steps: int) -> dict[str, Any]:
     alarm_costs: list[int] = []
     alarm_level1: list[int] = []
     alarms_uncleared = 0
+    to_cover: list[int] = []
+    cover_to_find: list[int] = []
+    never_covered = 0
     misses = 0
     searches_missed = 0
     after_miss: list[int] = []
@@ -160,6 +165,7 @@ def diagnose(traces: Sequence[Trace], max_steps: int) -> dict[str, Any]:
         steps = trace.steps
         total.append(len(steps) if trace.found else max_steps)
         first_miss = None
+        first_cover = None
         for i, step in enumerate(steps):
             phases[phase_of(step)] += 1
             if step.action != LOOK:
@@ -167,6 +173,8 @@ def diagnose(traces: Sequence[Trace], max_steps: int) -> dict[str, Any]:
             looks += 1
             levels[step.z] = levels.get(step.z, 0) + 1
             inside = _inside(step)
+            if inside and first_cover is None:
+                first_cover = i
             seen = step.detection == DET_POSITIVE
             if seen and inside:
                 true_sightings += 1
@@ -176,6 +184,12 @@ def diagnose(traces: Sequence[Trace], max_steps: int) -> dict[str, Any]:
                 misses += 1
                 if first_miss is None:
                     first_miss = i
+        if first_cover is not None:
+            to_cover.append(first_cover)
+            if trace.found:
+                cover_to_find.append(len(steps) - first_cover - 1)
+        else:
+            never_covered += 1
         for i, cost, cleared in trace.alarms:
             alarm_costs.append(cost)
             alarm_level1.append(sum(1 for s in steps[i + 1: i + 1 + cost] if s.z == 1))
@@ -203,6 +217,9 @@ def diagnose(traces: Sequence[Trace], max_steps: int) -> dict[str, Any]:
         "false_alarm_level1": _spread(alarm_level1),
         "false_alarm_steps": int(sum(alarm_costs)),
         "false_alarms_uncleared": alarms_uncleared,
+        "steps_to_first_cover": _spread(to_cover),
+        "first_cover_to_find": _spread(cover_to_find),
+        "never_covered": never_covered,
         "misses": misses,
         "searches_with_a_miss": searches_missed,
         "steps_after_first_miss": _spread(after_miss),
@@ -241,6 +258,10 @@ def format_report(name: str, figures: Mapping[str, Any]) -> str:
               f"{spread(f['false_alarm_cost'])}, {f['false_alarms_uncleared']} never; "
               f"of them at level 1: {spread(f['false_alarm_level1'])}; "
               f"{f['false_alarm_steps']} steps in all",
+              f"- steps before the first look whose footprint held the target: "
+              f"{spread(f['steps_to_first_cover'])}; {f['never_covered']} searches had none "
+              f"(found by a level-1 pass, or never); from that look to the find (found "
+              f"searches): {spread(f['first_cover_to_find'])}",
               f"- misses (target in the footprint, not seen): {f['misses']}, in "
               f"{f['searches_with_a_miss']} searches; steps from the first miss to the end: "
               f"{spread(f['steps_after_first_miss'])}; {f['missed_unfound']} of those "

@@ -49,4 +49,6 @@ def test_false_alarms_misses_and_phases_are_counted_from_the_trace() -> None:
     assert figures["false_alarm_cost"][0] == 3 and figures["false_alarm_level1"][0] == 1
     assert figures["misses"] == 1 and figures["searches_with_a_miss"] == 1
     assert figures["steps_after_first_miss"][0] == 300 - 6 - 1
+    assert figures["steps_to_first_cover"][0] == 6 and figures["never_covered"] == 0
+    assert figures["first_cover_to_find"][3] == 0  # not found: no localisation time
     assert phase_of(_step(3, 3, 1, 1)) == "tour at level 1"  # a policy without macros

@@ -119,7 +119,9 @@ class FieldSearchSettings:
         value one look from a lower level z' (z - zoom_levels <= z' < z, z' >= 2) at the
         footprint's centre or one of its four corners (`zoom_looks`): the zoom-in that
         the plan flies after a sighting from high up, which the level-1 tour alone does not
-        credit to a wide look. 0, none, the default.
+        credit to a wide look. 0, none, the default: 1 was 29.9 and 8.3 mean steps worse at
+        41x41 (static, walking) over 20 paired searches, more false alarms and a slower
+        localisation (the field-search diagnosis study in docs/studies/).
     """
 
     candidates: int = 96

@@ -22,7 +22,7 @@ from shapely.geometry import Point, mapping
 from shapely.geometry.polygon import orient
 
 from geo.plan import AreaPlan
-from geo.trace import MissionTrace, iso
+from geo.trace import MissionTrace, drone_colour, iso
 
 FORMATS = ("geojson", "kml", "gpx")
 MEDIA_TYPES = {"geojson": "application/geo+json",
@@ -71,17 +71,19 @@ def features(trace: MissionTrace) -> list[dict[str, Any]]:
     if area.get("corridor"):
         feature(area["corridor"]["line"], kind="corridor",
                 halfwidth_m=area["corridor"]["halfwidth_m"], factor=area["corridor"]["factor"])
-    if len(trace.path) >= 2:
+    for path in trace.paths:
+        if len(path) < 2:
+            continue
         feature({"type": "LineString",
-                 "coordinates": [_lonlat(trace, p.x, p.y) for p in trace.path]},
-                kind="path", seqs=[p.seq for p in trace.path],
-                levels=[p.z for p in trace.path],
-                altitudes_m=[p.altitude_m for p in trace.path],
-                times=[iso(p.at) for p in trace.path])
+                 "coordinates": [_lonlat(trace, p.x, p.y) for p in path]},
+                kind="path", **_drone(path[0].drone), seqs=[p.seq for p in path],
+                levels=[p.z for p in path],
+                altitudes_m=[p.altitude_m for p in path],
+                times=[iso(p.at) for p in path])
     for look in trace.looks:
         feature({"type": "Point", "coordinates": _lonlat(trace, look.x, look.y)}, kind="look",
-                seq=look.seq, x=look.x, y=look.y, level=look.z, altitude_m=look.altitude_m,
-                detection=look.detection, pod=look.pod,
+                **_drone(look.drone), seq=look.seq, x=look.x, y=look.y, level=look.z,
+                altitude_m=look.altitude_m, detection=look.detection, pod=look.pod,
                 footprint_cells=2 * look.z - 1, time=iso(look.at))
     looks = trace.looks_per_cell()
     for y in range(grid.n):
@@ -101,8 +103,13 @@ def features(trace: MissionTrace) -> list[dict[str, Any]]:
     if trace.found is not None:
         found = trace.found
         feature({"type": "Point", "coordinates": _lonlat(trace, found.x, found.y)},
-                kind="found", seq=found.seq, x=found.x, y=found.y, time=iso(found.at))
+                kind="found", **_drone(found.drone), seq=found.seq, x=found.x, y=found.y, time=iso(found.at))
     return out
+
+
+def _drone(drone: int | None) -> dict[str, int]:
+    """A team drone's `drone` property; a single drone's export has none."""
+    return {} if drone is None else {"drone": drone}
 
 
 def _plain(value: Any) -> Any:
@@ -171,6 +178,11 @@ def to_kml(trace: MissionTrace) -> bytes:
             style = sub(placemark, "Style")
             sub(sub(style, "PolyStyle"), "color", _kml_colour(share))
             sub(sub(style, "LineStyle"), "color", "40000000")
+        if kind == "path" and "drone" in properties:
+            style = sub(placemark, "Style")
+            line_style = sub(style, "LineStyle")
+            sub(line_style, "color", _kml_hex(drone_colour(properties["drone"])))
+            sub(line_style, "width", "3")
         geometry = item["geometry"]
         if geometry["type"] == "Point":
             sub(sub(placemark, "Point"), "coordinates", coordinates([geometry["coordinates"]]))
@@ -196,11 +208,20 @@ def to_kml(trace: MissionTrace) -> bytes:
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
+def _kml_hex(colour: str) -> str:
+    """#rrggbb as KML's opaque aabbggrr."""
+    red, green, blue = colour[1:3], colour[3:5], colour[5:7]
+    return f"ff{blue}{green}{red}"
+
+
 def _kml_name(properties: dict[str, Any]) -> str:
     kind = properties["kind"]
+    drone = f"drone {properties['drone']} " if "drone" in properties else ""
     if kind == "look":
         seen = "seen" if properties["detection"] else "not seen"
-        return f"look {properties['seq']}: level {properties['level']}, {seen}"
+        return f"{drone}look {properties['seq']}: level {properties['level']}, {seen}"
+    if kind in ("path", "found") and drone:
+        return f"{drone}{'path' if kind == 'path' else 'found the target'}"
     if kind == "belief":
         return f"cell {properties['x']},{properties['y']}: p = {properties['probability']:.4f}"
     if kind == "searched":
@@ -237,17 +258,25 @@ def to_gpx(trace: MissionTrace) -> str:
                  area.get("category"))
     for look in trace.looks:
         lon, lat = trace.cell_lonlat(look.x, look.y)
-        waypoint(lon, lat, f"look {look.seq}", "look",
+        name = f"look {look.seq}" if look.drone is None else f"drone {look.drone} look {look.seq}"
+        waypoint(lon, lat, name, "look",
                  f"level {look.z} at {look.altitude_m:.1f} m above ground; "
                  f"{'seen' if look.detection else 'not seen'}; POD {look.pod:.3f}", look.at)
     if trace.found is not None:
         lon, lat = trace.cell_lonlat(trace.found.x, trace.found.y)
-        waypoint(lon, lat, "found", "found", None, trace.found.at)
-    if trace.path:
-        track = gpxpy.gpx.GPXTrack(name="flown path")
+        waypoint(lon, lat, "found", "found", None if trace.found.drone is None else
+                 f"by drone {trace.found.drone}", trace.found.at)
+    for path in trace.paths:
+        if not path:
+            continue
+        drone = path[0].drone
+        track = gpxpy.gpx.GPXTrack(name="flown path" if drone is None else
+                                   f"flown path, drone {drone}")
         track.type = "path"
+        if drone is not None:
+            track.number = drone
         segment = gpxpy.gpx.GPXTrackSegment()
-        for position in trace.path:
+        for position in path:
             lon, lat = trace.cell_lonlat(position.x, position.y)
             point = gpxpy.gpx.GPXTrackPoint(latitude=lat, longitude=lon,
                                             comment=f"seq {position.seq}, level {position.z}, "

@@ -16,9 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from geo.trace import Look, MissionTrace, iso
+from geo.trace import Look, MissionTrace, drone_colour, iso
 
 MAP_PX = 560
+# A single drone's path and the outline of its looks.
+PATH_COLOUR = "#2171b5"
 CHART_W, CHART_H = 560, 220
 
 
@@ -41,8 +43,9 @@ class ReportMap:
     outline_n: np.ndarray
     lkp: tuple[float, float] | None
     rings_m: tuple[float, ...]
-    path_e: np.ndarray  # the cell centres flown through, in order
-    path_n: np.ndarray
+    # Each drone's path: (its team drone or None, the cell centres flown through in order
+    # east, north).
+    paths: list[tuple[int | None, np.ndarray, np.ndarray]]
     looks: list[tuple[float, float, Look]]
     found: tuple[float, float] | None
     extent: tuple[float, float, float, float]  # east min, east max, north min, north max
@@ -77,11 +80,14 @@ def report_map(trace: MissionTrace) -> ReportMap:
         ce, cn = grid.grid_to_local((x + 0.5) * cell, (y + 0.5) * cell)
         return float(ce), float(cn)
 
-    path = np.array([centre(p.x, p.y) for p in trace.path]).reshape(-1, 2)
+    paths = []
+    for flown in trace.paths:
+        centres = np.array([centre(p.x, p.y) for p in flown]).reshape(-1, 2)
+        paths.append((flown[0].drone if flown else None, centres[:, 0], centres[:, 1]))
     return ReportMap(
         corners_e=corners_e, corners_n=corners_n, outline_e=outline_e, outline_n=outline_n,
         lkp=lkp, rings_m=tuple(float(r) for r in area.get("rings_m") or ()),
-        path_e=path[:, 0], path_n=path[:, 1],
+        paths=paths,
         looks=[(*centre(look.x, look.y), look) for look in trace.looks],
         found=None if trace.found is None else centre(trace.found.x, trace.found.y),
         extent=extent, bar_m=_nice_length((extent[1] - extent[0]) / 4))
@@ -121,15 +127,21 @@ def _map_svg(trace: MissionTrace) -> str:
         parts.append(f'<path d="M{px - 6:.1f},{py - 6:.1f} L{px + 6:.1f},{py + 6:.1f} '
                      f'M{px - 6:.1f},{py + 6:.1f} L{px + 6:.1f},{py - 6:.1f}" stroke="#000" '
                      'stroke-width="3"><title>last known point</title></path>')
-    if len(layers.path_e) >= 2:
-        centres = " ".join(xy(a, b) for a, b in zip(layers.path_e, layers.path_n, strict=True))
-        parts.append(f'<polyline points="{centres}" fill="none" stroke="#2171b5" '
-                     'stroke-width="1.5" stroke-opacity="0.8"/>')
+    for drone, path_e, path_n in layers.paths:
+        if len(path_e) < 2:
+            continue
+        centres = " ".join(xy(a, b) for a, b in zip(path_e, path_n, strict=True))
+        parts.append(f'<polyline points="{centres}" fill="none" stroke="{path_colour(drone)}" '
+                     'stroke-width="1.5" stroke-opacity="0.8"'
+                     + ("/>" if drone is None else
+                        f' data-drone="{drone}"><title>drone {drone}</title></polyline>'))
     for le, ln, look in layers.looks:
         x, y = xy(le, ln).split(",")
         colour = "#cb181d" if look.detection else "#ffffff"
-        parts.append(f'<circle cx="{x}" cy="{y}" r="3" fill="{colour}" stroke="#2171b5">'
-                     f'<title>look {look.seq}: level {look.z}</title></circle>')
+        who = "" if look.drone is None else f"drone {look.drone} "
+        parts.append(f'<circle cx="{x}" cy="{y}" r="3" fill="{colour}" '
+                     f'stroke="{path_colour(look.drone)}">'
+                     f'<title>{who}look {look.seq}: level {look.z}</title></circle>')
     x, y = xy(0.0, 0.0).split(",")
     parts.append(f'<rect x="{float(x) - 5:.1f}" y="{float(y) - 5:.1f}" width="10" height="10" '
                  'fill="#41ab5d" stroke="#000"><title>home</title></rect>')
@@ -144,8 +156,22 @@ def _map_svg(trace: MissionTrace) -> str:
                  f'<text x="10" y="{base - 6}" font-size="12">{bar_m:g} m</text>')
     parts.append(f'<path d="M{width - 20:.0f},40 l-7,14 h14 z" fill="#000"/>'
                  f'<text x="{width - 24:.0f}" y="34" font-size="13" font-weight="bold">N</text>')
+    if trace.drones is not None:
+        # The legend of a team's paths, along the bottom right of the scale bar.
+        parts.append('<g class="legend">')
+        for drone in range(trace.drones):
+            x0 = width - 80 * (trace.drones - drone) - 10
+            parts.append(f'<path d="M{x0:.1f},{base - 4} h18" stroke="{drone_colour(drone)}" '
+                         f'stroke-width="3"/><text x="{x0 + 22:.1f}" y="{base}" '
+                         f'font-size="12">drone {drone}</text>')
+        parts.append("</g>")
     parts.append("</svg>")
     return "".join(parts)
+
+
+def path_colour(drone: int | None) -> str:
+    """A team drone's colour (the page's), or the single drone's path colour."""
+    return PATH_COLOUR if drone is None else drone_colour(drone)
 
 
 def _pos_svg(trace: MissionTrace) -> str:
@@ -214,6 +240,8 @@ OUTCOMES = {
 def outcome(trace: MissionTrace) -> str:
     """How the mission ended, in words (`not ended` while it is still on)."""
     if trace.state == "found" and trace.found is not None:
+        if trace.found.drone is not None:
+            return f"found by drone {trace.found.drone} at its step {trace.found.seq}"
         return f"found at step {trace.found.seq}"
     return OUTCOMES.get(trace.state, f"not ended ({trace.state})")
 
@@ -242,12 +270,36 @@ def summary_rows(trace: MissionTrace) -> list[tuple[str, str]]:
         ("searched before", f"{len(area.get('searched') or ())} region(s)"),
         ("steps", str(len(trace.steps))),
         ("looks", str(len(trace.looks))),
+        *drone_rows(trace),
         ("time flown", _duration(trace.time_flown_s())),
         ("probability of success", f"{final_pos:.3f}"),
         ("found", "-" if found is None else
-         "{:.6f}, {:.6f} (cell {}, {}; step {})".format(
-             *reversed(trace.cell_lonlat(found.x, found.y)), found.x, found.y, found.seq)),
+         "{:.6f}, {:.6f} (cell {}, {}; {}step {})".format(
+             *reversed(trace.cell_lonlat(found.x, found.y)), found.x, found.y,
+             "" if found.drone is None else f"drone {found.drone}, its ", found.seq)),
     ]
+
+
+def drone_rows(trace: MissionTrace) -> list[tuple[str, str]]:
+    """A team's line per drone: its steps, its looks, and whether it found the target;
+    none for a single drone."""
+    if trace.drones is None:
+        return []
+    rows = []
+    for drone in range(trace.drones):
+        if trace.finder == drone:
+            result = "found the target"
+        elif trace.state == "found":
+            result = "did not find it"
+        else:
+            result = "the target not found"
+        rows.append((f"drone {drone}", f"{_count(trace.drone_steps(drone), 'step')}, "
+                     f"{_count(len(trace.looks_by_drone[drone]), 'look')}; {result}"))
+    return rows
+
+
+def _count(number: int, noun: str) -> str:
+    return f"{number} {noun}{'' if number == 1 else 's'}"
 
 
 SEGMENT_COLUMNS = ("segment", "cells", "POA", "POD", "POS")
@@ -257,6 +309,12 @@ def segment_rows(segments: list[dict[str, Any]]) -> list[tuple[str, str, str, st
     """`MissionTrace.segments()` as the summaries' table prints it (`SEGMENT_COLUMNS`)."""
     return [(s["segment"], str(s["cells"]), f"{s['poa']:.3f}", f"{s['pod']:.3f}",
              f"{s['pos']:.3f}") for s in segments]
+
+
+def _path_words(trace: MissionTrace) -> str:
+    if trace.drones is None:
+        return "blue"
+    return "one colour per drone, as the legend says"
 
 
 def render_report(trace: MissionTrace) -> str:
@@ -285,8 +343,8 @@ figure {{ margin: 1em 0; }} figcaption {{ font-size: 0.9em; color: #555; }}
 <h2>Area, prior and path</h2>
 <figure>{_map_svg(trace)}<figcaption>The search area (outline), its prior (darker:
 likelier), the rings of the subject category around the last known point (cross), home
-(green square), the path flown (blue) and its looks (circles; red: the detector said
-seen), the find (red ring).</figcaption></figure>
+(green square), the path flown ({escape(_path_words(trace))}) and its looks (circles; red:
+the detector said seen), the find (red ring).</figcaption></figure>
 <h2>Probability of success over time</h2>
 <figure>{_pos_svg(trace)}<figcaption>POS = sum over cells of prior × cumulative POD,
 after each look; a look from level z detects with probability O_A^(z-1).</figcaption>

@@ -5,8 +5,8 @@ The same summary as `geo.report`'s HTML page, from the same functions: the map's
 and the segments (`segment_rows`), so the two never disagree on a figure.
 
 - Page 1: the area map in metres from home: the prior per cell, the outline, the last known
-  point and its rings, home, the path flown with its looks, the find, a scale bar and a
-  north arrow.
+  point and its rings, home, the path flown with its looks (a team's: each drone's path in
+  its colour, the page's), the find, a scale bar and a north arrow.
 - Page 2: the probability of success and the probability that the subject is in the
   area searched so far, against time; the mission's facts.
 - Page 3: the cumulative POD per segment, as bars and as a table.
@@ -35,9 +35,11 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from geo.report import (
+    PATH_COLOUR,
     SEGMENT_COLUMNS,
     ReportMap,
     outcome,
+    path_colour,
     report_map,
     segment_rows,
     summary_rows,
@@ -56,7 +58,7 @@ RASTER_DPI = 200
 # rc_context changes matplotlib's process-wide settings for its duration: one render at a time.
 _RENDER_LOCK = threading.Lock()
 
-OUTLINE, PATH, RING = "#08306b", "#2171b5", "#555555"
+OUTLINE, PATH, RING = "#08306b", PATH_COLOUR, "#555555"
 SEEN, HOME = "#cb181d", "#41ab5d"
 # Oranges without its darkest end, so that the path and looks stay visible on likely cells.
 CELLS = ListedColormap(colormaps["Oranges"](np.linspace(0.04, 0.7, 256)))
@@ -72,8 +74,9 @@ def _page(trace: MissionTrace, generated: str) -> Figure:
 
 
 def _draw_map(ax: Axes, layers: ReportMap, values: np.ndarray, shown: np.ndarray,
-              label: str) -> None:
-    """`values` per cell (where `shown`) under the outline, LKP, rings, path, looks, find."""
+              label: str, drones: int | None) -> None:
+    """`values` per cell (where `shown`) under the outline, LKP, rings, path, looks, find;
+    a team's (`drones`) paths each in its drone's colour, with a legend line each."""
     figure = ax.get_figure()
     e0, e1, n0, n1 = layers.extent
     peak = float(values[shown].max()) if shown.any() else 0.0
@@ -90,11 +93,13 @@ def _draw_map(ax: Axes, layers: ReportMap, values: np.ndarray, shown: np.ndarray
                                 linestyle=(0, (4, 3)), linewidth=0.9))
         ax.plot(*layers.lkp, marker="x", color="black", markersize=10, markeredgewidth=2.5,
                 linestyle="none")
-    if len(layers.path_e) >= 2:
-        ax.plot(layers.path_e, layers.path_n, color=PATH, linewidth=1.2, alpha=0.85)
+    for drone, path_e, path_n in layers.paths:
+        if len(path_e) >= 2:
+            ax.plot(path_e, path_n, color=path_colour(drone), linewidth=1.2, alpha=0.85)
     if layers.looks:
         looks_e, looks_n, looks = zip(*layers.looks, strict=True)
-        ax.scatter(looks_e, looks_n, s=22, zorder=3, edgecolors=PATH, linewidths=0.9,
+        ax.scatter(looks_e, looks_n, s=22, zorder=3, linewidths=0.9,
+                   edgecolors=[path_colour(look.drone) for look in looks],
                    c=[SEEN if look.detection else "white" for look in looks])
     ax.plot(0.0, 0.0, marker="s", markersize=8, color=HOME, markeredgecolor="black",
             linestyle="none")
@@ -125,7 +130,9 @@ def _draw_map(ax: Axes, layers: ReportMap, values: np.ndarray, shown: np.ndarray
         Line2D([], [], color=RING, linestyle=(0, (4, 3)), label="rings 25/50/75/95%"),
         Line2D([], [], marker="s", color=HOME, markeredgecolor="black", linestyle="none",
                label="home"),
-        Line2D([], [], color=PATH, label="path flown"),
+        *([Line2D([], [], color=PATH, label="path flown")] if drones is None else
+          [Line2D([], [], color=path_colour(drone), linewidth=2, label=f"drone {drone}")
+           for drone in range(drones)]),
         Line2D([], [], marker="o", markerfacecolor="white", markeredgecolor=PATH,
                linestyle="none", label="look"),
         Line2D([], [], marker="o", markerfacecolor=SEEN, markeredgecolor=PATH,
@@ -142,7 +149,7 @@ def _map_page(trace: MissionTrace, layers: ReportMap, generated: str, values: np
     figure = _page(trace, generated)
     ax = figure.add_axes((0.1, 0.3, 0.8, 0.6))
     ax.set_title(title, loc="left")
-    _draw_map(ax, layers, values, shown, label)
+    _draw_map(ax, layers, values, shown, label, trace.drones)
     return figure
 
 

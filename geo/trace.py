@@ -10,6 +10,11 @@ level z detects with the POD of the miss-only detector that a negative look equa
 (2a(z) - 1) / a(z) with a(z) = (1 + O_A^(z-1)) / 2 (`docs/model.md`), 1 at level 1; a pass
 at level 1 searches its cell with POD 1. A cell's cumulative POD is 1 - prod(1 - POD) over
 what covered it; the POS over time follows the target's motion as the planner's belief does.
+
+A team mission (`config.team`, `docs/team-search.md`) has one path and one set of looks per
+drone, each from its start in `config.team.starts`, in the order the reports arrived; the
+cells' POD, the segments and the time flown are the mission's, over every drone; the POS
+is the service's (`planner.search_effort.TeamSearchEffort`), the one count of it.
 """
 
 from __future__ import annotations
@@ -24,12 +29,21 @@ import numpy as np
 
 from geo.plan import grid_from_record
 from planner.config import ModelConfig
-from planner.search_effort import SearchEffort, look_detection_probability
+from planner.search_effort import SearchEffort, TeamSearchEffort, look_detection_probability
+
+# Each team drone's colour, drone i taking the i-th (modulo): the page's
+# (`service/static/js/team_view.js` DRONE_COLOURS), so the summary matches what was watched.
+DRONE_COLOURS = ("#0b4f9c", "#b3400b", "#1f7a35", "#8a2aa3")
+
+
+def drone_colour(drone: int) -> str:
+    return DRONE_COLOURS[drone % len(DRONE_COLOURS)]
 
 
 @dataclass(frozen=True)
 class Position:
-    """The drone at one step: its cell, level, altitude and when it was reported."""
+    """The drone at one step: its cell, level, altitude and when it was reported; `drone`:
+    its drone in a team mission, None for a single drone's."""
 
     seq: int
     x: int
@@ -37,6 +51,7 @@ class Position:
     z: int
     altitude_m: float
     at: float | None
+    drone: int | None = None
 
 
 @dataclass(frozen=True)
@@ -49,6 +64,7 @@ class Look:
     detection: bool
     pod: float
     at: float | None
+    drone: int | None = None
 
 
 def iso(at: float | None) -> str | None:
@@ -83,8 +99,29 @@ class MissionTrace:
                       else np.where(self.mask, 1.0 / max(1, int(self.mask.sum())), 0.0))
         self.belief = None if belief is None else np.asarray(belief, dtype=float)
         self.steps = [dict(s) for s in steps]
-        self.path = self._path(config.get("start") or {})
-        self.looks = self._looks()
+        team = config.get("team")
+        # A team's drones, each with its start; None for a single drone.
+        self.team_starts: list[tuple[int, int, int]] | None = None if not team else [
+            (int(c["x"]), int(c["y"]), int(c["z"])) for c in team["starts"]]
+        if self.team_starts is None:
+            self.paths = [self._path(config.get("start") or {}, self.steps, None)]
+            self.looks_by_drone = [self._looks(self.steps, None)]
+        else:
+            for step in self.steps:
+                drone = step.get("drone")
+                if isinstance(drone, bool) or not isinstance(drone, int) or not (
+                        0 <= drone < len(self.team_starts)):
+                    raise ValueError(f"steps: a step of drone {drone!r} in a team of "
+                                     f"{len(self.team_starts)}")
+            own = [[s for s in self.steps if s["drone"] == i]
+                   for i in range(len(self.team_starts))]
+            self.paths = [self._path(dict(zip("xyz", start, strict=True)), mine, i)
+                          for i, (start, mine) in enumerate(zip(self.team_starts, own,
+                                                                strict=True))]
+            self.looks_by_drone = [self._looks(mine, i) for i, mine in enumerate(own)]
+        # Every position and every look, in the order the reports arrived.
+        self.path = self._in_arrival_order(self.paths)
+        self.looks = self._in_arrival_order(self.looks_by_drone)
         self.pod = self._pod()
         self.found = self._found()
 
@@ -96,26 +133,41 @@ class MissionTrace:
     def look_pod(self, z: int) -> float:
         return look_detection_probability(self.obs_accuracy, z)
 
-    def _path(self, start: Mapping[str, Any]) -> list[Position]:
+    @property
+    def drones(self) -> int | None:
+        """How many drones flew a team mission; None for a single drone's."""
+        return None if self.team_starts is None else len(self.team_starts)
+
+    def _in_arrival_order(self, per_drone: Sequence[Sequence[Any]]) -> list[Any]:
+        if len(per_drone) == 1:
+            return list(per_drone[0])
+        arrival = {(s["drone"], s["seq"]): i for i, s in enumerate(self.steps)}
+        # A drone's start is its seq 0 (its first report's place); a drone that has not
+        # reported yet comes last.
+        return sorted((item for items in per_drone for item in items),
+                      key=lambda item: arrival.get((item.drone, item.seq), len(arrival)))
+
+    def _path(self, start: Mapping[str, Any], steps: Sequence[Mapping[str, Any]],
+              drone: int | None) -> list[Position]:
         path: list[Position] = []
         if {"x", "y", "z"} <= set(start):
-            first = self.steps[0]["received_at"] if self.steps else None
+            first = steps[0]["received_at"] if steps else None
             path.append(Position(0, start["x"], start["y"], start["z"],
-                                 self.altitude(start["z"]), first))
-        for step in self.steps:
+                                 self.altitude(start["z"]), first, drone))
+        for step in steps:
             obs = step.get("observation") or {}
             if all(isinstance(obs.get(k), int) for k in ("x", "y", "z")):
                 position = Position(step["seq"], obs["x"], obs["y"], obs["z"],
-                                    self.altitude(obs["z"]), step.get("received_at"))
+                                    self.altitude(obs["z"]), step.get("received_at"), drone)
                 if path and path[-1].seq == 0 and position.seq == 0:
                     path[-1] = position  # the drone's own report of where it starts
                     continue
                 path.append(position)
         return path
 
-    def _looks(self) -> list[Look]:
+    def _looks(self, steps: Sequence[Mapping[str, Any]], drone: int | None) -> list[Look]:
         looks = []
-        for step in self.steps:
+        for step in steps:
             obs = step.get("observation") or {}
             if obs.get("detection") is None or step["seq"] == 0:
                 continue
@@ -123,7 +175,7 @@ class MissionTrace:
                 continue
             looks.append(Look(step["seq"], obs["x"], obs["y"], obs["z"], self.altitude(obs["z"]),
                               bool(obs["detection"]), self.look_pod(obs["z"]),
-                              step.get("received_at")))
+                              step.get("received_at"), drone))
         return looks
 
     def _cover(self, look: Look) -> tuple[slice, slice]:
@@ -150,16 +202,32 @@ class MissionTrace:
     def _found(self) -> Position | None:
         if self.state != "found":
             return None
-        for step in reversed(self.steps):
+        steps = self.steps
+        if self.team_starts is not None:
+            # The drone that reported the target: its step ended the mission.
+            steps = [s for s in self.steps if s.get("state") == "found"][-1:] or self.steps
+        for step in reversed(steps):
             obs = step.get("observation") or {}
             if all(isinstance(obs.get(k), int) for k in ("x", "y")):
                 return Position(step["seq"], obs["x"], obs["y"], obs.get("z") or 1,
-                                self.altitude(obs.get("z") or 1), step.get("received_at"))
+                                self.altitude(obs.get("z") or 1), step.get("received_at"),
+                                step.get("drone"))
+        if self.team_starts is not None and steps:
+            finder = [p for p in self.path if p.drone == steps[-1]["drone"]]
+            return finder[-1] if finder else None
         return self.path[-1] if self.path else None
+
+    @property
+    def finder(self) -> int | None:
+        """The team drone that reported the target; None if none did, or a single drone."""
+        return None if self.found is None else self.found.drone
 
     def effort_over_time(self) -> list[tuple[int, float, float, float]]:
         """(seq, seconds since the first step, POS so far, probability that the subject is
-        in the area searched so far) after the start and every step."""
+        in the area searched so far) after the start and every step; a team's after every
+        drone's every report, in the order they arrived, as the service's step stats."""
+        if self.team_starts is not None:
+            return self._team_effort_over_time()
         effort = SearchEffort(ModelConfig.from_dict({**self.model_fields, "variant": "field"}))
         looked = {look.seq for look in self.looks}
         t0 = self.steps[0]["received_at"] if self.steps else 0.0
@@ -170,11 +238,30 @@ class MissionTrace:
             out.append((position.seq, elapsed, effort.p_success, effort.p_in_searched_area))
         return out or [(0, 0.0, 0.0, 0.0)]
 
+    def _team_effort_over_time(self) -> list[tuple[int, float, float, float]]:
+        assert self.team_starts is not None
+        model = ModelConfig.from_dict({**self.model_fields, "variant": "field"})
+        effort = TeamSearchEffort(model, self.team_starts)
+        t0 = self.steps[0]["received_at"] if self.steps else 0.0
+        out = [(0, 0.0, 0.0, 0.0)]
+        for step in self.steps:
+            effort.report(step["drone"], step["seq"], step.get("observation") or {},
+                          step.get("action"))
+            out.append((step["seq"], float(step["received_at"] - t0), effort.p_success,
+                        effort.p_in_searched_area))
+        return out
+
+    def drone_steps(self, drone: int) -> int:
+        """How many reports drone `drone` of a team made."""
+        return sum(1 for s in self.steps if s.get("drone") == drone)
+
     def pos_over_time(self) -> list[tuple[int, float, float]]:
         """(seq, seconds since the first step, POS so far) after the start and every step."""
         return [(seq, at, pos) for seq, at, pos, _in_searched in self.effort_over_time()]
 
     def time_flown_s(self) -> float:
+        """The mission's: from its first report to its last decision (a team's over every
+        drone)."""
         if not self.steps:
             return 0.0
         return float(self.steps[-1].get("decided_at", self.steps[-1]["received_at"])

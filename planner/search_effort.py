@@ -23,11 +23,15 @@ cell again (a target that walks under it is found).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from typing import Any
+
 import numpy as np
 
 from planner._numba import jit
 from planner.belief import _predict_target_motion
-from planner.config import ModelConfig
+from planner.config import LOOK, ModelConfig
 from planner.world import detector_accuracy
 
 
@@ -119,3 +123,47 @@ class SearchEffort:
     def summary(self) -> dict[str, float]:
         """Both figures, for a step's stats."""
         return {"p_success": self.p_success, "p_in_searched_area": self.p_in_searched_area}
+
+
+class TeamSearchEffort(SearchEffort):
+    """A team's search effort: every drone's reports folded in in the order they arrive.
+
+    The one count of it: the service's step stats and the search summary both call
+    `report`. The target's motion between two reports is a drone step's share of a round's,
+    `p_target_move / k` for k drones, so that k reports (one round) move it as one step of a
+    single drone does. A report's cell is the one it gives, or the drone's start at seq 0;
+    it was a look if the drone's previous decision was `look`; a find that names no cell
+    adds nothing (the search is over).
+    """
+
+    def __init__(self, model: ModelConfig, starts: Sequence[Sequence[int]]) -> None:
+        if not starts:
+            raise ValueError("team.starts: a team has at least one drone")
+        super().__init__(replace(model, p_target_move=model.p_target_move / len(starts)))
+        self.starts = [tuple(int(v) for v in start) for start in starts]
+        self.reports = 0
+        self._last_action: dict[int, int | None] = {}
+
+    @property
+    def drones(self) -> int:
+        return len(self.starts)
+
+    def report(self, drone: int, seq: int, observation: Mapping[str, Any],
+               action: int | None) -> None:
+        """Drone `drone`'s report at `seq` (its observation as logged), with the action
+        decided after it (None: no more steps). Bad input raises `ValueError`, nothing
+        changes."""
+        if isinstance(drone, bool) or not 0 <= drone < self.drones:
+            raise ValueError(f"drone: {drone!r} is not a drone of this team (0 to "
+                             f"{self.drones - 1})")
+        if (seq == 0) != (drone not in self._last_action):
+            raise ValueError(f"seq: drone {drone} reports seq {seq} "
+                             + ("before its start" if seq else "after its start"))
+        cell = tuple(observation.get(k) for k in ("x", "y", "z"))
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in cell):
+            found = bool(observation.get("found"))
+            cell = self.starts[drone] if seq == 0 and not found else None  # type: ignore[assignment]
+        if cell is not None:
+            self.record(*cell, seq > 0 and self._last_action[drone] == LOOK)
+        self._last_action[drone] = action
+        self.reports += 1

@@ -24,14 +24,14 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Coroutine, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import anyio
 import anyio.to_thread
 
 from planner.config import LOOK, TEAM_ALGORITHMS, ModelConfig, Observation, default_start
-from planner.search_effort import SearchEffort
+from planner.search_effort import TeamSearchEffort
 from planner.team import Cell, intended_cell
 from service.errors import ApiError, from_value_error, invalid
 from service.events import EventHub, Link, Subscriber
@@ -223,42 +223,20 @@ def check_team_start(drone: int, start: Cell, observation: Observation) -> None:
                           f"{expected}", f"observation.{name}")
 
 
-def _record_effort(effort: SearchEffort, cell: Cell | None, looked: bool) -> None:
-    if cell is not None:
-        effort.record(*cell, looked)
-
-
-def _reported_cell(team: TeamState, step_seq: int, drone: int,
-                   observation: Mapping[str, Any]) -> Cell | None:
-    """A drone's cell after a step: its start at seq 0 unless it says; None for a find
-    that names no level."""
-    cell = tuple(observation.get(k) for k in ("x", "y", "z"))
-    if all(isinstance(v, int) and not isinstance(v, bool) for v in cell):
-        return cell  # type: ignore[return-value]
-    return team.starts[drone] if step_seq == 0 and not observation.get("found") else None
-
-
-def team_effort(mission: Mission, drone: int, seq: int,
-                observation: Mapping[str, Any]) -> SearchEffort:
-    """The team's search effort after this report (`service.effort`'s, over every drone's
-    reports in arrival order, the target's motion a drone step's share of a round's): the
+def team_effort(mission: Mission, drone: int, seq: int, observation: Mapping[str, Any],
+                action: int | None) -> TeamSearchEffort:
+    """The team's search effort after this report and the action decided after it
+    (`planner.search_effort.TeamSearchEffort`, as the search summary counts it): the
     mission's own if it is at this arrival, else rebuilt from the logged steps."""
     team = mission.team
     assert team is not None
     effort = mission.effort
-    if effort is None or effort.steps != len(mission.steps):
-        model = mission.model
-        effort = SearchEffort(replace(model, p_target_move=model.p_target_move / team.drones))
-        last: dict[int, StoredStep] = {}
+    if not isinstance(effort, TeamSearchEffort) or effort.reports != len(mission.steps):
+        effort = TeamSearchEffort(mission.model, team.starts)
         for step in mission.steps:
             assert step.drone is not None
-            before = last.get(step.drone)
-            _record_effort(effort, _reported_cell(team, step.seq, step.drone, step.observation),
-                           before is not None and before.action == LOOK)
-            last[step.drone] = step
-    slot = team.slots[drone]
-    looked = seq > 0 and slot.steps[seq - 1].action == LOOK
-    _record_effort(effort, _reported_cell(team, seq, drone, observation), looked)
+            effort.report(step.drone, step.seq, step.observation, step.action)
+    effort.report(drone, seq, observation, action)
     return effort
 
 
@@ -342,7 +320,7 @@ class TeamFlight:
             stats = {**stats, "reserved": policy.others(drone)}
         if reason is not None:
             stats = {**stats, "end_reason": reason}
-        mission.effort = team_effort(mission, drone, seq, observation.to_dict())
+        mission.effort = team_effort(mission, drone, seq, observation.to_dict(), action)
         stats = {**stats, **mission.effort.summary()}
         belief = belief_grid(policy.belief())
         step = StoredStep(seq=seq, observation=observation.to_dict(), action=action, state=state,

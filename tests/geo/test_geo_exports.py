@@ -244,3 +244,26 @@ def test_the_pdf_needs_no_display_and_no_pyplot(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert int(done.stdout) > 10_000
+
+
+# The sha256 of each export of the scripted flights as commit 76e2f5e writes them (the
+# exporter with one path for every mission): a single drone's exports stay byte for byte
+# those, whatever a team's gain.
+SINGLE_DRONE_EXPORTS = {
+    (True, "geojson"): "d02f54007362beeeb5eecef3fd1bfa082d1487b7ff9422d1fec2b4c43d5ae781",
+    (True, "kml"): "9823a178eb28d9a54036da0b5e2e95b59b7390559911d718fdc7cee0eb9016d8",
+    (True, "gpx"): "bebcc3ae69aea5b89a4e7c4d9855011cb30532fa63c7b8b2178ccff076701e54",
+    (False, "geojson"): "2d03619cde75fb11272ddd328207bc39c9b990b61d8023879ebe5fa582f08bc6",
+    (False, "kml"): "ff6fccc6aefa53659d9a88dcde2f5b8a76c7e4488e4a15257f51c02e04732516",
+    (False, "gpx"): "a79b7f0ae3e079ec409a547e9763eafcb87c38076f37b21ff051b1ff617a096a",
+}
+
+
+@pytest.mark.parametrize(("found", "fmt"), sorted(SINGLE_DRONE_EXPORTS))
+def test_a_single_drones_exports_are_byte_for_byte_the_one_path_exporters(found, fmt):
+    import hashlib
+
+    _plan, trace, _target = scripted_flight(found)
+    body = export(trace, fmt)
+    assert hashlib.sha256(body).hexdigest() == SINGLE_DRONE_EXPORTS[(found, fmt)]
+    assert b"drone" not in body

@@ -9,7 +9,7 @@ import pytest
 
 from planner import make_policy
 from planner.config import LOOK, ModelConfig, PlannerConfig
-from planner.search_effort import SearchEffort, look_detection_probability
+from planner.search_effort import SearchEffort, TeamSearchEffort, look_detection_probability
 from planner.world import DISPLACEMENTS, in_view
 
 
@@ -147,3 +147,44 @@ def test_bad_cells_raise_and_change_nothing(cell: tuple) -> None:
 def test_the_paper_variant_is_refused() -> None:
     with pytest.raises(ValueError, match="variant"):
         SearchEffort(ModelConfig())
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_teams_effort_is_the_reference_over_every_report_with_a_share_of_the_motion(
+        seed: int) -> None:
+    """Two drones' reports interleaved: the slow reference over the reports in arrival
+    order, a look when the drone's previous decision was one, the target's motion halved."""
+    model = _field(p_target_move=0.2)
+    paths = [_random_path(model, seed, 12), _random_path(model, seed + 10, 12)]
+    starts = [path[0][:3] for path in paths]
+    effort = TeamSearchEffort(model, starts)
+    arrival = []
+    for seq in range(13):
+        for drone in (0, 1):
+            x, y, z, _looked = paths[drone][seq]
+            observation = {"x": x, "y": y, "z": z} if seq else {}  # seq 0: its start
+            following = paths[drone][seq + 1][3] if seq < 12 else None
+            action = None if following is None else (LOOK if following else 0)
+            effort.report(drone, seq, observation, action)
+            arrival.append(paths[drone][seq])
+    half = ModelConfig(**{**model.__dict__, "p_target_move": 0.1})
+    p_success, p_area = _reference_pos(half, arrival)
+    assert effort.p_success == pytest.approx(p_success, abs=1e-12)
+    assert effort.p_in_searched_area == pytest.approx(p_area, abs=1e-12)
+    assert effort.reports == 26 and effort.p_success > 0.0
+
+
+@pytest.mark.parametrize(("drone", "seq", "observation", "field"), [
+    (2, 0, {}, "drone"), (True, 0, {}, "drone"), (0, 1, {"x": 0, "y": 0, "z": 1}, "seq"),
+    (1, 0, {}, "seq"), (1, 1, {"x": 9, "y": 0, "z": 1}, "x")])
+def test_a_bad_team_report_raises_and_changes_nothing(drone, seq, observation, field) -> None:
+    model = _field(n=5, p_target_move=0.1)
+    effort = TeamSearchEffort(model, [(2, 2, 2), (1, 1, 1)])
+    effort.report(1, 0, {}, LOOK)
+    before = (effort.miss_mass.copy(), effort.covered.copy(), effort.steps, effort.reports)
+    with pytest.raises(ValueError, match=f"^{field}: "):
+        effort.report(drone, seq, observation, LOOK)
+    assert np.array_equal(before[0], effort.miss_mass) and np.array_equal(before[1], effort.covered)
+    assert (effort.steps, effort.reports) == before[2:]
+    with pytest.raises(ValueError, match="team.starts"):
+        TeamSearchEffort(model, [])

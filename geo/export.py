@@ -5,7 +5,9 @@ GeoJSON and KML carry everything: the area, home, the last known point and its r
 flown path, each look, the searched cells with their cumulative POD, the belief as one
 polygon per cell with its `probability`, regions searched before, and the find. GPX holds
 only points and lines: waypoints (home, last known point, looks, find) and tracks (the
-flown path, the area's outline). Every feature says what it is in `kind`.
+flown path, the area's outline). Every feature says what it is in `kind`. A team mission
+has a path per drone (a feature, a placemark, a track each), and its looks and find say
+their `drone`; a single drone's export has no `drone` anywhere.
 
 Coordinates are WGS 84 longitude/latitude. Altitudes are above ground (home's level) and
 go in properties (`altitude_m`), not in a third coordinate, which GeoJSON and GPX read as

@@ -2,8 +2,9 @@
 
 It shows the area and its prior, the path flown and its looks, the time flown, the
 probability of success (POS) over time and the cumulative probability of detection (POD)
-per segment (`geo.trace` says how they are counted). Nothing is loaded from elsewhere:
-the page opens offline and prints as it shows.
+per segment (`geo.trace` says how they are counted). A team's drones each have their
+path and looks in their colour (the page's), a legend, and a line in the facts. Nothing is
+loaded from elsewhere: the page opens offline and prints as it shows.
 """
 
 from __future__ import annotations

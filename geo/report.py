@@ -132,10 +132,13 @@ def _map_svg(trace: MissionTrace) -> str:
         if len(path_e) < 2:
             continue
         centres = " ".join(xy(a, b) for a, b in zip(path_e, path_n, strict=True))
+        if drone is not None:  # a white edge, as the PDF's
+            parts.append(f'<polyline points="{centres}" fill="none" stroke="#ffffff" '
+                         'stroke-width="4" stroke-opacity="0.9"/>')
         parts.append(f'<polyline points="{centres}" fill="none" stroke="{path_colour(drone)}" '
-                     'stroke-width="1.5" stroke-opacity="0.8"'
-                     + ("/>" if drone is None else
-                        f' data-drone="{drone}"><title>drone {drone}</title></polyline>'))
+                     + ('stroke-width="1.5" stroke-opacity="0.8"/>' if drone is None else
+                        f'stroke-width="2" data-drone="{drone}"><title>drone {drone}</title>'
+                        '</polyline>'))
     for le, ln, look in layers.looks:
         x, y = xy(le, ln).split(",")
         colour = "#cb181d" if look.detection else "#ffffff"
@@ -293,7 +296,7 @@ def drone_rows(trace: MissionTrace) -> list[tuple[str, str]]:
         elif trace.state == "found":
             result = "did not find it"
         else:
-            result = "the target not found"
+            result = "did not find the target"
         rows.append((f"drone {drone}", f"{_count(trace.drone_steps(drone), 'step')}, "
                      f"{_count(len(trace.looks_by_drone[drone]), 'look')}; {result}"))
     return rows

@@ -26,7 +26,7 @@ from typing import Any
 
 import matplotlib
 import numpy as np
-from matplotlib import colormaps
+from matplotlib import colormaps, patheffects
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.colors import ListedColormap
@@ -94,8 +94,15 @@ def _draw_map(ax: Axes, layers: ReportMap, values: np.ndarray, shown: np.ndarray
         ax.plot(*layers.lkp, marker="x", color="black", markersize=10, markeredgewidth=2.5,
                 linestyle="none")
     for drone, path_e, path_n in layers.paths:
-        if len(path_e) >= 2:
-            ax.plot(path_e, path_n, color=path_colour(drone), linewidth=1.2, alpha=0.85)
+        if len(path_e) < 2:
+            continue
+        if drone is None:
+            ax.plot(path_e, path_n, color=PATH, linewidth=1.2, alpha=0.85)
+        else:
+            # A white edge: the page's drone colours include an orange as dark as the
+            # likeliest cells'.
+            ax.plot(path_e, path_n, color=path_colour(drone), linewidth=1.8, zorder=2.5,
+                    path_effects=[patheffects.withStroke(linewidth=3.6, foreground="white")])
     if layers.looks:
         looks_e, looks_n, looks = zip(*layers.looks, strict=True)
         ax.scatter(looks_e, looks_n, s=22, zorder=3, linewidths=0.9,

@@ -175,6 +175,8 @@ def test_the_report_is_one_page_with_its_charts_and_nothing_from_elsewhere():
     final_pos = trace.pos_over_time()[-1][2]
     assert rows["probability of success"] == f"{final_pos:.3f}" and final_pos > 0.0
     assert rows["state"] == "found" and rows["looks"] == str(len(trace.looks))
+    assert "drone 0" not in rows and not tree.xpath("//g[@class='legend']")  # no team
+    assert rows["outcome"] == f"found at step {trace.found.seq}"
     segments = tree.xpath("//table[@class='segments']//tr")[1:]
     poa = sum(float(r.xpath("string(td[3])")) for r in segments)
     assert poa == pytest.approx(1.0, abs=0.01)

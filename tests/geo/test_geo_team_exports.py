@@ -179,7 +179,7 @@ def test_the_page_draws_each_drone_in_its_colour_with_a_legend_and_a_line_each()
     _plan, trace, cells, steps = scripted_team_flight()
     page = render_report(trace)
     tree = html.fromstring(page)
-    lines = tree.xpath("(//svg)[1]//polyline")
+    lines = tree.xpath("(//svg)[1]//polyline[@data-drone]")
     assert [(line.get("data-drone"), line.get("stroke")) for line in lines] == [
         ("0", DRONE_COLOURS[0]), ("1", DRONE_COLOURS[1])]
     legend = tree.xpath("(//svg)[1]//g[@class='legend']")[0]

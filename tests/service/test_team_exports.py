@@ -118,7 +118,7 @@ def test_the_kml_and_gpx_exports_read_back_per_drone(team_flown):
 def test_the_summary_names_each_drone_in_its_colour(team_flown):
     mission, flight, got, _log = team_flown
     tree = html.fromstring(got["html"].text)
-    strokes = [line.get("stroke") for line in tree.xpath("(//svg)[1]//polyline")]
+    strokes = [line.get("stroke") for line in tree.xpath("(//svg)[1]//polyline[@data-drone]")]
     assert strokes == list(DRONE_COLOURS[:DRONES])
     facts, _segments = html_tables(got["html"].text)
     last = flight.decisions[-1]

@@ -98,7 +98,8 @@ def _map_svg(trace: MissionTrace) -> str:
     layers = report_map(trace)
     e0, e1, n0, n1 = layers.extent
     scale = MAP_PX / layers.span_m
-    width, height = (e1 - e0) * scale, (n1 - n0) * scale + 40
+    legend_h = 0 if trace.drones is None else 20  # a team's legend: a row of its own
+    width, height = (e1 - e0) * scale, (n1 - n0) * scale + 40 + legend_h
 
     def xy(e: float, nn: float) -> str:
         return f"{(e - e0) * scale:.1f},{(n1 - nn) * scale:.1f}"
@@ -155,18 +156,19 @@ def _map_svg(trace: MissionTrace) -> str:
                      'stroke-width="3"><title>found</title></circle>')
     # Scale bar (bottom left) and north arrow (top right): the local frame's y is north.
     bar_m = layers.bar_m
-    base = height - 15
+    base = height - 15 - legend_h
     parts.append(f'<path d="M10,{base} h{bar_m * scale:.1f}" stroke="#000" stroke-width="3"/>'
                  f'<text x="10" y="{base - 6}" font-size="12">{bar_m:g} m</text>')
     parts.append(f'<path d="M{width - 20:.0f},40 l-7,14 h14 z" fill="#000"/>'
                  f'<text x="{width - 24:.0f}" y="34" font-size="13" font-weight="bold">N</text>')
     if trace.drones is not None:
-        # The legend of a team's paths, along the bottom right of the scale bar.
+        # The legend of a team's paths, under the scale bar.
         parts.append('<g class="legend">')
+        row = height - 6
         for drone in range(trace.drones):
-            x0 = width - 80 * (trace.drones - drone) - 10
-            parts.append(f'<path d="M{x0:.1f},{base - 4} h18" stroke="{drone_colour(drone)}" '
-                         f'stroke-width="3"/><text x="{x0 + 22:.1f}" y="{base}" '
+            x0 = 10 + 80 * drone
+            parts.append(f'<path d="M{x0:.1f},{row - 4:.1f} h18" stroke="{drone_colour(drone)}" '
+                         f'stroke-width="3"/><text x="{x0 + 22:.1f}" y="{row:.1f}" '
                          f'font-size="12">drone {drone}</text>')
         parts.append("</g>")
     parts.append("</svg>")
@@ -347,8 +349,8 @@ figure {{ margin: 1em 0; }} figcaption {{ font-size: 0.9em; color: #555; }}
 <h2>Area, prior and path</h2>
 <figure>{_map_svg(trace)}<figcaption>The search area (outline), its prior (darker:
 likelier), the rings of the subject category around the last known point (cross), home
-(green square), the path flown ({escape(_path_words(trace))}) and its looks (circles; red:
-the detector said seen), the find (red ring).</figcaption></figure>
+(green square), the path flown ({escape(_path_words(trace))}) and its looks (circles; red: the detector said
+seen), the find (red ring).</figcaption></figure>
 <h2>Probability of success over time</h2>
 <figure>{_pos_svg(trace)}<figcaption>POS = sum over cells of prior × cumulative POD,
 after each look; a look from level z detects with probability O_A^(z-1).</figcaption>

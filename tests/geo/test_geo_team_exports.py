@@ -264,3 +264,18 @@ def test_a_step_of_a_drone_outside_the_team_is_refused():
         bad = [*steps[:3], {**steps[3], "drone": drone}]
         with pytest.raises(ValueError, match="steps: a step of drone"):
             MissionTrace("t1", "flying", config, bad)
+
+
+def test_a_team_that_has_not_reported_yet_exports_its_starts_and_no_path():
+    _plan, flown, _cells, _steps = scripted_team_flight()
+    config = {"model": flown.model_fields, "area": flown.area,
+              "team": {"drones": 2, "starts": [{"x": 0, "y": 0, "z": 2},
+                                               {"x": 0, "y": 0, "z": 1}]}}
+    trace = MissionTrace("t0", "ready", config, [])
+    assert [[(p.drone, p.seq) for p in path] for path in trace.paths] == [[(0, 0)], [(1, 0)]]
+    assert not by_kind(to_geojson(trace), "path")  # a LineString needs two vertices
+    gpx = gpxpy.parse(export(trace, "gpx").decode())
+    assert [len(t.segments[0].points) for t in gpx.tracks if t.type == "path"] == [1, 1]
+    facts, _segments = html_tables(render_report(trace))
+    assert facts["drone 0"] == "0 steps, 0 looks; did not find the target"
+    assert facts["probability of success"] == "0.000"

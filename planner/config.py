@@ -48,7 +48,8 @@ TEAM_ALGORITHMS = ("team-search", "sector-lawnmower")
 # (planner.team_policy.TeamPolicy flies those; make_policy refuses them).
 PLANNER_ALGORITHMS = (*ALGORITHMS, *TEAM_ALGORITHMS)
 # How a drone planned after others takes their intentions (planner.team_search).
-TEAM_COORDINATIONS = ("arrival", "macro", "next", "sector", "voronoi", "none")
+TEAM_COORDINATIONS = ("arrival", "arrival-commit", "arrival-sweep", "macro", "next", "sector",
+                      "voronoi", "none")
 LEAF_VALUES = ("belief", "belief-tour", "mdp", "point-based", "rollout", "rollout-policy")
 BELIEFS = ("exact", "particle")
 

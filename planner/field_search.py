@@ -910,6 +910,7 @@ class FieldSearch:
         # the root's order of cells.
         self._scratch_bytes = m * self.levels * 16 + m * 8
         self.macro: tuple[int, int, int] | None = None
+        self._valued = 0  # candidates the last plan valued (their values in self._values)
 
     @property
     def nbytes(self) -> int:
@@ -923,6 +924,17 @@ class FieldSearch:
 
     def reset(self) -> None:
         self.macro = None
+        self._valued = 0
+
+    def look_value(self, look: tuple[int, int, int]) -> float | None:
+        """The value the last `plan` gave flying to `look` (x, y, z) and looking there; None
+        when it was not one of that plan's candidates (a team planner compares the macro a
+        drone is flying with the plan's best)."""
+        for j in range(self._valued):
+            if tuple(int(v) for v in self._candidates[j]) == tuple(look):
+                value = float(self._values[j])
+                return value if value >= 0.0 else None
+        return None
 
     def plan(self, belief: np.ndarray, where: int, steps_left: int, simulations: int | None,
              time_ms: float | None) -> tuple[int, dict]:
@@ -998,6 +1010,7 @@ class FieldSearch:
                             np.array([u], dtype=np.int64), self.accuracies, x0, y0, z0, 2,
                             settings.tour_cells, *args, values, self._leaves)
                 expanded += 1
+        self._valued = count
         best = int(np.argmax(values[:count])) if count else -1
         if best >= 0 and values[best] > tour:
             cx, cy, cz = (int(v) for v in self._candidates[best])

@@ -55,7 +55,7 @@ import numpy as np
 
 from planner._numba import jit
 from planner.config import LOOK, TEAM_COORDINATIONS
-from planner.field_search import FieldSearch, FieldSearchSettings
+from planner.field_search import FieldSearch, FieldSearchSettings, step_toward
 from planner.models import (
     FP_OBS_ACCURACY,
     FP_P_MOVE,
@@ -72,15 +72,21 @@ class TeamSearchSettings:
     """Knobs of the team search.
 
     coordination: how a drone takes the others' intentions (module docstring): `arrival`,
-        `macro`, `next`, `sector` or `none`. `arrival`: measured against the others in the
-        team-search study in docs/studies/.
+        `arrival-commit`, `arrival-sweep`, `macro`, `next`, `sector`, `voronoi` or `none`.
+        `arrival`: measured against the others in the team-search studies in docs/studies/.
     tour_horizon: steps of a touring drone's projected tour whose cells are taken as misses
-        (`arrival`, `macro`): the cells it reaches within that many expected steps.
+        (the `arrival` family, `macro`): the cells it reaches within that many expected steps.
+    commit_margin: `arrival-commit`: a drone keeps flying to the look it is flying to while
+        that look's value is at least (1 - commit_margin) times the plan's best.
+    sweeps: `arrival-sweep`: re-planning sweeps over the team after its first pass, each
+        drone against the others' newest intentions, as the round's budget allows.
     field: the single-drone planner's settings.
     """
 
     coordination: str = "arrival"
     tour_horizon: int = 8
+    commit_margin: float = 0.1
+    sweeps: int = 1
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 
     def __post_init__(self) -> None:
@@ -90,6 +96,17 @@ class TeamSearchSettings:
         if isinstance(self.tour_horizon, bool) or not isinstance(self.tour_horizon, int) \
                 or not 0 <= self.tour_horizon <= 256:
             raise ValueError(f"tour_horizon: {self.tour_horizon!r} is outside [0, 256]")
+        if isinstance(self.commit_margin, bool) \
+                or not isinstance(self.commit_margin, int | float) \
+                or not 0.0 <= self.commit_margin < 1.0:
+            raise ValueError(f"commit_margin: {self.commit_margin!r} is outside [0, 1)")
+        if isinstance(self.sweeps, bool) or not isinstance(self.sweeps, int) \
+                or not 0 <= self.sweeps <= 4:
+            raise ValueError(f"sweeps: {self.sweeps!r} is outside [0, 4]")
+
+
+# Coordinations that plan on the others' intentions with their arrival times.
+ARRIVAL_FAMILY = ("arrival", "arrival-commit", "arrival-sweep")
 
 
 # --- kernels ---------------------------------------------------------------------------------
@@ -399,7 +416,7 @@ class TeamSearch:
         n, k = self.n, self.drones
         coordination = self.settings.coordination
         view = self._work
-        if coordination == "arrival":
+        if coordination in ARRIVAL_FAMILY:
             view = self._arrival_view(cells, i)
         if coordination == "voronoi":
             xs = np.array([c[0] for c in cells], dtype=np.int64)
@@ -412,14 +429,27 @@ class TeamSearch:
             if restrict_to_columns(self._work, n, x_lo, x_hi, self._sector) > 0.0:
                 view = self._sector
         search = self.searches[i]
+        flying = search.macro
         proposed, stats = search.plan(view, where_of(n, cells[i]), steps_left, simulations, share)
+        if coordination == "arrival-commit" and flying is not None and flying[2] >= 2 \
+                and search.macro != flying and cells[i] != flying:
+            # Another drone's new intention or a look's outcome tilts the plan a little: keep
+            # the look the drone is flying to unless the best is clearly better, so that it
+            # gets there rather than turning every round.
+            kept = search.look_value(flying)
+            best = float(stats["value"])
+            if kept is not None and best > 0.0 and kept >= (1.0 - self.settings.commit_margin) * best:
+                search.macro = flying
+                proposed = step_toward(*cells[i], *flying)
+                stats = {**stats, "value": kept, "macro": f"look ({flying[0]}, {flying[1]}) at "
+                         f"z={flying[2]} (kept)"}
         macro = search.macro
         goal = macro if macro is not None else intended_cell(n, self.levels, cells[i], proposed)
         action, replaced = legal_action(n, self.levels, cells, reserved, i, proposed, goal,
                                         self.rng)
         if coordination in ("macro", "next") and i + 1 < k:
             self._leave_misses(cells[i], action, macro)
-        if coordination == "arrival":
+        if coordination in ARRIVAL_FAMILY:
             self._intents[i] = self._intent(view, cells[i], action, macro)
         return action, stats, replaced
 
@@ -438,28 +468,44 @@ class TeamSearch:
         k = self.drones
         cells = self._check(belief, wheres)
         reserved: list[Cell | None] = [None] * k
-        actions: list[int] = []
-        macros: list[str] = []
+        actions: list[int] = [LOOK] * k
+        macros: list[str] = [""] * k
+        flying = [search.macro for search in self.searches]
         leaves = 0
-        refused = 0
-        for i in range(k):
+        refused = [False] * k
+        slowest = 0.0  # ms: the longest single drone's plan of this round
+        order = list(range(k))
+        if self.settings.coordination == "arrival-sweep":
+            order += list(range(k)) * self.settings.sweeps
+        replans = 0
+        for turn, i in enumerate(order):
             share = None
+            spent = (time.perf_counter_ns() - began) / 1e6
             if time_ms is not None:
-                spent = (time.perf_counter_ns() - began) / 1e6
-                share = max(time_ms - spent, 0.0) / (k - i)
+                share = max(time_ms - spent, 0.0) / max(k - turn, 1)
+            if turn >= k:
+                # A re-plan only when what is left of the budget holds another plan as long
+                # as the slowest so far, so that the round still ends within time_ms.
+                if time_ms is not None and time_ms - spent < slowest:
+                    break
+                self.searches[i].macro = flying[i]
+                reserved[i] = None
+                replans += 1
+            planning = time.perf_counter_ns()
             action, stats, replaced = self._plan_drone(i, cells, reserved, steps_left, share,
                                                        simulations)
+            slowest = max(slowest, (time.perf_counter_ns() - planning) / 1e6)
             leaves += int(stats["simulations"])
-            refused += replaced
+            refused[i] = replaced
             reserved[i] = intended_cell(self.n, self.levels, cells[i], action)
-            actions.append(action)
-            macros.append(str(stats.get("macro")))
-        if self.settings.coordination == "arrival":
+            actions[i] = action
+            macros[i] = str(stats.get("macro"))
+        if self.settings.coordination in ARRIVAL_FAMILY:
             # A round passes before the later drones' intentions are read again.
             self._age_intents(1.0)
         elapsed_ms = (time.perf_counter_ns() - began) / 1e6
-        return actions, {"simulations": leaves, "elapsed_ms": elapsed_ms, "refused": refused,
-                         "macros": macros}
+        return actions, {"simulations": leaves, "elapsed_ms": elapsed_ms,
+                         "refused": sum(refused), "macros": macros, "replans": replans}
 
     def forget(self, i: int) -> None:
         """Drone i has landed: its intention no longer counts for the others."""
@@ -485,7 +531,7 @@ class TeamSearch:
         others = [None if j == i else cell for j, cell in enumerate(reserved)]
         action, stats, replaced = self._plan_drone(i, cells, others, steps_left, time_ms,
                                                    simulations)
-        if self.settings.coordination == "arrival":
+        if self.settings.coordination in ARRIVAL_FAMILY:
             self._age_intents(1.0 / self.drones)
         stats = {**stats, "replaced": bool(replaced),
                  "elapsed_ms": (time.perf_counter_ns() - began) / 1e6}

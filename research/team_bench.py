@@ -81,9 +81,11 @@ def parse_team_policy(text: str) -> TeamPolicy:
 
 
 def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
-                 seed: int, tour_horizon: int | None = None) -> Setting:
+                 seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
+                 sweeps: int | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
-    versions and the planner's settings)."""
+    versions and the planner's settings; a knob of one coordination only with it, so that
+    the others' keys do not change with it)."""
     from planner.field_search import FIELD_SEARCH_VERSION
     from planner.team_search import TeamSearchSettings
 
@@ -91,21 +93,35 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
     key: dict[str, Any] = {"scenario": scenario.name, "bench": "team",
                            "starts": [list(c) for c in team_starts(scenario, drones)],
                            "version": TEAM_BENCH_VERSION}
+    label = f"{scenario.name}/{policy.label}"
     if policy.algorithm == "team-search":
         default = TeamSearchSettings()
-        settings = TeamSearchSettings(coordination=policy.coordination or default.coordination,
-                                      tour_horizon=default.tour_horizon if tour_horizon is None
-                                      else tour_horizon)
+        settings = TeamSearchSettings(
+            coordination=policy.coordination or default.coordination,
+            tour_horizon=default.tour_horizon if tour_horizon is None else tour_horizon,
+            commit_margin=default.commit_margin if commit_margin is None else commit_margin,
+            sweeps=default.sweeps if sweeps is None else sweeps)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
+        stored = asdict(settings)
+        # Knobs of one coordination: in the planner and the key only with it.
+        for name, coordination in (("commit_margin", "arrival-commit"),
+                                   ("sweeps", "arrival-sweep")):
+            if settings.coordination == coordination:
+                planner[name] = stored[name]
+            del stored[name]
+        knobs = []
         if settings.tour_horizon != default.tour_horizon:
             # Only when not the default: the default's stored episodes keep their key.
             planner["tour_horizon"] = settings.tour_horizon
-        key["search"] = {"settings": asdict(settings), "field_search_version": FIELD_SEARCH_VERSION}
-    label = f"{scenario.name}/{policy.label}/k{drones}"
-    if "tour_horizon" in planner:
-        label = f"{scenario.name}/{policy.label}[horizon={planner['tour_horizon']}]/k{drones}"
-    return Setting(label, scenario.model.to_dict(), planner, key)
+            knobs.append(f"horizon={settings.tour_horizon}")
+        for name in ("commit_margin", "sweeps"):
+            if name in planner and planner[name] != getattr(default, name):
+                knobs.append(f"{name.replace('_', '-')}={planner[name]}")
+        if knobs:
+            label += f"[{','.join(knobs)}]"
+        key["search"] = {"settings": stored, "field_search_version": FIELD_SEARCH_VERSION}
+    return Setting(f"{label}/k{drones}", scenario.model.to_dict(), planner, key)
 
 
 def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int) -> dict[str, Any]:
@@ -125,9 +141,12 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
     world = TeamWorld(model, starts, seed=seed, stream=WORLD_STREAM + index)
     belief = TeamBelief(model, starts)
     if planner["algorithm"] == "team-search":
-        settings = TeamSearchSettings(coordination=str(planner["coordination"]),
-                                      tour_horizon=int(planner.get("tour_horizon",
-                                                                   TeamSearchSettings.tour_horizon)))
+        default = TeamSearchSettings()
+        settings = TeamSearchSettings(
+            coordination=str(planner["coordination"]),
+            tour_horizon=int(planner.get("tour_horizon", default.tour_horizon)),
+            commit_margin=float(planner.get("commit_margin", default.commit_margin)),
+            sweeps=int(planner.get("sweeps", default.sweeps)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 # Pure Python, no numba: the help texts state the model's own defaults.
-from planner.config import ARTICLE_GRID, ModelConfig
+from planner.config import ARTICLE_GRID, TEAM_COORDINATIONS, ModelConfig
 
 logger = logging.getLogger(__name__)
 
@@ -762,8 +762,13 @@ def _team_bench(args: argparse.Namespace) -> int:
         time_ms = None if args.time_ms in ("none", None) else _floats(args.time_ms, "--time-ms")[0]
         if args.tour_horizon is not None and not 0 <= args.tour_horizon <= 256:
             raise ValueError(f"--tour-horizon: {args.tour_horizon} is outside [0, 256]")
+        if args.commit_margin is not None and not 0.0 <= args.commit_margin < 1.0:
+            raise ValueError(f"--commit-margin: {args.commit_margin} is outside [0, 1)")
+        if args.sweeps is not None and not 0 <= args.sweeps <= 4:
+            raise ValueError(f"--sweeps: {args.sweeps} is outside [0, 4]")
         settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed,
-                                      tour_horizon=args.tour_horizon)
+                                      tour_horizon=args.tour_horizon,
+                                      commit_margin=args.commit_margin, sweeps=args.sweeps)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
         return _fail(str(error))
@@ -850,7 +855,7 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              f"{','.join(_team_default_only())})")
     parser.add_argument("--policies", default=TEAM_POLICIES, metavar="LIST",
                         help=f"comma-separated: team-search (arrival, or team-search:NAME "
-                             f"with NAME one of arrival, macro, next, sector, none) and "
+                             f"with NAME one of {', '.join(TEAM_COORDINATIONS)}) and "
                              f"sector-lawnmower (default {TEAM_POLICIES})")
     parser.add_argument("--drones", default="1,2,4", metavar="LIST",
                         help="team sizes, each 1 to 4 (default 1,2,4)")
@@ -864,6 +869,13 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--tour-horizon", type=int, default=None,
                         help="team-search: steps of a touring drone's intention taken as misses "
                              "by the others (the planner's own when not given)")
+    parser.add_argument("--commit-margin", type=float, default=None,
+                        help="team-search:arrival-commit: a drone keeps the look it flies to "
+                             "while its value is within this share of the best (the planner's "
+                             "own when not given)")
+    parser.add_argument("--sweeps", type=int, default=None,
+                        help="team-search:arrival-sweep: re-planning sweeps after the round's "
+                             "first pass, as the budget allows (the planner's own when not given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
     parser.add_argument("--report", default=None,
                         help="the Markdown report (default OUT/team-results.md; its figures go "

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner.belief import search_belief_update
-from planner.config import DOWN, EAST, LOOK, NORTH, UP, WEST, ModelConfig
+from planner.config import DOWN, EAST, LOOK, NORTH, TEAM_COORDINATIONS, UP, WEST, ModelConfig
 from planner.models import DET_FOUND, DET_NEGATIVE, DET_NONE, DET_POSITIVE
 from planner.problem import SearchProblem
 from planner.team import (
@@ -256,6 +256,12 @@ def test_settings_are_checked() -> None:
         TeamSearchSettings(coordination="joint")
     with pytest.raises(ValueError, match="^tour_horizon: "):
         TeamSearchSettings(tour_horizon=-1)
+    for margin in (-0.1, 1.0, True, "0.1"):
+        with pytest.raises(ValueError, match="^commit_margin: "):
+            TeamSearchSettings(commit_margin=margin)
+    for sweeps in (-1, 5, 1.0):
+        with pytest.raises(ValueError, match="^sweeps: "):
+            TeamSearchSettings(sweeps=sweeps)
 
 
 # --- the planner's kernels ------------------------------------------------------------------------
@@ -322,8 +328,7 @@ def _problem(n: int, levels: int) -> SearchProblem:
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data(), n=st.integers(3, 8), levels=st.integers(1, 4), k=st.integers(1, 4),
-       coordination=st.sampled_from(["macro", "arrival", "next", "sector", "voronoi",
-                                     "none"]))
+       coordination=st.sampled_from(TEAM_COORDINATIONS))
 def test_the_team_planner_never_puts_two_drones_in_one_cell_and_level(data, n, levels, k,
                                                                       coordination) -> None:
     levels = min(levels, n)
@@ -398,6 +403,110 @@ def test_the_team_planner_spreads_drones_that_start_together() -> None:
     assert [nearer_east(c) for c in ends["macro"]] == [False, True]
     assert [nearer_east(c) for c in ends["arrival"]] == [False, True]
     assert [nearer_east(c) for c in ends["none"]] == [False, False]
+
+
+def _two_blocks(n: int, west: float, east: float) -> np.ndarray:
+    """A belief of two 5x5 blocks of mass, at x 1-5 and 15-19, rows 12-16."""
+    belief = np.full(n * n, 1e-4)
+    for y in range(12, 17):
+        for x in range(1, 6):
+            belief[y * n + x] = west
+        for x in range(15, 20):
+            belief[y * n + x] = east
+    return belief
+
+
+@pytest.mark.parametrize(("east", "turns_east"), [(0.5, {"arrival": False, "commit": False}),
+                                                  (1.2, {"arrival": True, "commit": False}),
+                                                  (3.0, {"arrival": True, "commit": True})])
+def test_a_committed_drone_keeps_its_look_unless_another_is_clearly_better(east, turns_east
+                                                                          ) -> None:
+    """One drone starts for a look at the west block; the east block then grows. `arrival`
+    turns east as soon as the east look is worth more; `arrival-commit` (margin 0.3) only when
+    it is worth clearly more, its kept look's value within the margin of the best."""
+    n = 21
+    problem = SearchProblem(field(n=n, levels=4, p_move=1.0, obs_accuracy=0.95))
+    for coordination, name in (("arrival", "arrival"), ("arrival-commit", "commit")):
+        belief = _two_blocks(n, 1.0, 0.5)
+        team = TeamSearch(problem, 1, TeamSearchSettings(coordination=coordination,
+                                                         commit_margin=0.3))
+        cells = [(10, 0, 4)]
+        actions, _ = team.plan(belief, [where_of(n, cells[0])], 100, None, None)
+        first = team.searches[0].macro
+        assert first is not None and first[0] < 10  # the west block
+        cells = check_round(n, 4, cells, actions)
+        belief = _two_blocks(n, 1.0, east)
+        for _ in range(2):
+            actions, stats = team.plan(belief, [where_of(n, cells[0])], 100, None, None)
+            macro = team.searches[0].macro
+            assert macro is not None and (macro[0] > 10) == turns_east[name], (name, macro)
+            # Kept only where arrival turned: otherwise the plan's best is the west look.
+            kept = name == "commit" and turns_east["arrival"] and not turns_east["commit"]
+            assert stats["macros"][0].endswith("(kept)") == kept
+            cells = check_round(n, 4, cells, actions)
+
+
+def test_a_looks_value_is_the_last_plans() -> None:
+    n = 21
+    problem = SearchProblem(field(n=n, levels=4, p_move=1.0, obs_accuracy=0.95))
+    search = TeamSearch(problem, 1).searches[0]
+    belief = _two_blocks(n, 1.0, 0.5)
+    _, stats = search.plan(belief / belief.sum(), where_of(n, (10, 0, 4)), 100, None, None)
+    assert search.macro is not None
+    assert search.look_value(search.macro) == pytest.approx(stats["value"])
+    assert search.look_value((0, 0, 0)) is None
+    search.reset()
+    assert search.look_value(search.macro or (0, 0, 0)) is None
+
+
+def test_a_sweep_splits_drones_that_start_together_a_round_sooner() -> None:
+    """Two drones side by side, a heavy cell nearer the second and a lighter one to the west.
+    In the first round both go for the heavy one (the first plans before the second has an
+    intention, the second gets there first); `arrival` sends the first west a round later,
+    when it sees the second's intention; one sweep (`arrival-sweep`) in the first round."""
+    n = 15
+    problem = SearchProblem(field(n=n, levels=3, p_move=1.0))
+    west = {}
+    for coordination in ("arrival", "arrival-sweep"):
+        belief = np.full(n * n, 1e-6)
+        belief[7 * n + 10] = 1.0
+        belief[7 * n + 2] = 0.7
+        team = TeamSearch(problem, 2, TeamSearchSettings(coordination=coordination))
+        cells = [(7, 0, 2), (8, 0, 2)]
+        west[coordination] = []
+        for _ in range(3):
+            actions, stats = team.plan(belief, [where_of(n, c) for c in cells], 100, None, None)
+            assert stats["replans"] == (2 if coordination == "arrival-sweep" else 0)
+            west[coordination].append(stats["macros"][0] == "tour from (2, 7)")
+            assert stats["macros"][1] == "tour from (10, 7)"
+            cells = check_round(n, 3, cells, actions)
+    assert west["arrival"] == [False, False, True]
+    assert west["arrival-sweep"] == [False, True, True]
+
+
+def test_no_sweep_is_arrival_and_a_spent_budget_stops_the_sweep() -> None:
+    from research.field_bench import Scenario
+    from research.team_bench import run_team_episode
+
+    model = field(n=9, levels=3, max_steps=40, p_target_move=0.05)
+    scenario = Scenario("small", model, {"x": 4, "y": 0, "z": 3})
+    planner = {"algorithm": "team-search", "drones": 3, "seed": 4, "time_ms": None,
+               "coordination": "arrival"}
+    arrival = run_team_episode(scenario, planner, 1)
+    no_sweep = run_team_episode(scenario, {**planner, "coordination": "arrival-sweep",
+                                           "sweeps": 0}, 1)
+    for record in (arrival, no_sweep):
+        record.pop("latencies_ms")
+    assert no_sweep == arrival
+    team = TeamSearch(SearchProblem(model), 3, TeamSearchSettings(coordination="arrival-sweep",
+                                                                  sweeps=2))
+    belief = np.full(81, 1 / 81)
+    wheres = [where_of(9, c) for c in [(4, 0, 3), (5, 0, 3), (3, 0, 3)]]
+    assert team.plan(belief, wheres, 40, None)[1]["replans"] == 6
+    # No time left after the first pass: no re-plan, still a legal round.
+    actions, stats = team.plan(belief, wheres, 40, 0.0)
+    assert stats["replans"] == 0
+    check_round(9, 3, [(4, 0, 3), (5, 0, 3), (3, 0, 3)], actions)
 
 
 # --- the baseline ---------------------------------------------------------------------------------

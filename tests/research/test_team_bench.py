@@ -118,6 +118,8 @@ def test_the_command_runs_resumes_and_reports(scenario_file: Path, tmp_path: Pat
     ("--policies", "team-search:joint", "coordination is not one of"),
     ("--episodes", "0", "--episodes: must be at least 1"),
     ("--tour-horizon", "-1", "--tour-horizon: -1 is outside [0, 256]"),
+    ("--commit-margin", "1.5", "--commit-margin: 1.5 is outside [0, 1)"),
+    ("--sweeps", "9", "--sweeps: 9 is outside [0, 4]"),
 ])
 def test_bad_input_is_a_clear_error_and_runs_nothing(scenario_file: Path, tmp_path: Path,
                                                      capsys, flag, value, message) -> None:
@@ -143,3 +145,26 @@ def test_the_ratios_to_one_drone_and_to_the_baseline() -> None:
                        summary("sector-lawnmower/k2", 240), summary("sector-lawnmower/k1", 280)])
     assert "| s | team-search[arrival] | 2 | 120.0 | 0.60x | 50% below |" in rows
     assert "| s | sector-lawnmower | 2 | 240.0 | 0.86x | n/a |" in rows
+
+
+def test_a_coordinations_knob_keys_only_its_own_settings(scenario) -> None:
+    """`arrival`'s stored episodes keep their key whatever another coordination's knob;
+    `arrival-commit`'s margin and `arrival-sweep`'s sweeps are in theirs, and in the label
+    when not the default."""
+    from research.team_bench import TeamPolicy, team_setting
+
+    def setting(coordination: str, **knobs):
+        return team_setting(scenario, TeamPolicy("team-search", coordination), 2, time_ms=100.0,
+                            seed=1, **knobs)
+
+    arrival = setting("arrival")
+    assert setting("arrival", commit_margin=0.5, sweeps=2).key == arrival.key
+    assert "commit_margin" not in arrival.planner and "sweeps" not in arrival.planner
+    commit = setting("arrival-commit")
+    wider = setting("arrival-commit", commit_margin=0.3)
+    assert commit.key != wider.key and wider.planner["commit_margin"] == 0.3
+    assert wider.label == "small-walking/team-search[arrival-commit][commit-margin=0.3]/k2"
+    assert setting("arrival-sweep", sweeps=2).planner["sweeps"] == 2
+    assert setting("arrival-sweep", sweeps=2).key != setting("arrival-sweep").key
+    record = run_team_episode(scenario, wider.planner, 0)
+    assert record["steps"] >= 1

@@ -20,6 +20,15 @@ greedy tour from its next cell (mass discounted by travel, as the planner's own 
   those after it with the ones they planned at the decision before. So a drone that plans first does not
   claim an area that a later one would reach sooner, and the first drone, too, plans
   around the others.
+- `arrival-commit`: `arrival`, and a drone flying to a look keeps it, rather than turning to
+  the plan's new best, while the look's value is at least (1 - `commit_margin`) times the
+  best's (`FieldSearch.look_value`): the others' intentions change every round, and with
+  them each drone's best, so that drones turned away from looks they were flying to.
+- `arrival-sweep`: `arrival`, then `sweeps` re-planning passes over the team within the
+  round, each drone (its macro as it was before the round) against every other's newest
+  intention, legal against every other's newest reservation; a re-plan starts only while
+  what is left of the round's budget holds one as long as the slowest so far. In
+  `plan_drone` (one drone's step) it is `arrival`.
 - `macro`: the intentions of the drones planned before it in the same decision, whoever
   gets there first.
 - `next`: their next step's look or level-1 cell only.
@@ -31,7 +40,8 @@ greedy tour from its next cell (mass discounted by travel, as the planner's own 
   belief if those hold no mass.
 - `none`: no conditioning: every drone plans on the team's belief alone.
 
-The choice among them was measured (`docs/team-search.md`).
+The choice among them was measured (`docs/team-search.md`; the two `arrival` variants in
+the team-planner study in docs/studies/, where neither beat `arrival`).
 
 Deconfliction (`planner.team`'s rule): each drone's action is checked against the cells
 the team holds and the reservations of the drones planned before it; a refused action is

@@ -352,6 +352,27 @@ def test_the_team_planner_never_puts_two_drones_in_one_cell_and_level(data, n, l
         wheres = [where_of(n, c) for c in cells]
 
 
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), k=st.integers(2, 4), sweeps=st.integers(1, 2))
+def test_a_sweeps_re_plans_never_put_two_drones_in_one_cell_and_level(data, k, sweeps) -> None:
+    """The re-plans of `arrival-sweep` on a crowded small field: each re-plan must respect
+    the others' newest reservations."""
+    n, levels = 3, data.draw(st.integers(1, 2))
+    all_cells = [(x, y, z) for x in range(n) for y in range(n) for z in range(1, levels + 1)]
+    picks = data.draw(st.lists(st.integers(0, len(all_cells) - 1), min_size=k, max_size=k,
+                               unique=True))
+    cells = [all_cells[i] for i in picks]
+    belief = np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n * n,
+                                         max_size=n * n))) + 1e-9
+    team = TeamSearch(_problem(n, levels), k, TeamSearchSettings(coordination="arrival-sweep",
+                                                                 sweeps=sweeps),
+                      seed=data.draw(st.integers(0, 9)))
+    for _ in range(4):
+        actions, stats = team.plan(belief, [where_of(n, c) for c in cells], 50, None, None)
+        assert stats["replans"] == k * sweeps
+        cells = check_round(n, levels, cells, actions)  # raises if the rule is broken
+
+
 def test_the_team_planner_is_deterministic_for_a_seed() -> None:
     from research.field_bench import Scenario
     from research.team_bench import run_team_episode

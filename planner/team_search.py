@@ -23,7 +23,7 @@ greedy tour from its next cell (mass discounted by travel, as the planner's own 
 - `arrival-commit`: `arrival`, and a drone flying to a look keeps it, rather than turning to
   the plan's new best, while the look's value is at least (1 - `commit_margin`) times the
   best's (`FieldSearch.look_value`): the others' intentions change every round, and with
-  them each drone's best, so that drones turned away from looks they were flying to.
+  them each drone's best, which turns drones away from looks they are flying to.
 - `arrival-sweep`: `arrival`, then `sweeps` re-planning passes over the team within the
   round, each drone (its macro as it was before the round) against every other's newest
   intention, legal against every other's newest reservation; a re-plan starts only while

@@ -80,6 +80,9 @@ NORTH, SOUTH, EAST, WEST, UP, DOWN = range(6)
 MAX_LOOKS = 2  # looks a posterior carries: the depth of the expectimax
 MAX_SWEEP_TILES = 64
 FALSE_ALARM_STEPS = 3.0  # a look sweep's cost of a false alarm: looks and moves to clear it
+# The coverage tail's cost of a false alarm: the steps flown inside a false alarm's clearing
+# at 41x41 (the field-search diagnosis study in docs/studies/).
+COVERAGE_FALSE_ALARM_STEPS = 18.0
 
 # Part of every stored result's key (research.field_bench): raised whenever a change alters
 # the decisions on given settings, so that episodes flown by older code are never counted
@@ -122,6 +125,18 @@ class FieldSearchSettings:
         credit to a wide look. 0, none, the default: 1 was 29.9 and 8.3 mean steps worse at
         41x41 (static, walking) over 20 paired searches, more false alarms and a slower
         localisation (the field-search diagnosis study in docs/studies/).
+    coverage_level: after the leaf's level-1 tour, the better of the level-1 sweep (and its
+        tail a field's width later) and a coverage by looks at this level over the mass the
+        tour leaves, tile by tile at their real cost (the crossing, the look, a false alarm's
+        clearing, a fixed localisation of `sweep_localise_steps` with sweep_halving_steps):
+        a term for the area a wide look clears, which the level-1 sweep values at almost
+        nothing at the model's discount. Clipped to the problem's levels; 0, none, the
+        default (the field-search diagnosis study in docs/studies/).
+    budget_reward: value a find at t steps from now by the share of the flight budget left,
+        (steps_left - t) / steps_left, rather than gamma^t (`_worth`): the plan then
+        minimises the expected steps capped at the budget, the benchmark's measure, with no
+        discount (the tour's order and the candidates' scores still use it). False, the
+        default (the same study).
     """
 
     candidates: int = 96
@@ -134,6 +149,8 @@ class FieldSearchSettings:
     sweep_levels: int = 0
     sweep_halving_steps: float = 2.0
     zoom_levels: int = 0
+    coverage_level: int = 0
+    budget_reward: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -161,8 +178,15 @@ class FieldSearchSettings:
         if isinstance(self.zoom_levels, bool) or not isinstance(self.zoom_levels, int) \
                 or not 0 <= self.zoom_levels <= 4:
             raise ValueError(f"zoom_levels: {self.zoom_levels!r} is outside [0, 4]")
+        if isinstance(self.coverage_level, bool) or not isinstance(self.coverage_level, int) \
+                or not (self.coverage_level == 0 or 2 <= self.coverage_level <= 16):
+            raise ValueError(f"coverage_level: {self.coverage_level!r} is not 0 or in [2, 16]")
         if self.sweep_levels > 0 and self.depth != 1:
             raise ValueError("sweep_levels: look sweeps need depth 1")
+        if not isinstance(self.budget_reward, bool):
+            raise ValueError("budget_reward: expected true or false")
+        if self.budget_reward and self.sweep_levels > 0:
+            raise ValueError("budget_reward: the look sweeps value finds by the discount only")
         if not isinstance(self.motion, bool):
             raise ValueError("motion: expected true or false")
 
@@ -401,17 +425,35 @@ def _class_blocks(sat: np.ndarray, n: int, looks: int, rects: np.ndarray, f_in: 
 
 
 @jit
+def _worth(t: float, log_gamma: float, remaining: float, budget_reward: bool) -> float:
+    """What finding the target t steps from now is worth (times r_found): gamma^t, or with
+    budget_reward the share of the flight budget left, (remaining - t) / remaining, whose
+    expectation is one minus the expected steps (capped at the budget) over the budget: the
+    benchmark's measure, undiscounted. Nothing past the budget."""
+    if t > remaining:
+        return 0.0
+    if budget_reward:
+        return (remaining - t) / remaining
+    return math.exp(log_gamma * t)
+
+
+@jit
 def leaf_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, looks: int,
                rects: np.ndarray, f_in: np.ndarray, f_out: np.ndarray, inverse_z: float, x: int,
                y: int, z: int, t0: float, tour_cells: int, sweep_cells: int, move_cost: float,
                log_gamma: float, remaining: float, p_target_move: float, r_found: float,
                sel_c: np.ndarray, sel_w: np.ndarray, first: np.ndarray, stamp: np.ndarray,
                tokens: np.ndarray, ids: np.ndarray, lists: np.ndarray,
-               lengths: np.ndarray) -> float:
+               lengths: np.ndarray, coverage_level: int = 0, coverage_accuracy: float = 1.0,
+               coverage_localise: float = 0.0,
+        budget_reward: bool = False) -> float:
     """The tour-and-sweep value of the posterior (see the module docstring); first[0] <- the
     tour's first cell (-1 if none). `order` is the root's cells, likeliest first; `stamp`
     (n*n) marks the tour's cells with a token (tokens[0], counted up on each call); look j's
-    footprint is candidate ids[j]'s, whose cells `footprint_lists` ranked."""
+    footprint is candidate ids[j]'s, whose cells `footprint_lists` ranked. With
+    coverage_level >= 2, what follows the tour is the better of the level-1 sweep (and its
+    tail) and a look coverage at that level (`coverage_tail_value`) over the mass the tour
+    leaves."""
     tokens[0] += 1
     token = tokens[0]
     k = 0
@@ -467,6 +509,21 @@ def leaf_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, l
         if bits != 0:
             block_mass[bits] -= sel_w[j] * inverse_z
             block_cells[bits] -= 1
+    # The coverage's tiles: their posterior mass without the tour's cells.
+    per_row = (n + 2 * coverage_level - 2) // (2 * coverage_level - 1) if coverage_level >= 2 else 0
+    tile_mass = np.empty(per_row * per_row)
+    if per_row > 0:
+        side = 2 * coverage_level - 1
+        for i in range(per_row * per_row):
+            x_lo = (i % per_row) * side
+            y_lo = (i // per_row) * side
+            tile_mass[i] = posterior_rect_mass(sat, n, looks, rects, f_in, f_out, inverse_z,
+                                               x_lo, min(x_lo + side - 1, n - 1), y_lo,
+                                               min(y_lo + side - 1, n - 1))
+        for j in range(k):
+            c = sel_c[j]
+            i = ((c // n) // side) * per_row + (c % n) // side
+            tile_mass[i] = max(tile_mass[i] - sel_w[j] * inverse_z, 0.0)
     elapsed = t0 + move_cost * (z - 1)
     cx = x
     cy = y
@@ -508,7 +565,11 @@ def leaf_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, l
             w = moved_weight(belief, n, c, looks, rects, f_in, f_out, p)
         else:
             w = posterior_weight(belief, n, c, looks, rects, f_in, f_out)
-        value += w * inverse_z * math.exp(log_gamma * elapsed)
+        value += w * inverse_z * _worth(elapsed, log_gamma, remaining, budget_reward)
+    tour_end_value = value
+    tour_end_time = elapsed
+    tour_end_x = cx
+    tour_end_y = cy
     # The sweep: one cell per move, in the order of posterior weight, the footprint classes
     # taken as uniform over their cells; cells outside every footprint in the root's order
     # (they all carry the same factor).
@@ -548,12 +609,82 @@ def leaf_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, l
         discount *= step_discount
         found += w
         if elapsed <= remaining:
-            value += w * discount
+            value += w * (remaining - elapsed) / remaining if budget_reward else w * discount
     # The rest: found, pessimistically, a field's width after the sweep.
     tail_time = elapsed + n
     if tail_time <= remaining:
-        value += max(1.0 - found, 0.0) * math.exp(log_gamma * tail_time)
+        value += max(1.0 - found, 0.0) * _worth(tail_time, log_gamma, remaining, budget_reward)
+    if per_row > 0:
+        value = max(value, tour_end_value + coverage_tail_value(
+            tile_mass, n, coverage_level, tour_end_x, tour_end_y, 1, tour_end_time,
+            coverage_accuracy, coverage_localise, COVERAGE_FALSE_ALARM_STEPS, move_cost,
+            log_gamma, remaining, budget_reward))
     return r_found * value
+
+
+@jit
+def coverage_tile(n: int, level: int, i: int) -> tuple[int, int, int, int, int, int]:
+    """Tile i of the field cut into squares of a look's footprint side at `level` (row-major,
+    the last of a row or column narrower): (stop x, stop y, x_lo, x_hi, y_lo, y_hi), the stop
+    being the footprint centre that covers the tile, pulled in from the field's edge."""
+    side = 2 * level - 1
+    per_row = (n + side - 1) // side
+    x_lo = (i % per_row) * side
+    y_lo = (i // per_row) * side
+    stop_x = min(x_lo + level - 1, max(n - level, 0), n - 1)
+    stop_y = min(y_lo + level - 1, max(n - level, 0), n - 1)
+    return stop_x, stop_y, x_lo, min(x_lo + side - 1, n - 1), y_lo, min(y_lo + side - 1, n - 1)
+
+
+@jit
+def coverage_tail_value(tile_mass: np.ndarray, n: int, level: int, x: int, y: int, z: int,
+                        t0: float, accuracy: float, localise: float, false_alarm: float,
+                        move_cost: float, log_gamma: float, remaining: float,
+                        budget_reward: bool = False) -> float:
+    """The discounted probability of finding the target by looks at `level` over the tiles of
+    `coverage_tile` (tile_mass[i]: the mass left in tile i; overwritten), from (x, y, z) at
+    time t0: climb, then each tile once in the greedy order of mass discounted by travel, at
+    its real cost (the crossing to its stop and the look); a target in the tile is seen with
+    the detector's accuracy and found `localise` steps later; each look costs `false_alarm`
+    more steps times the chance of a false alarm. What a look misses is not counted. The
+    worth of a find is `_worth`'s."""
+    count = tile_mass.shape[0]
+    log_step = log_gamma * move_cost
+    elapsed = t0 + move_cost * abs(level - z)
+    cx = x
+    cy = y
+    value = 0.0
+    seen_before = 0.0
+    for _ in range(count):
+        best = -1
+        best_score = -np.inf
+        best_distance = 0
+        for i in range(count):
+            if tile_mass[i] <= 0.0:
+                continue
+            sx, sy, _x_lo, _x_hi, _y_lo, _y_hi = coverage_tile(n, level, i)
+            d = abs(sx - cx) + abs(sy - cy)
+            score = math.log(tile_mass[i]) + log_step * d
+            if score > best_score:
+                best_score = score
+                best = i
+                best_distance = d
+        if best < 0:
+            break
+        sx, sy, _x_lo, _x_hi, _y_lo, _y_hi = coverage_tile(n, level, best)
+        elapsed += move_cost * best_distance + 1.0
+        if elapsed > remaining:
+            break
+        cx = sx
+        cy = sy
+        found_at = elapsed + localise
+        if found_at <= remaining:
+            value += tile_mass[best] * accuracy * _worth(found_at, log_gamma, remaining,
+                                                         budget_reward)
+        seen_before += tile_mass[best]
+        elapsed += false_alarm * (1.0 - accuracy) * max(1.0 - seen_before, 0.0)
+        tile_mass[best] = 0.0
+    return value
 
 
 @jit
@@ -646,7 +777,10 @@ def _second_look(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
                  sweep_cells: int, move_cost: float, log_gamma: float, remaining: float,
                  p_target_move: float, r_found: float, sel_c: np.ndarray, sel_w: np.ndarray,
                  first: np.ndarray, stamp: np.ndarray, tokens: np.ndarray, ids: np.ndarray,
-                 lists: np.ndarray, lengths: np.ndarray, leaves: np.ndarray) -> float:
+                 lists: np.ndarray, lengths: np.ndarray, leaves: np.ndarray,
+                 coverage_level: int = 0, coverage_accuracy: float = 1.0,
+                 coverage_localise: float = 0.0,
+        budget_reward: bool = False) -> float:
     """max over second looks (candidates lo..hi-1) of their expected tour value, after one
     look (rects[0], f[0]) whose posterior has normaliser z1."""
     best = -1.0
@@ -681,7 +815,8 @@ def _second_look(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
                                              1.0 / z12, cx, cy, cz, t, tour_cells, sweep_cells,
                                              move_cost, log_gamma, remaining, p_target_move,
                                              r_found, sel_c, sel_w, first, stamp, tokens,
-                                             ids, lists, lengths)
+                                             ids, lists, lengths, coverage_level,
+                                             coverage_accuracy, coverage_localise, budget_reward)
         if value > best:
             best = value
     return best
@@ -694,7 +829,9 @@ def look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
                 tour_cells: int, sweep_cells: int, move_cost: float, log_gamma: float,
                 remaining: float, p_target_move: float, r_found: float, stamp: np.ndarray,
                 tokens: np.ndarray, lists: np.ndarray, lengths: np.ndarray, out: np.ndarray,
-                leaves: np.ndarray) -> None:
+                leaves: np.ndarray, coverage_level: int = 0, coverage_accuracy: float = 1.0,
+                coverage_localise: float = 0.0,
+        budget_reward: bool = False) -> None:
     """out[u] <- the expected value of look candidate u, for u in `which`, by expectimax to
     `depth` looks (see the module docstring); leaves[0] += the leaves valued."""
     rects = np.zeros((MAX_LOOKS, 4), dtype=np.int64)
@@ -730,13 +867,15 @@ def look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
             branch = leaf_value(belief, order, sat, n, 1, rects, f_in, f_out, 1.0 / z1, cx, cy,
                                 cz, t, tour_cells, sweep_cells, move_cost, log_gamma,
                                 remaining, p_target_move, r_found, sel_c, sel_w, first, stamp,
-                                tokens, ids, lists, lengths)
+                                tokens, ids, lists, lengths, coverage_level, coverage_accuracy,
+                                coverage_localise, budget_reward)
             if depth >= 2:
                 branch = max(branch, _second_look(
                     belief, order, sat, n, candidates, 0, n_candidates, accuracies, rects, f_in,
                     f_out, z1, mass, cx, cy, cz, t, tour_cells, sweep_cells, move_cost,
                     log_gamma, remaining, p_target_move, r_found, sel_c, sel_w, first, stamp,
-                    tokens, ids, lists, lengths, leaves))
+                    tokens, ids, lists, lengths, leaves, coverage_level, coverage_accuracy,
+                    coverage_localise, budget_reward))
             value += z1 * branch
         out[u] = value
 
@@ -751,7 +890,10 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
                          sweep_tiles: np.ndarray, sweep_counts: np.ndarray,
                          sweep_levels: np.ndarray, sweep_localise: np.ndarray,
                          false_alarm: float, zoom_lo: np.ndarray, zoom_hi: np.ndarray,
-                         out: np.ndarray, leaves: np.ndarray) -> None:
+                         out: np.ndarray, leaves: np.ndarray, coverage_level: int = 0,
+                         coverage_accuracy: float = 1.0,
+                         coverage_localise: float = 0.0,
+        budget_reward: bool = False) -> None:
     """out[u] <- the value of look candidate u when the drone may look up to `repeats` times
     from the same cell, choosing after each look between the tour and one more look (an
     exact expectimax over the counts: after k looks of which s saw the target, a cell in the
@@ -800,7 +942,8 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
                 value = leaf_value(belief, order, sat, n, 1, rects, f_in, f_out, 1.0 / z_k, cx,
                                    cy, cz, t, tour_cells, sweep_cells, move_cost, log_gamma,
                                    remaining, p_target_move, r_found, sel_c, sel_w, first,
-                                   stamp, tokens, ids, lists, lengths)
+                                   stamp, tokens, ids, lists, lengths, coverage_level,
+                                   coverage_accuracy, coverage_localise, budget_reward)
                 for j in range(sweep_levels.shape[0]):
                     level = sweep_levels[j]
                     value = max(value, look_sweep_value(
@@ -815,7 +958,8 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
                         belief, order, sat, n, candidates, zoom_lo[u], zoom_hi[u], accuracies,
                         rects, f_in, f_out, z_k, mass, cx, cy, cz, t, tour_cells, sweep_cells,
                         move_cost, log_gamma, remaining, p_target_move, r_found, sel_c, sel_w,
-                        first, stamp, tokens, ids, lists, lengths, leaves))
+                        first, stamp, tokens, ids, lists, lengths, leaves, coverage_level,
+                        coverage_accuracy, coverage_localise, budget_reward))
                 now[s] = value
             for s in range(k + 1):
                 later[s] = now[s]
@@ -827,7 +971,9 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
 def tour_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, x0: int, y0: int,
                z0: int, tour_cells: int, sweep_cells: int, move_cost: float, log_gamma: float,
                remaining: float, p_target_move: float, r_found: float, stamp: np.ndarray,
-               tokens: np.ndarray, first: np.ndarray) -> float:
+               tokens: np.ndarray, first: np.ndarray, coverage_level: int = 0,
+               coverage_accuracy: float = 1.0, coverage_localise: float = 0.0,
+        budget_reward: bool = False) -> float:
     """The root's tour value; first[0] <- its first cell."""
     rects = np.zeros((MAX_LOOKS, 4), dtype=np.int64)
     ones = np.ones(MAX_LOOKS)
@@ -838,7 +984,8 @@ def tour_value(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int, x
     lengths = np.zeros(1, dtype=np.int64)
     return leaf_value(belief, order, sat, n, 0, rects, ones, ones, 1.0, x0, y0, z0, 0.0,
                       tour_cells, sweep_cells, move_cost, log_gamma, remaining, p_target_move,
-                      r_found, sel_c, sel_w, first, stamp, tokens, ids, lists, lengths)
+                      r_found, sel_c, sel_w, first, stamp, tokens, ids, lists, lengths,
+                      coverage_level, coverage_accuracy, coverage_localise, budget_reward)
 
 
 def sweep_tiles(n: int, level: int) -> np.ndarray:
@@ -947,6 +1094,11 @@ class FieldSearch:
         self._sweep_localise = np.array([sweep_localise_steps(z, self.move_cost, self.settings.sweep_halving_steps)
                                         for z in levels])
         self._sweep_scratch = np.zeros(width)
+        level = min(self.settings.coverage_level, self.levels)
+        self._coverage = (level, float(self.accuracies[level]),
+                          sweep_localise_steps(level, self.move_cost, self.settings.sweep_halving_steps)) \
+            if level >= 2 else (0, 1.0, 0.0)
+        self._coverage = (*self._coverage, self.settings.budget_reward)
         # The kernels' scratch: the candidates' scores and ranks (one per cell and level),
         # the root's order of cells.
         self._scratch_bytes = m * self.levels * 16 + m * 8
@@ -1022,7 +1174,7 @@ class FieldSearch:
                 self.p_target_move, self.r_found, self._stamp, self._tokens)
         self._leaves[0] = 1
         tour = tour_value(belief, order, self._sat, n, x0, y0, z0, settings.tour_cells, *args,
-                          self._first)
+                          self._first, *self._coverage)
         args = (*args, self._lists, self._lengths)
         tour_first = int(self._first[0])
         values = self._values
@@ -1046,11 +1198,11 @@ class FieldSearch:
                                  settings.tour_cells, *args, self._sweep_tiles,
                                  self._sweep_counts, self._sweep_levels, self._sweep_localise,
                                  FALSE_ALARM_STEPS, self._zoom_lo, self._zoom_hi, values,
-                                 self._leaves)
+                                 self._leaves, *self._coverage)
         else:
             look_values(belief, order, self._sat, n, self._candidates, count, everyone,
                         self.accuracies, x0, y0, z0, 1, settings.tour_cells, *args, values,
-                        self._leaves)
+                        self._leaves, *self._coverage)
         expanded = 0
         if settings.depth >= 2:
             per_expansion = 2 + 4 * count
@@ -1066,7 +1218,7 @@ class FieldSearch:
                         break
                 look_values(belief, order, self._sat, n, self._candidates, count,
                             np.array([u], dtype=np.int64), self.accuracies, x0, y0, z0, 2,
-                            settings.tour_cells, *args, values, self._leaves)
+                            settings.tour_cells, *args, values, self._leaves, *self._coverage)
                 expanded += 1
         best = int(np.argmax(values[:count])) if count else -1
         if best >= 0 and values[best] > tour:

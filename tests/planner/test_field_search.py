@@ -15,6 +15,8 @@ from planner.field_search import (
     FieldSearch,
     FieldSearchSettings,
     choose_candidates,
+    coverage_tail_value,
+    coverage_tile,
     footprint,
     footprint_lists,
     leaf_value,
@@ -74,11 +76,19 @@ def _classes(n, rects, count) -> np.ndarray:
     return bits
 
 
+def _slow_worth(t, log_gamma, remaining, budget):
+    if t > remaining:
+        return 0.0
+    return (remaining - t) / remaining if budget else math.exp(log_gamma * t)
+
+
 def _slow_leaf(post, n, x, y, z, t0, cells, sweep, move_cost, log_gamma, remaining, p, r_found,
-               root=None, rects=None, count=0):
+               root=None, rects=None, count=0, coverage=None, budget=False):
     """The leaf value from an explicit normalised posterior: top cells, greedy tour, motion by
     the filter's own prediction kernel, then the sweep over the rest (footprint classes as
-    uniform blocks, the cells outside every footprint in the root's order)."""
+    uniform blocks, the cells outside every footprint in the root's order); with `coverage`
+    (level, accuracy, localise), the better of that sweep and a look sweep over the tiles of
+    the mass the tour leaves; `budget`: a find is worth the share of the budget left."""
     top = [int(c) for c in np.argsort(-post)[:cells] if post[c] > 0]
     elapsed = t0 + move_cost * (z - 1)
     cx, cy = x, y
@@ -97,7 +107,8 @@ def _slow_leaf(post, n, x, y, z, t0, cells, sweep, move_cost, log_gamma, remaini
             moved = post.copy()
             _predict_target_motion(n, 1 - (1 - p) ** elapsed, moved, np.empty_like(moved))
             w = moved[c]
-        value += w * math.exp(log_gamma * elapsed)
+        value += w * _slow_worth(elapsed, log_gamma, remaining, budget)
+    tour_end = (value, elapsed, cx, cy)
     found = sum(post[c] for c in top)
     root = post if root is None else root
     bits = _classes(n, rects, count) if count else np.zeros(n * n, dtype=np.int64)
@@ -122,10 +133,17 @@ def _slow_leaf(post, n, x, y, z, t0, cells, sweep, move_cost, log_gamma, remaini
             size[block] -= 1
         elapsed += move_cost
         found += w
-        if elapsed <= remaining:
-            value += w * math.exp(log_gamma * elapsed)
-    if elapsed + n <= remaining:
-        value += max(1 - found, 0.0) * math.exp(log_gamma * (elapsed + n))
+        value += w * _slow_worth(elapsed, log_gamma, remaining, budget)
+    value += max(1 - found, 0.0) * _slow_worth(elapsed + n, log_gamma, remaining, budget)
+    if coverage is not None:
+        level, accuracy, localise = coverage
+        left = post.copy()
+        left[top] = 0.0
+        tiles = [tuple(int(v) for v in t) for t in sweep_tiles(n, level)]
+        value_at, elapsed_at, x_at, y_at = tour_end
+        value = max(value, value_at + _slow_look_sweep(
+            left, n, x_at, y_at, 1, elapsed_at, level, accuracy, tiles, localise, 18.0,
+            move_cost, log_gamma, remaining, 1.0, budget))
     return r_found * value
 
 
@@ -207,6 +225,75 @@ def test_leaf_value_matches_the_slow_tour_on_random_posteriors(motion: float) ->
                           np.empty(1, dtype=np.int64), stamp, tokens, ids, lists, lengths)
         slow = _slow_leaf(post / z_norm, n, *args, root=b, rects=rects, count=looks)
         assert fast == pytest.approx(slow, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("budget", [False, True])
+@pytest.mark.parametrize("level", [0, 2, 3])
+def test_leaf_value_with_a_look_coverage_matches_the_slow_leaf(level: int, budget: bool) -> None:
+    rng = np.random.default_rng(31 + level)
+    stamp, tokens = np.zeros(196, dtype=np.int64), np.zeros(1, dtype=np.int64)
+    for trial in range(30):
+        n = int(rng.integers(4, 14))
+        b = _random_belief(rng, n)
+        looks = trial % 3
+        cand = np.zeros((2, 3), dtype=np.int64)
+        rects, f_in, f_out = _looks(rng, n, 4, looks, cand)
+        lists, lengths = np.zeros((2, 49), dtype=np.int64), np.zeros(2, dtype=np.int64)
+        footprint_lists(b, n, cand, looks, lists, lengths)
+        ids = np.array([0, 1], dtype=np.int64)
+        post = _explicit_posterior(b, n, rects, f_in, f_out, looks)
+        z_norm = post.sum()
+        order = np.argsort(-b, kind="stable")[: np.count_nonzero(b)].astype(np.int64)
+        cells = int(rng.integers(1, 12))
+        sweep = int(rng.integers(0, n * n))
+        x, y, z = int(rng.integers(n)), int(rng.integers(n)), int(rng.integers(1, 4))
+        t0 = float(rng.integers(0, 5))
+        remaining = float(rng.integers(5, 120))
+        args = (x, y, z, t0, cells, sweep, 1.2, math.log(0.95), remaining, 0.0, 10.0)
+        sat = np.zeros((n + 1) ** 2)
+        summed_area(b, n, sat)
+        accuracy = detector_accuracy(0.9, level) if level else 1.0
+        fast = leaf_value(b, order, sat, n, looks, rects, f_in, f_out, 1 / z_norm, *args,
+                          np.empty(cells, dtype=np.int64), np.empty(cells),
+                          np.empty(1, dtype=np.int64), stamp, tokens, ids, lists, lengths,
+                          level, accuracy, 6.5, budget)
+        slow = _slow_leaf(post / z_norm, n, *args, root=b, rects=rects, count=looks,
+                          coverage=(level, accuracy, 6.5) if level else None, budget=budget)
+        assert fast == pytest.approx(slow, rel=1e-9, abs=1e-12)
+
+
+def test_the_coverage_beats_the_level_one_sweep_on_a_wide_flat_field() -> None:
+    # A flat 30x30 field: after a one-cell tour, looks at level 5 (81 cells each) find the
+    # mass far sooner than a level-1 sweep of a cell per move, so the leaf takes them.
+    n = 30
+    b = np.full(n * n, 1.0 / (n * n))
+    sat = np.zeros((n + 1) ** 2)
+    summed_area(b, n, sat)
+    order = np.argsort(-b, kind="stable").astype(np.int64)
+    scratch = (np.empty(1, dtype=np.int64), np.empty(1), np.empty(1, dtype=np.int64),
+               np.zeros(n * n, dtype=np.int64), np.zeros(1, dtype=np.int64),
+               np.zeros(2, dtype=np.int64), np.zeros((1, 1), dtype=np.int64),
+               np.zeros(1, dtype=np.int64))
+    rects, ones = np.zeros((2, 4), dtype=np.int64), np.ones(2)
+    args = (15, 15, 1, 0.0, 1, 200, 1.1, math.log(0.95), 300.0, 0.0, 1.0)
+    plain = leaf_value(b, order, sat, n, 0, rects, ones, ones, 1.0, *args, *scratch)
+    covered = leaf_value(b, order, sat, n, 0, rects, ones, ones, 1.0, *args, *scratch,
+                         5, detector_accuracy(0.9, 5), 10.0, False)
+    assert covered > 1.5 * plain
+    # The tail alone, from the drone's cell: every tile is looked at, each find worth less.
+    mass = np.full(16, 1.0 / 16)
+    tail = coverage_tail_value(mass, n, 5, 15, 15, 1, 0.0, detector_accuracy(0.9, 5), 10.0,
+                               18.0, 1.1, math.log(0.95), 300.0)
+    assert (mass == 0.0).all()
+    assert 0.0 < tail < detector_accuracy(0.9, 5) * 0.95 ** (1.1 * 4 + 1 + 10.0)
+
+
+def test_coverage_tiles_are_the_sweep_tiles() -> None:
+    for n in (5, 7, 21, 41):
+        for level in (2, 3, 5, 6):
+            tiles = sweep_tiles(n, level)
+            assert [tuple(coverage_tile(n, level, i)) for i in range(len(tiles))] == \
+                [tuple(int(v) for v in t) for t in tiles]
 
 
 def test_a_look_that_tells_nothing_leaves_the_leaf_value_unchanged_on_flat_rings() -> None:
@@ -510,7 +597,7 @@ def test_sweep_tiles_partition_the_field_and_their_stops_cover_them() -> None:
 
 
 def _slow_look_sweep(post, n, x, y, z, t0, level, accuracy, tiles, localise, false_alarm,
-                     move_cost, log_gamma, remaining, r_found):
+                     move_cost, log_gamma, remaining, r_found, budget=False):
     grid = post.reshape(n, n)
     mass = {i: grid[t[4]:t[5] + 1, t[2]:t[3] + 1].sum() for i, t in enumerate(tiles)}
     elapsed = t0 + move_cost * abs(level - z)
@@ -525,8 +612,7 @@ def _slow_look_sweep(post, n, x, y, z, t0, level, accuracy, tiles, localise, fal
         i = left[int(np.argmax(scores))]
         elapsed += move_cost * (abs(tiles[i][0] - cx) + abs(tiles[i][1] - cy)) + 1
         cx, cy = tiles[i][0], tiles[i][1]
-        if elapsed + localise <= remaining:
-            value += mass[i] * accuracy * math.exp(log_gamma * (elapsed + localise))
+        value += mass[i] * accuracy * _slow_worth(elapsed + localise, log_gamma, remaining, budget)
         seen += mass.pop(i)
         elapsed += false_alarm * (1 - accuracy) * max(1 - seen, 0.0)
     return r_found * value
@@ -706,6 +792,12 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         FieldSearchSettings(sweep_levels=1, depth=2)
     with pytest.raises(ValueError, match="sweep_levels"):
         FieldSearchSettings(sweep_levels=-1)
+    with pytest.raises(ValueError, match="coverage_level"):
+        FieldSearchSettings(coverage_level=1)
+    with pytest.raises(ValueError, match="budget_reward"):
+        FieldSearchSettings(budget_reward=1)
+    with pytest.raises(ValueError, match="budget_reward"):
+        FieldSearchSettings(budget_reward=True, sweep_levels=1)
     search = FieldSearch(SearchProblem(ModelConfig(variant="field", n=5, levels=2)))
     with pytest.raises(ValueError, match="belief"):
         search.plan(np.ones(24), 0, 10, 100, None)

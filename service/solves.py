@@ -57,10 +57,27 @@ def needs_vectors(model: ModelConfig, planner: PlannerConfig) -> bool:
     return leaf == "point-based"
 
 
-def _worker_init() -> None:
+# How often a solve worker checks that its service is still there.
+PARENT_CHECK_S = 1.0
+
+
+def _exit_with(parent_pid: int) -> None:
+    """In a worker: end this process once the service that started it is gone. A service
+    killed outright (SIGKILL, the OOM killer) cannot stop its workers, and a worker waits on
+    its task pipe for ever (it holds that pipe's write end too): without this, every such
+    end of the service would leave a solver holding its memory."""
+    while True:
+        threading.Event().wait(PARENT_CHECK_S)
+        if os.getppid() != parent_pid:
+            os._exit(0)
+
+
+def _worker_init(parent_pid: int) -> None:
     # Planning threads of the service come first: the solve takes what they leave.
     with contextlib.suppress(OSError):
         os.nice(10)
+    threading.Thread(target=_exit_with, args=(parent_pid,), name="parent-watch",
+                     daemon=True).start()
 
 
 def solve_model(model: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -245,7 +262,8 @@ class SolveService:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=self.workers,
                                              mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_worker_init)
+                                             initializer=_worker_init,
+                                             initargs=(os.getpid(),))
         return self._pool
 
     def close(self) -> None:

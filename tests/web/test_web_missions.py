@@ -245,8 +245,12 @@ def test_the_form_offers_the_services_own_planner_choices(page: Page, service: S
     expect(page.locator("#f-planner-time_ms")).to_be_visible()
     before = {m["id"] for m in service.client.get("/api/v1/missions").json()["missions"]}
     page.click("#create-submit")
+    # The new mission, not one an earlier test left active (the page selects that on load).
+    expect(page.locator("#create-result")).to_contain_text("created")
+    mission_id = page.locator("#create-result").get_attribute("data-mission-id")
+    expect(page.locator("#mission-title")).to_have_attribute("title", mission_id)
     expect(page.locator("#mission-state")).to_have_text("ready", timeout=WORK_TIMEOUT_S * 1000)
     missions = service.client.get("/api/v1/missions").json()["missions"]
     created = [m for m in missions if m["id"] not in before]
-    assert [m["algorithm"] for m in created] == ["field-search"]
+    assert [(m["id"], m["algorithm"]) for m in created] == [(mission_id, "field-search")]
     assert console_errors == []

@@ -47,8 +47,16 @@ class EventLog:
             if mission.agent_events_logged >= MAX_AGENT_EVENTS_LOGGED:
                 return
             mission.agent_events_logged += 1
-            self.in_background(self._log_event(mission, mission.telemetry["received_at"],
-                                               "agent", event, frame))
+            self.in_background(self._log_agent_event(mission, mission.telemetry["received_at"],
+                                                     event, frame))
+
+    async def _log_agent_event(self, mission: Mission, at: float, event: str,
+                               data: dict[str, Any]) -> None:
+        # One at a time per mission, in arrival order: written concurrently, two events of
+        # one drone could be logged the other way round (the lock is FIFO; tasks start in
+        # the order they were made).
+        async with mission.events_lock:
+            await self._log_event(mission, at, "agent", event, data)
 
     async def _log_event(self, mission: Mission, at: float, source: str, event: str,
                          data: dict[str, Any]) -> StoredEvent:

@@ -67,6 +67,8 @@ class Mission:
     recent_events: deque[dict[str, Any]] = field(
         default_factory=lambda: deque(maxlen=RECENT_EVENTS))
     agent_events_logged: int = 0
+    # Agent events are written one at a time, in the order they came (service.event_log).
+    events_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
     # A team mission's drones (service.team): their steps, states and links. `steps` above
     # holds every drone's steps in arrival order, as the log does.
     team: TeamState | None = None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import sqlite3
+import time
 from pathlib import Path
 
 import pytest
@@ -76,6 +77,15 @@ def test_the_agent_events_kept_are_capped_and_shown_beyond_it(tmp_path, monkeypa
 
     async def scenario():
         manager, mission = await _manager_and_mission(tmp_path)
+        real_write = manager.store.record_event
+
+        def first_write_slow(mission_id, at, source, event, data):
+            # Written concurrently, the later events would overtake this one in the log.
+            if data.get("message") == "move 0":
+                time.sleep(0.3)
+            return real_write(mission_id, at, source, event, data)
+
+        monkeypatch.setattr(manager.store, "record_event", first_write_slow)
         with manager.events.subscribe(mission) as watcher:
             for i in range(5):
                 manager.telemetry(mission, {"event": "refused", "message": f"move {i}"})

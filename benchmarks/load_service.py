@@ -251,6 +251,23 @@ def start_service(folder: Path, threads: int | None) -> tuple[subprocess.Popen[b
     raise SystemExit("the service did not get ready in 180 s")
 
 
+def run_against_service(args: argparse.Namespace, run: Any, prefix: str,
+                        threads: int | None = None) -> dict[str, Any]:
+    """`run(args, url)` against `args.url`, or a service started for it in a temporary
+    folder and stopped after."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        process = None
+        url = args.url
+        if url is None:
+            process, url = start_service(Path(tmp), threads)
+        try:
+            return asyncio.run(run(args, url))
+        finally:
+            if process is not None:
+                process.terminate()
+                process.wait(timeout=30)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--missions", type=int, default=20, help="drones flying at once")
@@ -271,17 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--missions, --steps and --seconds must be positive")
     if args.url is not None and not args.url.startswith(("http://127.0.0.1", "http://localhost")):
         parser.error("--url: loopback only")
-    with tempfile.TemporaryDirectory(prefix="uav-load-") as tmp:
-        process = None
-        url = args.url
-        if url is None:
-            process, url = start_service(Path(tmp), args.threads)
-        try:
-            result = asyncio.run(run(args, url))
-        finally:
-            if process is not None:
-                process.terminate()
-                process.wait(timeout=30)
+    result = run_against_service(args, run, "uav-load-", args.threads)
     if args.json:
         print(json.dumps(result))
     else:

@@ -23,7 +23,6 @@ import json
 import os
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -153,17 +152,7 @@ def main(argv: list[str] | None = None) -> int:
                      "at least --drones (the drones start stacked)")
     if args.url is not None and not args.url.startswith(("http://127.0.0.1", "http://localhost")):
         parser.error("--url: loopback only")
-    with tempfile.TemporaryDirectory(prefix="uav-team-") as tmp:
-        process = None
-        url = args.url
-        if url is None:
-            process, url = load_service.start_service(Path(tmp), None)
-        try:
-            result = asyncio.run(run(args, url))
-        finally:
-            if process is not None:
-                process.terminate()
-                process.wait(timeout=30)
+    result = load_service.run_against_service(args, run, "uav-team-")
     if args.json:
         print(json.dumps(result))
     else:

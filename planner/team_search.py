@@ -491,7 +491,7 @@ class TeamSearch:
         flying = [search.macro for search in self.searches]
         leaves = 0
         refused = [False] * k
-        slowest = 0.0  # ms: the longest single drone's plan of this round
+        slowest = 0.0  # ms: the longest one drone has taken to plan in this decision
         order = list(range(k))
         if self.settings.coordination == "arrival-sweep":
             order += list(range(k)) * self.settings.sweeps

@@ -1,0 +1,235 @@
+"""A lower bound on any policy's mean steps for a static target: coverage with a perfect sensor.
+
+The oracle (`planner.field_baselines`) knows the target's cell and pays only its flight.
+This bound makes every policy pay for its search too, at the price of two gifts.
+
+**Relaxation R**: the field model with exact moves and a perfect detector (a look at level
+z says without error whether the target is in its (2z - 1) x (2z - 1) footprint). R can
+play any policy of the real model: a noisy move always lands one exact move away (or
+stays), so R can draw the landing itself and fly it, and it can garble its perfect
+detection into the real one with the detector's accuracy a(z). So R's optimal
+E[min(T, max_steps)] is at most any real policy's mean steps (an unfound episode counted
+at max_steps), and E[min(T, H)] = sum over t < H of (1 - P(T <= t)).
+
+**P(T <= t) for any policy of R.** Fix R's own randomness and follow the branch on which
+every look sees nothing: the drone's path on it is fixed. A target at cell c is found by
+step t only if that path stands on c at level 1 by step t, or a look at step s from
+(p, z) has c in its footprint and s + (z - 1) + |c - p| <= t (after the look the drone
+still has to descend and fly there). So c - p lies in the look's shape
+S_z(r) = {max(|dx|, |dy|) <= z - 1 and |dx| + |dy| <= r - z}, r = t - s + 1.
+
+Let F_j be the cells made findable by the first j steps and W_j = F_j U (p_j + Q_z(t - j)),
+Q_z = S_z for z >= 2 and Q_1 = {(0, 0)}: what is findable so far plus what a look at the
+drone's place would add now. W_0 = p_0 + Q_z0(t). A look adds to F only cells already
+in W and, since the shapes shrink as time runs out, nothing to W; a move adds to F only
+its landing, which the new W holds, and grows W by at most |Q'(r - 1) shifted \ Q(r)|
+(one exact move of the shape). So |F_t| <= |W_t| <= |Q_z0(t)| + the growths along the
+path: `_max_growth` takes the largest sum over every path of t steps with k looks, by
+dynamic programming over (steps left, level, looks). That over-counts a path that looks
+rarely (W pretends it could look anywhere), so a second count bounds the same set by its
+looks: at most t - k cells flown over at level 1, plus each look's shape,
+max |S_z(t - s + 1)| over the levels z reachable by step s. |F_t| is at most N(t), the
+largest over k of the smaller count; every cell of F_t is also within exact-move distance
+t of the launch. So P(T <= t) is at most the N(t) largest prior masses within that
+distance (capped at 1, and 0 at t = 0), and since P(T <= t) never falls as t grows, at
+most the least of these caps from t on.
+
+The bound ignores the detector's noise and the move noise, so it is far from tight when
+looks are unreliable; it needs a static target (a walking one can come to the drone).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from planner._numba import jit
+from planner.config import ModelConfig, Observation
+from planner.problem import SearchProblem
+
+# --- kernels ---------------------------------------------------------------------------------
+
+
+@jit
+def _look_half_width(z: int, r: int, v: int) -> int:
+    """Half-width of row |dy| = v of S_z(r), the offsets a look at level z with r steps left
+    can lead to (-1: the row is empty). At level 1, the cell under the drone, r >= 0 (being
+    there is finding it)."""
+    if z == 1:
+        return 0 if v == 0 and r >= 0 else -1
+    if v > z - 1 or r - z - v < 0:
+        return -1
+    return min(z - 1, r - z - v)
+
+
+@jit
+def _reach_half_width(levels: int, z: int, r: int, v: int) -> int:
+    """Half-width of row |dy| = v of Q_z(r), the union of S_z'(r - |z' - z|) over the levels
+    z': what a look from the drone's place, after changing level, could lead to (-1: empty)."""
+    best = -1
+    for level in range(1, min(levels, r + 1) + 1):
+        best = max(best, _look_half_width(level, r - abs(level - z), v))
+    return best
+
+
+@jit
+def shape_tables(levels: int, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per level z (row z - 1) and steps left r (column r, 0..horizon): |S_z(r)|, |Q_z(r)| and
+    the growth of W by a horizontal move that leaves r steps, |Q_z(r) shifted by one cell,
+    minus Q_z(r + 1)|. Every row of these shapes is an interval centred on the drone's
+    column, growing with r, so the shift adds a row's cell only where the row did not grow."""
+    look_size = np.zeros((levels, horizon + 1), dtype=np.int64)
+    reach_size = np.zeros((levels, horizon + 1), dtype=np.int64)
+    across = np.zeros((levels, horizon + 1), dtype=np.int64)
+    for z in range(1, levels + 1):
+        for r in range(horizon + 1):
+            looked = 0
+            reached = 0
+            shifted = 0
+            for dy in range(-(levels - 1), levels):
+                v = abs(dy)
+                width = _look_half_width(z, r, v)
+                if width >= 0:
+                    looked += 2 * width + 1
+                width = _reach_half_width(levels, z, r, v)
+                if width >= 0:
+                    reached += 2 * width + 1
+                    if _reach_half_width(levels, z, r + 1, v) == width:
+                        shifted += 1
+            look_size[z - 1, r] = looked
+            reach_size[z - 1, r] = reached
+            across[z - 1, r] = shifted
+    return look_size, reach_size, across
+
+
+@jit
+def _max_growth(previous: np.ndarray, r: int, across: np.ndarray, out: np.ndarray) -> None:
+    """One layer of the path DP: out[z - 1, k] = the largest growth of W over r steps from
+    level z with exactly k looks, from previous = the same over r - 1 steps (-1: no path).
+    A look or a level change grows W by nothing; a horizontal move by `across`."""
+    levels = out.shape[0]
+    out[:] = -1
+    for z in range(levels):
+        for k in range(r + 1):
+            best = -1
+            if k > 0 and previous[z, k - 1] >= 0:
+                best = previous[z, k - 1]
+            if k < r:
+                if previous[z, k] >= 0:
+                    best = max(best, previous[z, k] + across[z, r - 1])
+                if z + 1 < levels and previous[z + 1, k] >= 0:
+                    best = max(best, previous[z + 1, k])
+                if z > 0 and previous[z - 1, k] >= 0:
+                    best = max(best, previous[z - 1, k])
+            out[z, k] = best
+
+
+@jit
+def findable_counts(levels: int, z0: int, horizon: int) -> np.ndarray:
+    """N(t), t = 0..horizon: at most this many cells can be found by step t by any policy of
+    relaxation R launched at level z0, on any field (see the module's docstring)."""
+    look_size, reach_size, across = shape_tables(levels, horizon)
+    growth = np.full((levels, horizon + 1), -1, dtype=np.int64)
+    growth[:, 0] = 0
+    layer = np.empty_like(growth)
+    look_sizes = np.empty(max(horizon, 1), dtype=np.int64)
+    counts = np.zeros(horizon + 1, dtype=np.int64)
+    for t in range(1, horizon + 1):
+        _max_growth(growth, t, across, layer)
+        growth, layer = layer, growth
+        # A look at step s, at a level z reachable by then, covers at most |S_z(t - s + 1)|.
+        for s in range(1, t + 1):
+            best = 1  # level 1: the cell under the drone
+            for z in range(max(2, z0 - (s - 1)), min(levels, z0 + (s - 1)) + 1):
+                best = max(best, look_size[z - 1, t - s + 1])
+            look_sizes[s - 1] = best
+        ordered = -np.sort(-look_sizes[:t])
+        count = 0
+        by_looks = t  # no look: the cells flown over at level 1, at most one per step
+        for k in range(t + 1):
+            if k > 0:
+                by_looks += ordered[k - 1] - 1
+            if growth[z0 - 1, k] < 0:
+                continue
+            by_path = reach_size[z0 - 1, t] + growth[z0 - 1, k]
+            count = max(count, min(by_path, by_looks))
+        counts[t] = count
+    return counts
+
+
+@jit
+def coverage_kernel(mass: np.ndarray, distance: np.ndarray, levels: int, z0: int,
+                    max_steps: int, out: np.ndarray) -> None:
+    """The bound on P(T <= t), t = 0..max_steps, into `out`. `mass` holds the prior's positive
+    masses in descending order, `distance[i]` the exact-move distance of mass i's cell from
+    the launch."""
+    cells = mass.shape[0]
+    farthest = 0
+    for i in range(cells):
+        farthest = max(farthest, distance[i])
+    # N(t) >= t - (z0 - 1) (descend, then fly at level 1), so by this step every cell is in
+    # reach and countable: the cap is 1 from there on.
+    horizon = min(max_steps, max(farthest, cells + z0 - 1))
+    counts = findable_counts(levels, z0, horizon)
+    out[0] = 0.0
+    for t in range(1, max_steps + 1):
+        if t > horizon:
+            out[t] = 1.0
+            continue
+        if counts[t] >= cells and t >= farthest:
+            out[t] = 1.0
+            continue
+        total = 0.0
+        taken = 0
+        for i in range(cells):
+            if taken >= counts[t]:
+                break
+            if distance[i] <= t:
+                total += mass[i]
+                taken += 1
+        out[t] = min(1.0, total)
+    # P(T <= t) never falls as t grows: a later cap holds for every earlier t.
+    for t in range(max_steps - 1, -1, -1):
+        out[t] = min(out[t], out[t + 1])
+
+
+# --- public ----------------------------------------------------------------------------------
+
+
+def coverage_success_bound(model: ModelConfig, start: Mapping[str, int]) -> np.ndarray:
+    """Upper bounds on P(found by step t), t = 0..max_steps, that hold for every policy of
+    the field model with a static target drawn from its prior (as the episodes draw it:
+    not under the launch cell at level 1), launched from `start` ({"x", "y", "z"}).
+
+    The bound is that of relaxation R (exact moves, a perfect detector; see the module's
+    docstring for why no real policy can do better than R, and how P(T <= t) is bounded
+    for R by counting the cells a path of t steps can make findable)."""
+    if model.variant != "field":
+        raise ValueError("variant: the coverage bound is defined for the field variant")
+    if model.p_target_move != 0.0:
+        raise ValueError("p_target_move: the coverage bound needs a static target "
+                         f"(got {model.p_target_move})")
+    if not isinstance(start, Mapping) or any(key not in start for key in ("x", "y", "z")):
+        raise ValueError("start: expected a cell {'x', 'y', 'z'}")
+    problem = SearchProblem(model)
+    # where_of checks x and y in the field and z in its levels, each by name.
+    where = problem.where_of(Observation(x=int(start["x"]), y=int(start["y"]),
+                                         z=int(start["z"])))
+    belief = problem.start_belief(where)
+    n = model.n
+    cells = np.flatnonzero(belief > 0.0)
+    order = cells[np.argsort(-belief[cells], kind="mergesort")]
+    distance = (np.abs(order % n - int(start["x"])) + np.abs(order // n - int(start["y"]))
+                + (int(start["z"]) - 1)).astype(np.int64)
+    out = np.empty(model.max_steps + 1)
+    coverage_kernel(np.ascontiguousarray(belief[order]), distance, model.n_levels,
+                    int(start["z"]), model.max_steps, out)
+    return out
+
+
+def coverage_bound_steps(model: ModelConfig, start: Mapping[str, int]) -> float:
+    """A lower bound on every policy's mean steps (unfound episodes counted at max_steps)
+    for a static target: sum over t < max_steps of (1 - `coverage_success_bound`[t])."""
+    success = coverage_success_bound(model, start)
+    return float(np.sum(1.0 - success[:-1]))

@@ -15,24 +15,27 @@ at max_steps), and E[min(T, H)] = sum over t < H of (1 - P(T <= t)).
 every look sees nothing: the drone's path on it is fixed. A target at cell c is found by
 step t only if that path stands on c at level 1 by step t, or a look at step s from
 (p, z) has c in its footprint and s + (z - 1) + |c - p| <= t (after the look the drone
-still has to descend and fly there). So c - p lies in the look's shape
-S_z(r) = {max(|dx|, |dy|) <= z - 1 and |dx| + |dy| <= r - z}, r = t - s + 1.
+still has to descend and fly there): c - p lies in the look's shape
+S_z(r) = {max(|dx|, |dy|) <= z - 1 and |dx| + |dy| <= r - z}, r = t - s + 1 (at level 1,
+the cell under the drone).
 
-Let F_j be the cells made findable by the first j steps and W_j = F_j U (p_j + Q_z(t - j)),
-Q_z = S_z for z >= 2 and Q_1 = {(0, 0)}: what is findable so far plus what a look at the
-drone's place would add now. W_0 = p_0 + Q_z0(t). A look adds to F only cells already
-in W and, since the shapes shrink as time runs out, nothing to W; a move adds to F only
-its landing, which the new W holds, and grows W by at most |Q'(r - 1) shifted \ Q(r)|
-(one exact move of the shape). So |F_t| <= |W_t| <= |Q_z0(t)| + the growths along the
-path: `_max_growth` takes the largest sum over every path of t steps with k looks, by
-dynamic programming over (steps left, level, looks). That over-counts a path that looks
-rarely (W pretends it could look anywhere), so a second count bounds the same set by its
-looks: at most t - k cells flown over at level 1, plus each look's shape,
-max |S_z(t - s + 1)| over the levels z reachable by step s. |F_t| is at most N(t), the
-largest over k of the smaller count; every cell of F_t is also within exact-move distance
-t of the launch. So P(T <= t) is at most the N(t) largest prior masses within that
-distance (capped at 1, and 0 at t = 0), and since P(T <= t) never falls as t grows, at
-most the least of these caps from t on.
+Let Q_z(r) be the union over the levels z' of S_z'(r - |z' - z|): what a look from the
+drone's place, after changing level, could lead to. Let F_j be the cells made findable by
+the first j steps, and W_j = F_j with p_j + Q_z(t - j) added (z the level after step j).
+A look adds to F only cells W already holds, and a look or a level change grows W by
+nothing (the new shape lies inside the old one). A horizontal move adds to F only its
+landing, which the new W holds, and grows W by at most the cells of the shape shifted by
+one that the old one lacks: every row of Q is an interval centred on the drone's column
+that widens with r, so one cell per row that did not widen, and by symmetry the same for
+a column. So |F_t| <= |Q_z0(t)| + the moves' growths; `findable_counts` takes the largest
+sum over all paths of t steps with k looks, by dynamic programming over (steps left, level,
+looks). W pretends the drone could look anywhere, so for few looks a second count is
+smaller: at most t - k cells flown over at level 1, plus each look's shape,
+|S_z(t - s + 1)| at best over the levels z reachable by step s. N(t), the largest over k of
+the smaller count, bounds |F_t|; and every cell of F_t is within exact-move distance t of
+the launch. So P(T <= t) is at most the N(t) largest prior masses within that distance
+(at most 1, and 0 at t = 0), and since P(T <= t) never falls as t grows, at most the least
+of these caps from t on.
 
 The bound ignores the detector's noise and the move noise, so it is far from tight when
 looks are unreliable; it needs a static target (a walking one can come to the drone).

@@ -4,7 +4,7 @@ findable cells, hand-worked cases, real policies, and bad input."""
 from __future__ import annotations
 
 import dataclasses
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -38,7 +38,7 @@ def relaxation_optimum(model: ModelConfig, start: dict[str, int]) -> float:
     n, levels = model.n, model.n_levels
     weights = [float(w) for w in _start_belief(model, start)]
 
-    @lru_cache(maxsize=None)
+    @cache
     def mass(mask: int) -> float:
         return sum(weights[c] for c in range(n * n) if mask >> c & 1)
 
@@ -49,7 +49,7 @@ def relaxation_optimum(model: ModelConfig, start: dict[str, int]) -> float:
                 mask |= 1 << (cy * n + cx)
         return mask
 
-    @lru_cache(maxsize=None)
+    @cache
     def value(left: int, x: int, y: int, z: int, mask: int) -> float:
         if left == 0 or mask == 0:
             return 0.0

@@ -162,25 +162,17 @@ def findable_counts(levels: int, z0: int, horizon: int) -> np.ndarray:
 
 
 @jit
-def coverage_kernel(mass: np.ndarray, distance: np.ndarray, levels: int, z0: int,
-                    max_steps: int, out: np.ndarray) -> None:
+def coverage_kernel(mass: np.ndarray, distance: np.ndarray, counts: np.ndarray, max_steps: int,
+                    out: np.ndarray) -> None:
     """The bound on P(T <= t), t = 0..max_steps, into `out`. `mass` holds the prior's positive
     masses in descending order, `distance[i]` the exact-move distance of mass i's cell from
-    the launch."""
+    the launch, `counts` N(t) up to max_steps or up to a step by which every cell is in reach
+    and countable (the cap is 1 from there on)."""
     cells = mass.shape[0]
-    farthest = 0
-    for i in range(cells):
-        farthest = max(farthest, distance[i])
-    # N(t) >= t - (z0 - 1) (descend, then fly at level 1), so by this step every cell is in
-    # reach and countable: the cap is 1 from there on.
-    horizon = min(max_steps, max(farthest, cells + z0 - 1))
-    counts = findable_counts(levels, z0, horizon)
     out[0] = 0.0
+    reached = False
     for t in range(1, max_steps + 1):
-        if t > horizon:
-            out[t] = 1.0
-            continue
-        if counts[t] >= cells and t >= farthest:
+        if reached or t >= counts.shape[0]:
             out[t] = 1.0
             continue
         total = 0.0
@@ -191,6 +183,9 @@ def coverage_kernel(mass: np.ndarray, distance: np.ndarray, levels: int, z0: int
             if distance[i] <= t:
                 total += mass[i]
                 taken += 1
+        if taken == cells:
+            reached = True  # every cell counted: 1, whatever the rounding of the masses' sum
+            total = 1.0
         out[t] = min(1.0, total)
     # P(T <= t) never falls as t grows: a later cap holds for every earlier t.
     for t in range(max_steps - 1, -1, -1):
@@ -225,9 +220,19 @@ def coverage_success_bound(model: ModelConfig, start: Mapping[str, int]) -> np.n
     order = cells[np.argsort(-belief[cells], kind="mergesort")]
     distance = (np.abs(order % n - int(start["x"])) + np.abs(order // n - int(start["y"]))
                 + (int(start["z"]) - 1)).astype(np.int64)
+    # N(t) >= t - (z0 - 1) (descend, then fly at level 1), so by step `latest` every cell is
+    # in reach and countable; N(t) grows faster with levels, so a shorter horizon, doubled
+    # until it holds, usually suffices.
+    z0 = int(start["z"])
+    latest = min(model.max_steps, max(int(distance.max()), len(order) + z0 - 1))
+    horizon = min(latest, max(64, int(distance.max())))
+    while True:
+        counts = findable_counts(model.n_levels, z0, horizon)
+        if horizon == latest or counts[horizon] >= len(order):
+            break
+        horizon = min(latest, 2 * horizon)
     out = np.empty(model.max_steps + 1)
-    coverage_kernel(np.ascontiguousarray(belief[order]), distance, model.n_levels,
-                    int(start["z"]), model.max_steps, out)
+    coverage_kernel(np.ascontiguousarray(belief[order]), distance, counts, model.max_steps, out)
     return out
 
 

@@ -27,15 +27,16 @@ nothing (the new shape lies inside the old one). A horizontal move adds to F onl
 landing, which the new W holds, and grows W by at most the cells of the shape shifted by
 one that the old one lacks: every row of Q is an interval centred on the drone's column
 that widens with r, so one cell per row that did not widen, and by symmetry the same for
-a column. So |F_t| <= |Q_z0(t)| + the moves' growths; `findable_counts` takes the largest
-sum over all paths of t steps with k looks, by dynamic programming over (steps left, level,
-looks). W pretends the drone could look anywhere, so for few looks a second count is
-smaller: at most t - k cells flown over at level 1, plus each look's shape,
-|S_z(t - s + 1)| at best over the levels z reachable by step s. N(t), the largest over k of
-the smaller count, bounds |F_t|; and every cell of F_t is within exact-move distance t of
-the launch. So P(T <= t) is at most the N(t) largest prior masses within that distance
-(at most 1, and 0 at t = 0), and since P(T <= t) never falls as t grows, at most the least
-of these caps from t on.
+a column. So |F_t| <= A = |Q_z0(t)| + the moves' growths. W pretends the drone could look
+anywhere, so a second count is smaller for a path that looks rarely: |F_t| <= B = the
+steps that land on level 1 (each flies over at most one new cell) + the looks' shapes
+|S_z(r)|. Both are sums along the path, and |F_t| <= min(A, B) <= w A + (1 - w) B for
+every w in [0, 1]: `findable_counts` takes, for each number of looks k, the largest blend
+over every path of t steps with k looks, by dynamic programming over (steps left, level,
+looks), once per w of a grid, and N(t) = the largest over k of the least over w. Every
+cell of F_t is also within exact-move distance t of the launch. So P(T <= t) is at most
+the N(t) largest prior masses within that distance (at most 1, and 0 at t = 0), and since
+P(T <= t) never falls as t grows, at most the least of these caps from t on.
 
 The bound ignores the detector's noise and the move noise, so it is far from tight when
 looks are unreliable; it needs a static target (a walking one can come to the drone).
@@ -106,57 +107,64 @@ def shape_tables(levels: int, horizon: int) -> tuple[np.ndarray, np.ndarray, np.
     return look_size, reach_size, across
 
 
+# The weights w of the two counts' blend w * (by the path's shape) + (1 - w) * (by its looks).
+BLEND_WEIGHTS = np.linspace(0.0, 1.0, 21)
+NO_PATH = -1e18
+
+
 @jit
-def _max_growth(previous: np.ndarray, r: int, across: np.ndarray, out: np.ndarray) -> None:
-    """One layer of the path DP: out[z - 1, k] = the largest growth of W over r steps from
-    level z with exactly k looks, from previous = the same over r - 1 steps (-1: no path).
-    A look or a level change grows W by nothing; a horizontal move by `across`."""
-    levels = out.shape[0]
-    out[:] = -1
-    for z in range(levels):
-        for k in range(r + 1):
-            best = -1
-            if k > 0 and previous[z, k - 1] >= 0:
-                best = previous[z, k - 1]
-            if k < r:
-                if previous[z, k] >= 0:
-                    best = max(best, previous[z, k] + across[z, r - 1])
-                if z + 1 < levels and previous[z + 1, k] >= 0:
-                    best = max(best, previous[z + 1, k])
-                if z > 0 and previous[z - 1, k] >= 0:
-                    best = max(best, previous[z - 1, k])
-            out[z, k] = best
+def _path_layer(previous: np.ndarray, r: int, weights: np.ndarray, look_size: np.ndarray,
+                across: np.ndarray, out: np.ndarray) -> None:
+    """One layer of the path DP: out[i, z - 1, k] = the largest blend (weight weights[i]) of the
+    two counts' gains over r steps from level z with exactly k looks, from previous = the
+    same over r - 1 steps (NO_PATH: none). A look gains nothing in W and its shape in the
+    looks' count; a horizontal move its growth of W and, at level 1, its landing; a level
+    change nothing in W and, onto level 1, its landing."""
+    levels = out.shape[1]
+    out[:] = NO_PATH
+    for i in range(weights.shape[0]):
+        w = weights[i]
+        for z in range(levels):
+            landing = 1.0 - w if z == 0 else 0.0
+            for k in range(r + 1):
+                best = NO_PATH
+                if k > 0 and previous[i, z, k - 1] > NO_PATH:
+                    best = previous[i, z, k - 1] + (1.0 - w) * look_size[z, r]
+                if k < r:
+                    if previous[i, z, k] > NO_PATH:
+                        best = max(best, previous[i, z, k] + w * across[z, r - 1] + landing)
+                    if z + 1 < levels and previous[i, z + 1, k] > NO_PATH:
+                        best = max(best, previous[i, z + 1, k])
+                    if z > 0 and previous[i, z - 1, k] > NO_PATH:
+                        best = max(best, previous[i, z - 1, k] + (1.0 - w if z == 1 else 0.0))
+                out[i, z, k] = best
 
 
 @jit
 def findable_counts(levels: int, z0: int, horizon: int) -> np.ndarray:
     """N(t), t = 0..horizon: at most this many cells can be found by step t by any policy of
     relaxation R launched at level z0, on any field (see the module's docstring)."""
+    if levels == 1:
+        # A look sees only the cell under the drone, which it stands on: one cell a step.
+        return np.arange(horizon + 1)
     look_size, reach_size, across = shape_tables(levels, horizon)
-    growth = np.full((levels, horizon + 1), -1, dtype=np.int64)
-    growth[:, 0] = 0
-    layer = np.empty_like(growth)
-    look_sizes = np.empty(max(horizon, 1), dtype=np.int64)
+    weights = BLEND_WEIGHTS
+    paths = np.full((weights.shape[0], levels, horizon + 1), NO_PATH)
+    paths[:, :, 0] = 0.0
+    layer = np.empty_like(paths)
     counts = np.zeros(horizon + 1, dtype=np.int64)
     for t in range(1, horizon + 1):
-        _max_growth(growth, t, across, layer)
-        growth, layer = layer, growth
-        # A look at step s, at a level z reachable by then, covers at most |S_z(t - s + 1)|.
-        for s in range(1, t + 1):
-            best = 1  # level 1: the cell under the drone
-            for z in range(max(2, z0 - (s - 1)), min(levels, z0 + (s - 1)) + 1):
-                best = max(best, look_size[z - 1, t - s + 1])
-            look_sizes[s - 1] = best
-        ordered = -np.sort(-look_sizes[:t])
+        _path_layer(paths, t, weights, look_size, across, layer)
+        paths, layer = layer, paths
         count = 0
-        by_looks = t  # no look: the cells flown over at level 1, at most one per step
         for k in range(t + 1):
-            if k > 0:
-                by_looks += ordered[k - 1] - 1
-            if growth[z0 - 1, k] < 0:
+            if paths[0, z0 - 1, k] <= NO_PATH:
                 continue
-            by_path = reach_size[z0 - 1, t] + growth[z0 - 1, k]
-            count = max(count, min(by_path, by_looks))
+            least = np.inf
+            for i in range(weights.shape[0]):
+                least = min(least, weights[i] * reach_size[z0 - 1, t] + paths[i, z0 - 1, k])
+            # Counts are whole: the blend's rounding error must not lose a cell.
+            count = max(count, int(np.floor(least + 1e-6)))
         counts[t] = count
     return counts
 

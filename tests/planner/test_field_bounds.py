@@ -71,7 +71,7 @@ def relaxation_optimum(model: ModelConfig, start: dict[str, int]) -> float:
     return value(model.max_steps, start["x"], start["y"], start["z"], support)
 
 
-# Tightness on these cases (the bound / R's exact optimum): 0.59 to 0.98, median 0.65; on
+# Tightness on these cases (the bound / R's exact optimum): 0.62 to 0.98, median 0.66; on
 # fields this small the bound is mostly the distance cap, near the oracle with exact moves.
 RELAXATION_CASES = [(3, 2, 10), (4, 2, 9), (3, 3, 10)]
 

@@ -203,6 +203,15 @@ def coverage_kernel(mass: np.ndarray, distance: np.ndarray, counts: np.ndarray, 
 # --- public ----------------------------------------------------------------------------------
 
 
+def _cell_coordinate(start: Mapping[str, int], key: str, low: int, high: int) -> int:
+    value = start[key]
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"start.{key}: {value!r} is not an integer")
+    if not low <= value <= high:
+        raise ValueError(f"start.{key}: {value} is outside [{low}, {high}]")
+    return int(value)
+
+
 def coverage_success_bound(model: ModelConfig, start: Mapping[str, int]) -> np.ndarray:
     """Upper bounds on P(found by step t), t = 0..max_steps, that hold for every policy of
     the field model with a static target drawn from its prior (as the episodes draw it:
@@ -218,20 +227,17 @@ def coverage_success_bound(model: ModelConfig, start: Mapping[str, int]) -> np.n
                          f"(got {model.p_target_move})")
     if not isinstance(start, Mapping) or any(key not in start for key in ("x", "y", "z")):
         raise ValueError("start: expected a cell {'x', 'y', 'z'}")
-    problem = SearchProblem(model)
-    # where_of checks x and y in the field and z in its levels, each by name.
-    where = problem.where_of(Observation(x=int(start["x"]), y=int(start["y"]),
-                                         z=int(start["z"])))
-    belief = problem.start_belief(where)
     n = model.n
+    x, y, z0 = (_cell_coordinate(start, key, low, high)
+                for key, low, high in (("x", 0, n - 1), ("y", 0, n - 1), ("z", 1, model.n_levels)))
+    problem = SearchProblem(model)
+    belief = problem.start_belief(problem.where_of(Observation(x=x, y=y, z=z0)))
     cells = np.flatnonzero(belief > 0.0)
     order = cells[np.argsort(-belief[cells], kind="mergesort")]
-    distance = (np.abs(order % n - int(start["x"])) + np.abs(order // n - int(start["y"]))
-                + (int(start["z"]) - 1)).astype(np.int64)
+    distance = (np.abs(order % n - x) + np.abs(order // n - y) + (z0 - 1)).astype(np.int64)
     # N(t) >= t - (z0 - 1) (descend, then fly at level 1), so by step `latest` every cell is
     # in reach and countable; N(t) grows faster with levels, so a shorter horizon, doubled
     # until it holds, usually suffices.
-    z0 = int(start["z"])
     latest = min(model.max_steps, max(int(distance.max()), len(order) + z0 - 1))
     horizon = min(latest, max(64, int(distance.max())))
     while True:

@@ -216,7 +216,14 @@ def test_bad_input_is_refused_by_name() -> None:
         coverage_success_bound(ModelConfig(variant="paper", n=5), {"x": 2, "y": 2, "z": 3})
     for start, field in (({"x": 5, "y": 2, "z": 3}, "x"), ({"x": 2, "y": -1, "z": 3}, "y"),
                          ({"x": 2, "y": 2, "z": 4}, "z"), ({"x": 2, "y": 2, "z": 0}, "z")):
-        with pytest.raises(ValueError, match=f"observation.{field}"):
+        with pytest.raises(ValueError, match=f"start.{field}: .* is outside"):
             coverage_bound_steps(model, start)
-    with pytest.raises(ValueError, match="start"):
+    with pytest.raises(ValueError, match="start.x: .* not an integer"):
+        coverage_bound_steps(model, {"x": 2.5, "y": 2, "z": 3})
+    with pytest.raises(ValueError, match="start: expected a cell"):
         coverage_bound_steps(model, {"x": 2, "y": 2})
+    # All the prior's weight under a launch at level 1: nothing to search for.
+    weights = [0.0] * 25
+    weights[12] = 1.0
+    with pytest.raises(ValueError, match="start"):
+        coverage_bound_steps(_field(5, 3, prior=tuple(weights)), {"x": 2, "y": 2, "z": 1})

@@ -4,7 +4,7 @@
 
 Prints, per scenario, the coverage bound (`planner.field_bounds.coverage_bound_steps`: no
 policy's mean steps, unfound searches counted at the budget, can be lower for a static
-target) and the time it took; with `--oracle` also the exact oracle mean
+target) and the median time of five runs; with `--oracle` also the exact oracle mean
 (`planner.field_baselines.oracle_mean_steps`, a value iteration per cell of the prior:
 seconds at 21x21, minutes at 41x41) and the ratio bound / oracle. A scenario with a
 walking target has no coverage bound.
@@ -13,6 +13,7 @@ walking target has no coverage bound.
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 from pathlib import Path
 
@@ -35,7 +36,7 @@ def main() -> int:
         scenarios = load_scenarios(args.scenarios, args.only.split(",") if args.only else None)
     except ValueError as error:
         parser.error(str(error))
-    header = "| scenario | coverage bound | ms |"
+    header = "| scenario | coverage bound | ms (median of 5) |"
     rule = "| --- | --- | --- |"
     if args.oracle:
         header += " oracle (exact) | bound / oracle |"
@@ -47,11 +48,13 @@ def main() -> int:
             print(f"| {scenario.name} | no bound (walking target) | |" + (" | |" if args.oracle
                                                                           else ""))
             continue
-        coverage_bound_steps(scenario.model, scenario.start)  # compile outside the timing
-        began = time.perf_counter()
-        bound = coverage_bound_steps(scenario.model, scenario.start)
-        elapsed = (time.perf_counter() - began) * 1000.0
-        line = f"| {scenario.name} | {bound:.2f} | {elapsed:.1f} |"
+        bound = coverage_bound_steps(scenario.model, scenario.start)  # compiles, the first time
+        elapsed = []
+        for _ in range(5):
+            began = time.perf_counter()
+            coverage_bound_steps(scenario.model, scenario.start)
+            elapsed.append((time.perf_counter() - began) * 1000.0)
+        line = f"| {scenario.name} | {bound:.2f} | {statistics.median(elapsed):.1f} |"
         if args.oracle:
             oracle = oracle_mean_steps(scenario.model, scenario.start)
             line += f" {oracle:.2f} | {bound / oracle:.2f} |"

@@ -137,6 +137,11 @@ class FieldSearchSettings:
         minimises the expected steps capped at the budget, the benchmark's measure, with no
         discount (the tour's order and the candidates' scores still use it). False, the
         default (the same study).
+    lowest_look_level: the lowest level a look candidate may have (clipped to the problem's
+        levels): wider looks only, so that a crossing clears more of the field. 2, every
+        level, the default: 5 was 29.5 mean steps worse at 41x41 with the static target and
+        level with the walking one, over 20 paired searches (the field-search measurements
+        study in docs/studies/).
     """
 
     candidates: int = 96
@@ -151,6 +156,7 @@ class FieldSearchSettings:
     zoom_levels: int = 0
     coverage_level: int = 0
     budget_reward: bool = False
+    lowest_look_level: int = 2
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -183,6 +189,9 @@ class FieldSearchSettings:
             raise ValueError(f"coverage_level: {self.coverage_level!r} is not 0 or in [2, 16]")
         if self.sweep_levels > 0 and self.depth != 1:
             raise ValueError("sweep_levels: look sweeps need depth 1")
+        if isinstance(self.lowest_look_level, bool) or not isinstance(self.lowest_look_level, int) \
+                or not 2 <= self.lowest_look_level <= 16:
+            raise ValueError(f"lowest_look_level: {self.lowest_look_level!r} is outside [2, 16]")
         if not isinstance(self.budget_reward, bool):
             raise ValueError("budget_reward: expected true or false")
         if self.budget_reward and self.sweep_levels > 0:
@@ -242,7 +251,7 @@ def look_information(mass: float, accuracy: float) -> float:
 @jit
 def choose_candidates(sat: np.ndarray, n: int, levels: int, x0: int, y0: int, z0: int,
                       obs_accuracy: float, log_gamma: float, move_cost: float, count: int,
-                      out: np.ndarray) -> int:
+                      out: np.ndarray, lowest: int = 2) -> int:
     """Up to `count` look candidates (cx, cy, z) into `out`, best information per travel first,
     one per neighbourhood per level; then the drone's own column at every level. Returns
     how many (at most count + levels - 1)."""
@@ -252,7 +261,7 @@ def choose_candidates(sat: np.ndarray, n: int, levels: int, x0: int, y0: int, z0
         accuracy = detector_accuracy(obs_accuracy, z)
         for c in range(m):
             k = (z - 1) * m + c
-            if z == 1:
+            if z < lowest:
                 scores[k] = -1.0
                 continue
             cx = c % n
@@ -286,7 +295,7 @@ def choose_candidates(sat: np.ndarray, n: int, levels: int, x0: int, y0: int, z0
         out[chosen, 1] = cy
         out[chosen, 2] = z
         chosen += 1
-    for z in range(2, levels + 1):
+    for z in range(max(2, lowest), levels + 1):
         present = False
         for j in range(chosen):
             if out[j, 0] == x0 and out[j, 1] == y0 and out[j, 2] == z:
@@ -1155,7 +1164,8 @@ class FieldSearch:
         order = np.argsort(-belief, kind="stable")[:support].astype(np.int64)
         count = choose_candidates(self._sat, n, levels, x0, y0, z0,
                                   float(self.problem.fp[FP_OBS_ACCURACY]), self.log_gamma,
-                                  self.move_cost, settings.candidates, self._candidates)
+                                  self.move_cost, settings.candidates, self._candidates,
+                                  min(settings.lowest_look_level, levels))
         if self.macro is not None and self.macro[2] >= 2:
             cx, cy, cz = self.macro
             if not any(tuple(self._candidates[j]) == self.macro for j in range(count)):

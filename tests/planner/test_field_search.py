@@ -675,6 +675,14 @@ def test_candidates_are_the_most_informative_looks_one_per_neighbourhood() -> No
     assert look_information(1.0, 0.8) == 0.0 and look_information(0.0, 0.8) == 0.0
     h = lambda p: -(p * math.log(p) + (1 - p) * math.log(1 - p))  # noqa: E731
     assert look_information(0.3, 0.8) == pytest.approx(h(0.8 * 0.3 + 0.2 * 0.7) - h(0.8))
+    # A lowest look level keeps every candidate at or above it, the own column included,
+    # and the best of those levels first.
+    count = choose_candidates(sat, n, levels, 3, 4, 2, 0.9, math.log(0.95), 1.1, 12, out, 3)
+    high = [tuple(int(v) for v in row) for row in out[:count]]
+    assert min(z for _, _, z in high) == 3
+    assert (3, 4, 2) not in high and {(3, 4, 3), (3, 4, 4)} <= set(high)
+    assert high[0] == max(((cx, cy, z) for z in range(3, levels + 1) for cx in range(n)
+                           for cy in range(n)), key=lambda c: score(*c))
 
 
 def test_step_toward_climbs_then_crosses_then_descends() -> None:
@@ -792,6 +800,8 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         FieldSearchSettings(sweep_levels=1, depth=2)
     with pytest.raises(ValueError, match="sweep_levels"):
         FieldSearchSettings(sweep_levels=-1)
+    with pytest.raises(ValueError, match="lowest_look_level"):
+        FieldSearchSettings(lowest_look_level=1)
     with pytest.raises(ValueError, match="coverage_level"):
         FieldSearchSettings(coverage_level=1)
     with pytest.raises(ValueError, match="budget_reward"):

@@ -142,6 +142,12 @@ class FieldSearchSettings:
         level, the default: 5 was 29.5 mean steps worse at 41x41 with the static target and
         level with the walking one, over 20 paired searches (the field-search measurements
         study in docs/studies/).
+    planning_temper: the plan sees the belief raised to this power (renormalised), the
+        filter's own belief unchanged: below 1 it flattens the belief, so the prior's low
+        ground, where the searches not found in the budget have their targets, counts for
+        more than the discounted model gives it. A different objective from the model's,
+        aimed at the benchmark's (steps capped at the budget). 1, the model's belief, the
+        default (the same study).
     """
 
     candidates: int = 96
@@ -157,6 +163,7 @@ class FieldSearchSettings:
     coverage_level: int = 0
     budget_reward: bool = False
     lowest_look_level: int = 2
+    planning_temper: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -192,6 +199,9 @@ class FieldSearchSettings:
         if isinstance(self.lowest_look_level, bool) or not isinstance(self.lowest_look_level, int) \
                 or not 2 <= self.lowest_look_level <= 16:
             raise ValueError(f"lowest_look_level: {self.lowest_look_level!r} is outside [2, 16]")
+        if isinstance(self.planning_temper, bool) or not isinstance(self.planning_temper, int | float) \
+                or not 0.0 < self.planning_temper <= 1.0:
+            raise ValueError(f"planning_temper: {self.planning_temper!r} is outside (0, 1]")
         if not isinstance(self.budget_reward, bool):
             raise ValueError("budget_reward: expected true or false")
         if self.budget_reward and self.sweep_levels > 0:
@@ -1156,6 +1166,9 @@ class FieldSearch:
         if steps_left < 1:
             raise ValueError(f"steps_left: {steps_left} leaves no step to fly")
         belief = np.ascontiguousarray(belief / total)
+        if settings.planning_temper != 1.0:
+            belief = belief ** settings.planning_temper
+            belief /= belief.sum()
         x0, y0 = where % n, (where // n) % n
         z0 = where // m + 1
         remaining = float(steps_left)

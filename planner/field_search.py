@@ -142,12 +142,16 @@ class FieldSearchSettings:
         level, the default: 5 was 29.5 mean steps worse at 41x41 with the static target and
         level with the walking one, over 20 paired searches (the field-search measurements
         study in docs/studies/).
-    planning_temper: the plan sees the belief raised to this power (renormalised), the
-        filter's own belief unchanged: below 1 it flattens the belief, so the prior's low
-        ground, where the searches not found in the budget have their targets, counts for
-        more than the discounted model gives it. A different objective from the model's,
-        aimed at the benchmark's (steps capped at the budget). 1, the model's belief, the
-        default (the same study).
+    planning_temper: the plan sees the belief raised to this power (renormalised); the
+        filter's own belief is unchanged. 0.5 rather than 1 (the model's belief): over the
+        benchmark's 100 searches a scenario, paired, 22.7 fewer mean steps at 21x21-uniform,
+        6.4 at 21x21-dementia-edge, 20.4 at 41x41-static and 21.2 at 41x41-walking (resolved
+        at 21x21-uniform and both 41x41), and more found in all four. The flattened belief
+        makes the prior's low ground, where the targets of the searches not found in the
+        budget lie, count for more than the discount gives it, and makes one look's
+        evidence count for less, so that the plan verifies before it commits: an
+        objective nearer the benchmark's (steps capped at the budget) than the model's
+        discounted one (the field-search measurements study in docs/studies/).
     """
 
     candidates: int = 96
@@ -163,7 +167,7 @@ class FieldSearchSettings:
     coverage_level: int = 0
     budget_reward: bool = False
     lowest_look_level: int = 2
-    planning_temper: float = 1.0
+    planning_temper: float = 0.5
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \

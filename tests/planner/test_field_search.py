@@ -855,14 +855,14 @@ def test_a_tempered_plan_is_the_plan_of_the_tempered_belief() -> None:
     belief /= belief.sum()
     where = problem.where_of(Observation(x=2, y=12, z=4))
     tempered = FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=0.5))
-    plain = FieldSearch(problem, FieldSearchSettings(candidates=24))
+    plain = FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=1.0))
     flat = np.sqrt(belief) / np.sqrt(belief).sum()
     action, stats = tempered.plan(belief, where, 100, None, None)
     same_action, same_stats = plain.plan(flat, where, 100, None, None)
     assert (action, stats["macro"]) == (same_action, same_stats["macro"])
     assert stats["value"] == pytest.approx(same_stats["value"], rel=1e-12)
     # The belief's own plan differs here: the tempering is not a no-op on this belief.
-    assert FieldSearch(problem, FieldSearchSettings(candidates=24)).plan(
+    assert FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=1.0)).plan(
         belief, where, 100, None, None)[1]["macro"] != stats["macro"]
     with pytest.raises(ValueError, match="planning_temper"):
         FieldSearchSettings(planning_temper=0.0)

@@ -675,6 +675,14 @@ def test_candidates_are_the_most_informative_looks_one_per_neighbourhood() -> No
     assert look_information(1.0, 0.8) == 0.0 and look_information(0.0, 0.8) == 0.0
     h = lambda p: -(p * math.log(p) + (1 - p) * math.log(1 - p))  # noqa: E731
     assert look_information(0.3, 0.8) == pytest.approx(h(0.8 * 0.3 + 0.2 * 0.7) - h(0.8))
+    # A lowest look level keeps every candidate at or above it, the own column included,
+    # and the best of those levels first.
+    count = choose_candidates(sat, n, levels, 3, 4, 2, 0.9, math.log(0.95), 1.1, 12, out, 3)
+    high = [tuple(int(v) for v in row) for row in out[:count]]
+    assert min(z for _, _, z in high) == 3
+    assert (3, 4, 2) not in high and {(3, 4, 3), (3, 4, 4)} <= set(high)
+    assert high[0] == max(((cx, cy, z) for z in range(3, levels + 1) for cx in range(n)
+                           for cy in range(n)), key=lambda c: score(*c))
 
 
 def test_step_toward_climbs_then_crosses_then_descends() -> None:
@@ -792,6 +800,8 @@ def test_bad_input_is_refused_naming_the_field() -> None:
         FieldSearchSettings(sweep_levels=1, depth=2)
     with pytest.raises(ValueError, match="sweep_levels"):
         FieldSearchSettings(sweep_levels=-1)
+    with pytest.raises(ValueError, match="lowest_look_level"):
+        FieldSearchSettings(lowest_look_level=1)
     with pytest.raises(ValueError, match="coverage_level"):
         FieldSearchSettings(coverage_level=1)
     with pytest.raises(ValueError, match="budget_reward"):
@@ -836,3 +846,25 @@ def test_after_a_sighting_the_zoom_looks_are_candidates() -> None:
     off = FieldSearch(problem, FieldSearchSettings(candidates=12))
     assert off.plan(belief, where, 100, None, None, sighted=True)[1]["candidates"] == \
         quiet["candidates"]
+
+
+def test_a_tempered_plan_is_the_plan_of_the_tempered_belief() -> None:
+    problem = SearchProblem(ModelConfig(variant="field", n=15, levels=4))
+    rng = np.random.default_rng(11)
+    belief = _random_belief(rng, 15) ** 3  # a peaked belief, so that tempering changes it
+    belief /= belief.sum()
+    where = problem.where_of(Observation(x=2, y=12, z=4))
+    tempered = FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=0.5))
+    plain = FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=1.0))
+    flat = np.sqrt(belief) / np.sqrt(belief).sum()
+    action, stats = tempered.plan(belief, where, 100, None, None)
+    same_action, same_stats = plain.plan(flat, where, 100, None, None)
+    assert (action, stats["macro"]) == (same_action, same_stats["macro"])
+    assert stats["value"] == pytest.approx(same_stats["value"], rel=1e-12)
+    # The belief's own plan differs here: the tempering is not a no-op on this belief.
+    assert FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=1.0)).plan(
+        belief, where, 100, None, None)[1]["macro"] != stats["macro"]
+    with pytest.raises(ValueError, match="planning_temper"):
+        FieldSearchSettings(planning_temper=0.0)
+    with pytest.raises(ValueError, match="planning_temper"):
+        FieldSearchSettings(planning_temper=1.5)

@@ -13,10 +13,10 @@ cell is where it stayed; a walking one's is where it started.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
+from field_paired import episodes
 
 from planner._numba import make_rng
 from planner.models import search_decode
@@ -25,19 +25,6 @@ from research.episodes import WORLD_STREAM, start_state
 from research.field_bench import load_scenarios
 
 DEFAULT_SCENARIOS = Path(__file__).resolve().parent.parent / "research" / "scenarios" / "field.toml"
-
-
-def stored(folder: Path, scenario: str, policy: str) -> dict[int, dict]:
-    """Episode records by index of one policy's file (SCENARIO_POLICY_... or SCENARIO_POLICY-pm...)."""
-    prefix = f"{scenario}_{policy}"
-    files = [f for f in (folder / "episodes").glob(f"{prefix}*.jsonl")
-             if f.name[len(prefix):][:1] == "_" or f.name[len(prefix):].startswith("-pm")]
-    if len(files) != 1:
-        raise SystemExit(f"{folder}: expected one episode file of {scenario} / {policy}, "
-                         f"found {len(files)}")
-    records = (json.loads(line) for line in files[0].read_text(encoding="utf-8").splitlines()
-               if line.strip().startswith("{"))
-    return {int(r["index"]): r for r in records if "index" in r and "steps" in r}
 
 
 def main() -> int:
@@ -58,7 +45,7 @@ def main() -> int:
           "| prior mass x uniform, median |")
     print("| --- | --- | --- | --- | --- | --- |")
     for policy in args.policies.split(","):
-        records = stored(args.out, args.only, policy)
+        records = episodes(args.out, args.only, policy)
         rows = []
         for index in sorted(records):
             state = start_state(problem, make_rng(args.seed, WORLD_STREAM + index), scenario.start)

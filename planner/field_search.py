@@ -146,7 +146,8 @@ class FieldSearchSettings:
         filter's own belief is unchanged. 0.5 rather than 1 (the model's belief): over the
         benchmark's 100 searches a scenario, paired, 22.7 fewer mean steps at 21x21-uniform,
         6.4 at 21x21-dementia-edge, 20.4 at 41x41-static and 21.2 at 41x41-walking (resolved
-        at 21x21-uniform and both 41x41), and more found in all four. The flattened belief
+        at 21x21-uniform and both 41x41) and more found in all four, level at 81x81 (+2.6),
+        and 7.4 fewer at 41x41-static on other seeds (unresolved). The flattened belief
         makes the prior's low ground, where the targets of the searches not found in the
         budget lie, count for more than the discount gives it, and makes one look's
         evidence count for less, so that the plan verifies before it commits: an

@@ -19,14 +19,12 @@ from pathlib import Path
 
 from planner.field_baselines import oracle_mean_steps
 from planner.field_bounds import coverage_bound_steps
-from research.field_bench import load_scenarios
-
-DEFAULT_SCENARIOS = Path(__file__).resolve().parents[1] / "research" / "scenarios" / "field.toml"
+from research.field_bench import SCENARIOS_FILE, load_scenarios
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenarios", type=Path, default=DEFAULT_SCENARIOS,
+    parser.add_argument("--scenarios", type=Path, default=SCENARIOS_FILE,
                         help="a field-bench scenarios file (default: research/scenarios/field.toml)")
     parser.add_argument("--only", default=None, help="scenarios, comma-separated (default: all)")
     parser.add_argument("--oracle", action="store_true",

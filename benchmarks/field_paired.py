@@ -22,10 +22,9 @@ def episodes(folder: Path, scenario: str, policy: str) -> dict[int, dict]:
     """Episode records by index from the one file of `scenario` and `policy` in `folder`."""
     # A budgeted policy's file is SCENARIO_POLICY_BUDGET-..., an unbudgeted one's (the
     # baselines) SCENARIO_POLICY-pm...: "lawnmower" must not match "lawnmower-look".
-    folder_files = (folder / "episodes").glob(f"{scenario}_{policy}*.jsonl")
-    files = sorted(f for f in folder_files
-                   if f.name[len(scenario) + 1 + len(policy):][:1] == "_"
-                   or f.name[len(scenario) + 1 + len(policy):].startswith("-pm"))
+    prefix = f"{scenario}_{policy}"
+    files = sorted(f for f in (folder / "episodes").glob(f"{prefix}*.jsonl")
+                   if f.name[len(prefix):].startswith(("_", "-pm")))
     if len(files) != 1:
         raise SystemExit(f"{folder}: expected one episode file of {scenario} / {policy}, "
                          f"found {len(files)}")

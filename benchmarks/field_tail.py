@@ -22,9 +22,7 @@ from planner._numba import make_rng
 from planner.models import search_decode
 from planner.problem import SearchProblem
 from research.episodes import WORLD_STREAM, start_state
-from research.field_bench import load_scenarios
-
-DEFAULT_SCENARIOS = Path(__file__).resolve().parent.parent / "research" / "scenarios" / "field.toml"
+from research.field_bench import SCENARIOS_FILE, load_scenarios
 
 
 def main() -> int:
@@ -32,7 +30,7 @@ def main() -> int:
     parser.add_argument("--out", required=True, type=Path, help="the field-bench folder")
     parser.add_argument("--only", required=True, help="the scenario")
     parser.add_argument("--policies", default="field-search,pos-greedy")
-    parser.add_argument("--scenarios", type=Path, default=DEFAULT_SCENARIOS)
+    parser.add_argument("--scenarios", type=Path, default=SCENARIOS_FILE)
     parser.add_argument("--seed", type=int, default=1, help="the bench's --seed")
     args = parser.parse_args()
     scenario = load_scenarios(args.scenarios, [args.only])[0]
@@ -44,14 +42,20 @@ def main() -> int:
     print("| policy | searches | count | target's distance, median | prior rank, median "
           "| prior mass x uniform, median |")
     print("| --- | --- | --- | --- | --- | --- |")
+    targets: dict[int, tuple[int, int]] = {}  # episode index: its target's (cell, distance)
+
+    def target(index: int) -> tuple[int, int]:
+        if index not in targets:
+            state = start_state(problem, make_rng(args.seed, WORLD_STREAM + index), scenario.start)
+            _, _, _, tx, ty = search_decode(problem.ip, state)
+            targets[index] = (ty * n + tx, abs(tx - scenario.start["x"]) + abs(ty - scenario.start["y"]))
+        return targets[index]
+
     for policy in args.policies.split(","):
         records = episodes(args.out, args.only, policy)
         rows = []
         for index in sorted(records):
-            state = start_state(problem, make_rng(args.seed, WORLD_STREAM + index), scenario.start)
-            _, _, _, tx, ty = search_decode(problem.ip, state)
-            distance = abs(tx - scenario.start["x"]) + abs(ty - scenario.start["y"])
-            cell = ty * n + tx
+            cell, distance = target(index)
             rows.append((bool(records[index]["found"]), distance, rank[cell], prior[cell] * n * n))
         for found in (True, False):
             chosen = np.array([r[1:] for r in rows if r[0] == found], dtype=float)

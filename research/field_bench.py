@@ -44,6 +44,8 @@ import numpy as np
 from planner.config import steps_in_budget
 from research.reproduce import ResultStore, Setting, record_to_dict
 
+# The benchmark's own scenarios (the CLI names the same file without importing this module).
+SCENARIOS_FILE = Path(__file__).resolve().parent / "scenarios" / "field.toml"
 SCENARIO_KEYS = {"launch", "prior", "cell_m", "battery_minutes", "step_seconds", "description"}
 MODEL_KEYS = {"n", "levels", "p_move", "obs_accuracy", "p_target_move", "r_found", "r_out",
               "discount", "max_steps"}

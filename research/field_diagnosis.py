@@ -22,7 +22,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,7 +33,6 @@ from research.episodes import WORLD_STREAM, start_observation, start_state
 
 PHASES = ("climb/descend to a look", "cross to a look", "look", "descend for a tour",
           "tour at level 1", "other")
-SCENARIOS = Path(__file__).resolve().parent / "scenarios" / "field.toml"
 MASS_STEPS = (0, 10, 25, 50, 100, 150, 200, 250)
 
 
@@ -282,11 +280,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from planner.field_policy import FieldSearchPolicy
     from planner.field_search import FieldSearchSettings
-    from research.field_bench import load_scenarios
+    from research.field_bench import SCENARIOS_FILE, load_scenarios
 
     parser = argparse.ArgumentParser(prog="python -m research.field_diagnosis",
                                      description="where field-search's steps go, from traces")
-    parser.add_argument("--scenarios", default=str(SCENARIOS))
+    parser.add_argument("--scenarios", default=str(SCENARIOS_FILE))
     parser.add_argument("--only", required=True, help="scenario names, comma-separated")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--first", type=int, default=0, help="first episode index")

@@ -23,11 +23,13 @@ import sys
 import tempfile
 import time
 import xml.etree.ElementTree as ElementTree
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 LIMIT_S = 30.0
+JOBS = 3
 AGENT = "drone_agent/agent.py"
 AUTHORITY = "tests/drone_agent/test_authority.py"
 FAILSAFES = "tests/drone_agent/test_failsafes.py"
@@ -180,45 +182,62 @@ def check_imports_the_copy(tree: Path) -> None:
         raise RuntimeError(f"the tests would import the agent from {found}, not from the mutated copy")
 
 
-def run(names: list[str] | None = None, out=print) -> list[Outcome]:
+def _run_one(base: Path, index: int, mutation: Mutation) -> Outcome:
+    tree = base / f"m{index}"
+    _copy_tree(tree)
+    _apply(mutation, tree)
+    report = base / f"m{index}.xml"
+    code, seconds = _pytest(tree, mutation.tests, report)
+    detail, by_timeout = _failure(report)
+    caught = code != 0 and not by_timeout and seconds <= LIMIT_S
+    if code == 0:
+        detail = "every test passed"
+    elif by_timeout:
+        detail = f"only by pytest-timeout: {detail}"
+    shutil.rmtree(tree)
+    return Outcome(mutation, caught, seconds, detail)
+
+
+def run(names: list[str] | None = None, out=print, jobs: int = JOBS) -> list[Outcome]:
+    """Every chosen mutation's outcome, in `MUTATIONS`' order. The unmutated run and the
+    mutated ones go `jobs` at a time: the tests mostly wait on simulated time (a third of a
+    core each), and one at a time they took three minutes."""
     chosen = [m for m in MUTATIONS if not names or m.name in names]
     unknown = set(names or ()) - {m.name for m in MUTATIONS}
     if unknown:
         raise ValueError(f"unknown mutation(s) {sorted(unknown)}: expected some of {[m.name for m in MUTATIONS]}")
-    outcomes = []
+    if jobs < 1:
+        raise ValueError(f"jobs: {jobs} must be at least 1")
     with tempfile.TemporaryDirectory(prefix="agent-mutations-") as folder:
         base = Path(folder)
         pristine = base / "pristine"
         _copy_tree(pristine)
         check_imports_the_copy(pristine)
         every_test = tuple(dict.fromkeys(t for m in chosen for t in m.tests))
-        code, seconds = _pytest(pristine, every_test, base / "pristine.xml")
-        if code != 0:
-            raise RuntimeError(f"the unmutated tests fail ({_failure(base / 'pristine.xml')[0]}): fix them first")
-        out(f"unmutated: {len(every_test)} tests pass in {seconds:.0f} s")
-        for index, mutation in enumerate(chosen):
-            tree = base / f"m{index}"
-            _copy_tree(tree)
-            _apply(mutation, tree)
-            report = base / f"m{index}.xml"
-            code, seconds = _pytest(tree, mutation.tests, report)
-            detail, by_timeout = _failure(report)
-            caught = code != 0 and not by_timeout and seconds <= LIMIT_S
-            if code == 0:
-                detail = "every test passed"
-            elif by_timeout:
-                detail = f"only by pytest-timeout: {detail}"
-            outcomes.append(Outcome(mutation, caught, seconds, detail))
-            out(f"{'caught  ' if caught else 'SURVIVED'} {mutation.name:<22} {seconds:5.1f} s  {detail}")
-            shutil.rmtree(tree)
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            unmutated = pool.submit(_pytest, pristine, every_test, base / "pristine.xml")
+            futures = [pool.submit(_run_one, base, index, m) for index, m in enumerate(chosen)]
+            code, seconds = unmutated.result()
+            if code != 0:
+                for future in futures:
+                    future.cancel()
+                raise RuntimeError(f"the unmutated tests fail ({_failure(base / 'pristine.xml')[0]}): fix them first")
+            out(f"unmutated: {len(every_test)} tests pass in {seconds:.0f} s")
+            outcomes = []
+            for future in futures:
+                outcome = future.result()
+                outcomes.append(outcome)
+                out(f"{'caught  ' if outcome.caught else 'SURVIVED'} {outcome.mutation.name:<22} "
+                    f"{outcome.seconds:5.1f} s  {outcome.detail}")
     return outcomes
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", help=f"mutations to run (default all): {[m.name for m in MUTATIONS]}")
+    parser.add_argument("--jobs", type=int, default=JOBS, help=f"test runs at once (default {JOBS})")
     args = parser.parse_args(argv)
-    outcomes = run(args.names)
+    outcomes = run(args.names, jobs=args.jobs)
     survived = [o.mutation.name for o in outcomes if not o.caught]
     print(f"{len(outcomes) - len(survived)} of {len(outcomes)} mutations caught" +
           (f"; survived: {', '.join(survived)}" if survived else ""))

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import httpx
 from service_helpers import OPERATOR_TOKEN
+from solved_vectors import copy_solved_vectors
 from waits import WORK_TIMEOUT_S, http_timeout
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -32,9 +33,12 @@ class ServiceProcess:
     """`python -m uav_search serve` in a subprocess, on loopback, with its own log file."""
 
     def __init__(self, db: Path, log: Path, token: str | None = OPERATOR_TOKEN,
-                 env: dict[str, str] | None = None) -> None:
+                 env: dict[str, str] | None = None, vectors_from: Path | None = None) -> None:
+        """`vectors_from`: solved vectors copied into the service's vector folder (beside
+        `db`) before it starts, as if it had solved those models before."""
         self.db, self.log_path, self.token = db, log, token
         self.extra_env = env or {}
+        self.vectors_from = vectors_from
         self.port = 0
         self.process: subprocess.Popen[bytes] | None = None
 
@@ -53,6 +57,8 @@ class ServiceProcess:
         return f"ws://127.0.0.1:{self.port}"
 
     def start(self, wait: bool = True) -> ServiceProcess:
+        if self.vectors_from is not None:
+            copy_solved_vectors(self.vectors_from, self.db.parent / "vectors")
         self.port = free_port()
         env = {k: v for k, v in os.environ.items() if not k.startswith("UAV_SEARCH_")}
         env.update(self.extra_env)

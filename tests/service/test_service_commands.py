@@ -131,7 +131,7 @@ def test_no_link_unknown_ended_and_a_drone_token_are_refused_and_log_nothing(ser
 
 
 def test_a_restart_keeps_the_commands_and_events(make_service):
-    service = make_service().start()
+    service = make_service(solved=True).start()
     with service.client() as api:
         mission = create_ready(api, mission_body(PAPER, start={"z": 4}))
         with link(service, mission) as agent:

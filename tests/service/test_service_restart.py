@@ -57,7 +57,7 @@ def _reference(api, body, observations):
 def test_sigkill_mid_mission_then_the_next_decision_is_the_owed_one(make_service, model, start,
                                                                     target):
     body = mission_body(model, start=start, simulations=400, seed=5)
-    first = make_service().start()
+    first = make_service(solved=True).start()
     with first.client() as api:
         for world_seed in range(20):  # a world where the target is not found in 6 steps
             flying = create(api, body)

@@ -34,7 +34,7 @@ def _use_tokens_everywhere(service, token):
 
 
 def test_serve_without_a_token_makes_one_and_prints_the_page_address(make_service):
-    service = make_service(token=None).start()
+    service = make_service(token=None, solved=True).start()
     printed = re.findall(r"http://127\.0\.0\.1:(\d+)/\?token=(\S+)", service.output())
     assert len(printed) == 1, service.output()
     port, token = printed[0]
@@ -53,7 +53,7 @@ def test_serve_without_a_token_makes_one_and_prints_the_page_address(make_servic
 
 
 def test_no_token_reaches_the_log_when_it_comes_from_the_environment(make_service):
-    service = make_service().start()
+    service = make_service(solved=True).start()
     mission = _use_tokens_everywhere(service, OPERATOR_TOKEN)
     time.sleep(0.2)
     service.stop()

@@ -54,7 +54,8 @@ def test_a_new_model_is_created_preparing_and_others_fly_while_it_solves(tmp_pat
         await manager.start()
         try:
             started = time.perf_counter()
-            mission, _token = await manager.create(_paper())
+            # n = 5: a solve of a few seconds is long enough to fly five heuristic steps in.
+            mission, _token = await manager.create(_paper(n=5))
             created_s = time.perf_counter() - started
             # Answered before the solve could end: the creation did not wait for it.
             assert mission.state == "preparing", mission.state
@@ -70,13 +71,13 @@ def test_a_new_model_is_created_preparing_and_others_fly_while_it_solves(tmp_pat
             assert manager.solves.solving(manager.solves.key_of(mission.model))
             # The first step of the preparing one: 503 `preparing`, with Retry-After.
             with pytest.raises(ApiError) as early:
-                await manager.step(mission, 0, {"z": 4})
+                await manager.step(mission, 0, {"z": 2})
             assert early.value.status == 503 and early.value.code == "preparing"
             assert early.value.headers == {"Retry-After": "5"}
             assert mission.next_seq == 0
             # The link's wait: held until the solve is done, then decided.
             step = await asyncio.wait_for(
-                manager.step(mission, 0, {"z": 4}, hold_while_preparing=True), WORK_TIMEOUT_S)
+                manager.step(mission, 0, {"z": 2}, hold_while_preparing=True), WORK_TIMEOUT_S)
             assert step.action is not None and mission.state == "flying"
             assert manager.store.load_missions()[0].state == "flying"
         finally:
@@ -87,21 +88,22 @@ def test_a_new_model_is_created_preparing_and_others_fly_while_it_solves(tmp_pat
 
 
 def test_concurrent_creations_of_one_model_share_one_solve_and_restart_finishes_it(tmp_path):
+    # n = 3: the sharing and the restart do not depend on the solve's length.
     async def scenario():
         manager = _manager(tmp_path)
         await manager.start()
         try:
-            missions = await asyncio.gather(*(manager.create(_paper(0.84, n=5))
+            missions = await asyncio.gather(*(manager.create(_paper(0.84, n=3))
                                               for _ in range(3)))
             assert [m.state for m, _ in missions] == ["preparing"] * 3
             steps = await asyncio.gather(*(manager.step(m, 0, {"z": 2}) for m, _ in missions))
             assert manager.solves.solves_started == 1
             assert len({s.action for s in steps}) == 1  # one model, one seed: one decision
             # The vectors are at hand now: a fourth mission is ready at once.
-            fourth, _ = await manager.create(_paper(0.84, n=5))
+            fourth, _ = await manager.create(_paper(0.84, n=3))
             assert fourth.state == "ready"
             # Created preparing, then the service stops before the solve ends.
-            pending, _ = await manager.create(_paper(0.86, n=5))
+            pending, _ = await manager.create(_paper(0.86, n=3))
             assert pending.state == "preparing"
         finally:
             await manager.close()

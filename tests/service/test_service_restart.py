@@ -120,7 +120,7 @@ def test_sigkill_while_a_decision_is_being_planned(make_service):
     """Killed between receiving seq k and answering it: the drone retries and gets decision k,
     the one an uninterrupted service gives."""
     body = mission_body(PAPER, start={"z": 4}, simulations=60_000, seed=9)
-    first = make_service().start()
+    first = make_service(solved=True).start()
     with first.client() as api:
         mission = create(api, body)
         world = world_for(mission, seed=1)

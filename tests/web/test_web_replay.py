@@ -108,7 +108,7 @@ def test_replayed_beliefs_are_the_planners(page: Page, service: Service, console
         model = {"variant": "field", "n": 7, "p_target_move": 0.1, "obs_accuracy": 0.8}
         start, target = {"x": 3, "y": 3, "z": 5}, (1, 5)
     else:
-        model = {"variant": "paper", "n": 7, "p_move": 0.8}
+        model = {"variant": "paper", "n": 7}  # test_web_variants' model: one solve for both
         start, target = {"z": 4}, None
     planner = {"algorithm": "pomcp", "time_ms": None, "simulations": 300, "seed": 2}
     flight = fly_to_the_end(service, model, planner, start, seed=5, target=target)

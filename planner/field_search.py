@@ -153,6 +153,10 @@ class FieldSearchSettings:
         evidence count for less, so that the plan verifies before it commits: an
         objective nearer the benchmark's (steps capped at the budget) than the model's
         discounted one (the field-search measurements study in docs/studies/).
+    temper_prior: the temper flattens the prior only, not the evidence: the plan sees the
+        belief times prior^(planning_temper - 1) (renormalised), which for a static target
+        is prior^planning_temper times the looks' likelihood, so one look's odds are the
+        model's. Off: it tells the two effects of the temper apart.
     """
 
     candidates: int = 96
@@ -169,6 +173,7 @@ class FieldSearchSettings:
     budget_reward: bool = False
     lowest_look_level: int = 2
     planning_temper: float = 0.5
+    temper_prior: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -209,6 +214,8 @@ class FieldSearchSettings:
             raise ValueError(f"planning_temper: {self.planning_temper!r} is outside (0, 1]")
         if not isinstance(self.budget_reward, bool):
             raise ValueError("budget_reward: expected true or false")
+        if not isinstance(self.temper_prior, bool):
+            raise ValueError("temper_prior: expected true or false")
         if self.budget_reward and self.sweep_levels > 0:
             raise ValueError("budget_reward: the look sweeps value finds by the discount only")
         if not isinstance(self.motion, bool):
@@ -1126,6 +1133,11 @@ class FieldSearch:
         # The kernels' scratch: the candidates' scores and ranks (one per cell and level),
         # the root's order of cells.
         self._scratch_bytes = m * self.levels * 16 + m * 8
+        # temper_prior's weight of each cell, prior^(temper - 1) scaled to its least, 1.
+        prior = np.asarray(problem.prior, dtype=np.float64)
+        self._prior_weight = np.zeros(prior.size)
+        held = prior > 0.0
+        self._prior_weight[held] = (prior[held] / prior.max()) ** (self.settings.planning_temper - 1.0)
         self.macro: tuple[int, int, int] | None = None
         self._valued = 0  # candidates the last plan valued (their values in self._values)
 
@@ -1133,7 +1145,7 @@ class FieldSearch:
     def nbytes(self) -> int:
         """Memory the planner uses, its kernels' scratch included (bounded by n, levels and
         the settings)."""
-        owned = (self._sat, self._candidates, self._values, self._leaves, self._first,
+        owned = (self._sat, self._candidates, self._values, self._leaves, self._first, self._prior_weight,
                  self._stamp, self._tokens, self._lists, self._lengths, self.accuracies,
                  self._sweep_levels, self._sweep_tiles, self._sweep_counts,
                  self._sweep_localise, self._sweep_scratch, self._zoom_lo, self._zoom_hi)
@@ -1171,7 +1183,12 @@ class FieldSearch:
         if steps_left < 1:
             raise ValueError(f"steps_left: {steps_left} leaves no step to fly")
         belief = np.ascontiguousarray(belief / total)
-        if settings.planning_temper != 1.0:
+        if settings.planning_temper != 1.0 and settings.temper_prior:
+            belief = belief * self._prior_weight
+            if not belief.sum() > 0.0:
+                raise ValueError("belief: no weight where the prior has any")
+            belief /= belief.sum()
+        elif settings.planning_temper != 1.0:
             belief = belief ** settings.planning_temper
             belief /= belief.sum()
         x0, y0 = where % n, (where // n) % n

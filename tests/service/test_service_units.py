@@ -9,8 +9,13 @@ from pathlib import Path
 
 import pytest
 from pydantic import SecretStr, ValidationError
+from solved_vectors import copy_solved_vectors
 from waits import WORK_TIMEOUT_S
 
+from planner.config import ModelConfig
+from planner.point_based import solved_bound
+from planner.problem import SearchProblem
+from policy_io.vector_store import kept_solves
 from service.auth import (
     RedactTokensFilter,
     bearer_token,
@@ -205,6 +210,16 @@ def test_json_safe_unwraps_numpy_and_nan():
 
 
 # ---------------------------------------------------------------------------- manager faults
+
+@pytest.fixture(autouse=True)
+def _paper_vectors_solved(tmp_path: Path, solved_vectors: Path) -> None:
+    """The session's solved paper vectors in the folder `_settings` names (so a mission is
+    ready at once) and in this process's own cache of solves (where a manager without the
+    service's store, which `service.main` hands the planner, builds its planner from)."""
+    copy_solved_vectors(solved_vectors, tmp_path.parent / "vectors")
+    with kept_solves(solved_vectors):
+        solved_bound(SearchProblem(ModelConfig(variant="paper", n=7)))
+
 
 def _settings(tmp_path: Path, **overrides) -> Settings:
     """A manager's settings: its own log, and vectors shared by the session's tests (a solve

@@ -79,6 +79,7 @@ from planner.models import (
 NORTH, SOUTH, EAST, WEST, UP, DOWN = range(6)
 MAX_LOOKS = 2  # looks a posterior carries: the depth of the expectimax
 MAX_SWEEP_TILES = 64
+TEMPER_OF = ("belief", "prior", "evidence")  # FieldSearchSettings.temper_of
 FALSE_ALARM_STEPS = 3.0  # a look sweep's cost of a false alarm: looks and moves to clear it
 # The coverage tail's cost of a false alarm: the steps flown inside a false alarm's clearing
 # at 41x41 (the field-search diagnosis study in docs/studies/).
@@ -153,10 +154,13 @@ class FieldSearchSettings:
         evidence count for less, so that the plan verifies before it commits: an
         objective nearer the benchmark's (steps capped at the budget) than the model's
         discounted one (the field-search measurements study in docs/studies/).
-    temper_prior: the temper flattens the prior only, not the evidence: the plan sees the
-        belief times prior^(planning_temper - 1) (renormalised), which for a static target
-        is prior^planning_temper times the looks' likelihood, so one look's odds are the
-        model's. Off: it tells the two effects of the temper apart.
+    temper_of: what the temper flattens, with k = planning_temper. "belief" (the default):
+        the whole belief, b^k. "prior": the prior only, b * prior^(k - 1), which for a
+        static target is prior^k times the looks' likelihood (one look's odds are the
+        model's). "evidence": the evidence only, b^k * prior^(1 - k), prior times the
+        likelihood^k. For a walking target the belief is not prior times likelihood, and
+        both are the same reweighting by a fixed map of the prior. They tell the temper's
+        two effects apart.
     """
 
     candidates: int = 96
@@ -173,7 +177,7 @@ class FieldSearchSettings:
     budget_reward: bool = False
     lowest_look_level: int = 2
     planning_temper: float = 0.5
-    temper_prior: bool = False
+    temper_of: str = "belief"
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -214,8 +218,8 @@ class FieldSearchSettings:
             raise ValueError(f"planning_temper: {self.planning_temper!r} is outside (0, 1]")
         if not isinstance(self.budget_reward, bool):
             raise ValueError("budget_reward: expected true or false")
-        if not isinstance(self.temper_prior, bool):
-            raise ValueError("temper_prior: expected true or false")
+        if self.temper_of not in TEMPER_OF:
+            raise ValueError(f"temper_of: {self.temper_of!r} is not one of {list(TEMPER_OF)}")
         if self.budget_reward and self.sweep_levels > 0:
             raise ValueError("budget_reward: the look sweeps value finds by the discount only")
         if not isinstance(self.motion, bool):
@@ -1133,11 +1137,13 @@ class FieldSearch:
         # The kernels' scratch: the candidates' scores and ranks (one per cell and level),
         # the root's order of cells.
         self._scratch_bytes = m * self.levels * 16 + m * 8
-        # temper_prior's weight of each cell, prior^(temper - 1) scaled to its least, 1.
+        # temper_of's map of the prior: prior^(k - 1) ("prior") or prior^(1 - k) ("evidence"),
+        # the prior scaled to its largest, and a cell it leaves empty (the target may walk
+        # there) taken at its least positive weight, so that the map keeps every cell.
         prior = np.asarray(problem.prior, dtype=np.float64)
-        self._prior_weight = np.zeros(prior.size)
-        held = prior > 0.0
-        self._prior_weight[held] = (prior[held] / prior.max()) ** (self.settings.planning_temper - 1.0)
+        scaled = np.where(prior > 0.0, prior, prior[prior > 0.0].min()) / prior.max()
+        power = self.settings.planning_temper - 1.0
+        self._prior_weight = scaled ** (power if self.settings.temper_of == "prior" else -power)
         self.macro: tuple[int, int, int] | None = None
         self._valued = 0  # candidates the last plan valued (their values in self._values)
 
@@ -1183,13 +1189,11 @@ class FieldSearch:
         if steps_left < 1:
             raise ValueError(f"steps_left: {steps_left} leaves no step to fly")
         belief = np.ascontiguousarray(belief / total)
-        if settings.planning_temper != 1.0 and settings.temper_prior:
-            belief = belief * self._prior_weight
-            if not belief.sum() > 0.0:
-                raise ValueError("belief: no weight where the prior has any")
-            belief /= belief.sum()
-        elif settings.planning_temper != 1.0:
-            belief = belief ** settings.planning_temper
+        if settings.planning_temper != 1.0:
+            if settings.temper_of != "prior":
+                belief = belief ** settings.planning_temper
+            if settings.temper_of != "belief":
+                belief = belief * self._prior_weight
             belief /= belief.sum()
         x0, y0 = where % n, (where // n) % n
         z0 = where // m + 1

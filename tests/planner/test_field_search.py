@@ -870,28 +870,30 @@ def test_a_tempered_plan_is_the_plan_of_the_tempered_belief() -> None:
         FieldSearchSettings(planning_temper=1.5)
 
 
-def test_a_prior_tempered_plan_is_the_plan_of_the_belief_over_the_prior_s_root() -> None:
+@pytest.mark.parametrize("temper_of", ["prior", "evidence"])
+def test_a_part_tempered_plan_is_the_plan_of_that_part_flattened(temper_of: str) -> None:
     rng = np.random.default_rng(12)
     prior = _random_belief(rng, 15) ** 3
     prior /= prior.sum()
     problem = SearchProblem(ModelConfig(variant="field", n=15, levels=4, prior=prior.tolist()))
-    # A belief that is not the prior: one look's evidence on top of it, say.
+    # A belief that is not the prior: looks' evidence on top of it, say.
     evidence = np.ones(225)
     evidence[rng.choice(225, 40, replace=False)] = 9.0
     belief = problem.prior * evidence
     belief /= belief.sum()
     where = problem.where_of(Observation(x=2, y=12, z=4))
     settings = {"candidates": 24, "planning_temper": 0.5}
-    tempered = FieldSearch(problem, FieldSearchSettings(**settings, temper_prior=True))
+    tempered = FieldSearch(problem, FieldSearchSettings(**settings, temper_of=temper_of))
     plain = FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=1.0))
-    seen = np.sqrt(problem.prior) * evidence  # the prior flattened, the evidence whole
+    # The one part flattened, the other whole.
+    seen = np.sqrt(problem.prior) * evidence if temper_of == "prior" else problem.prior * np.sqrt(evidence)
     seen /= seen.sum()
     action, stats = tempered.plan(belief, where, 100, None, None)
     same_action, same_stats = plain.plan(seen, where, 100, None, None)
     assert (action, stats["macro"]) == (same_action, same_stats["macro"])
     assert stats["value"] == pytest.approx(same_stats["value"], rel=1e-9)
-    # Not the whole-belief temper: that one flattens the evidence too.
+    # Neither is the whole-belief temper, which flattens both.
     whole = FieldSearch(problem, FieldSearchSettings(**settings)).plan(belief, where, 100, None, None)[1]
     assert whole["value"] != pytest.approx(stats["value"], rel=1e-6)
-    with pytest.raises(ValueError, match="temper_prior"):
-        FieldSearchSettings(temper_prior=1)
+    with pytest.raises(ValueError, match="temper_of"):
+        FieldSearchSettings(temper_of="likelihood")

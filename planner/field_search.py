@@ -153,14 +153,16 @@ class FieldSearchSettings:
         budget lie, count for more than the discount gives it, and makes one look's
         evidence count for less, so that the plan verifies before it commits: an
         objective nearer the benchmark's (steps capped at the budget) than the model's
-        discounted one (the field-search measurements study in docs/studies/).
+        discounted one (the field-search measurements study in docs/studies/). 0.3 and 0.7
+        were worse at 41x41, by 12-52 mean steps (the field-search temper study).
     temper_of: what the temper flattens, with k = planning_temper. "belief" (the default):
         the whole belief, b^k. "prior": the prior only, b * prior^(k - 1), which for a
         static target is prior^k times the looks' likelihood (one look's odds are the
         model's). "evidence": the evidence only, b^k * prior^(1 - k), prior times the
         likelihood^k. For a walking target the belief is not prior times likelihood, and
         both are the same reweighting by a fixed map of the prior. They tell the temper's
-        two effects apart.
+        two effects apart: each alone was 8-29 mean steps worse than both at 41x41 (the
+        field-search temper study).
     """
 
     candidates: int = 96

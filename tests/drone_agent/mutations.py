@@ -160,18 +160,19 @@ def _pytest(tree: Path, tests: tuple[str, ...], report: Path) -> tuple[int, floa
     return completed.returncode, time.monotonic() - started
 
 
-def _failure(report: Path) -> tuple[str, bool]:
-    """The first failing test and its message; whether it failed by pytest-timeout's cut."""
+def _failure(report: Path) -> tuple[str, bool, float]:
+    """The first failing test and its message; whether it failed by pytest-timeout's cut; its
+    own time (setup, call and teardown, as the report gives it)."""
     if not report.exists():
-        return "no report", False
+        return "no report", False, 0.0
     for case in ElementTree.parse(report).iter("testcase"):
         for kind in ("failure", "error"):
             node = case.find(kind)
             if node is not None:
                 message = (node.get("message") or "").splitlines()[0][:100] if node.get("message") else kind
                 by_timeout = "Timeout (>" in (node.get("message") or "") + (node.text or "")
-                return f"{case.get('name')}: {message}", by_timeout
-    return "no failure", False
+                return f"{case.get('name')}: {message}", by_timeout, float(case.get("time") or 0.0)
+    return "no failure", False, 0.0
 
 
 def check_imports_the_copy(tree: Path) -> None:
@@ -187,8 +188,10 @@ def _run_one(base: Path, index: int, mutation: Mutation) -> Outcome:
     _copy_tree(tree)
     _apply(mutation, tree)
     report = base / f"m{index}.xml"
-    code, seconds = _pytest(tree, mutation.tests, report)
-    detail, by_timeout = _failure(report)
+    code, _ = _pytest(tree, mutation.tests, report)
+    detail, by_timeout, seconds = _failure(report)
+    # The failing test's own time, not the run's: pytest's start and the tests that passed
+    # before it are not the failsafe's reaction, and they stretch on a loaded machine.
     caught = code != 0 and not by_timeout and seconds <= LIMIT_S
     if code == 0:
         detail = "every test passed"

@@ -402,7 +402,11 @@ class TeamSearch:
 
     def _check(self, belief: np.ndarray, wheres: Sequence[int | None]) -> list[Cell]:
         """The drones' cells from `wheres` (None: a drone that has landed, in `plan_drone`),
-        after checking them and the belief; the belief, normalised, into the working copy."""
+        after checking them and the belief; the belief into the working copy as given (the
+        kernels that condition it and the single-drone planner normalise it): normalised
+        here as well, its weights would move by an ulp and reorder the cells of equal weight,
+        which the planner reads, so that a drone the others leave as it is would not plan
+        as field-search does on the same belief."""
         n, k = self.n, self.drones
         m = n * n
         if belief.shape != (m,) or not np.isfinite(belief).all() or belief.min() < 0.0:
@@ -420,7 +424,7 @@ class TeamSearch:
             raise ValueError(f"wheres: coordination {self.settings.coordination!r} needs "
                              "every drone's cell")
         cells = [None if w is None else cell_of(n, int(w)) for w in wheres]
-        np.divide(belief, total, out=self._work)
+        self._work[:] = belief
         if self.settings.coordination == "sector" and self._strips is None:
             self._strips = strip_order(cells)
         return cells  # type: ignore[return-value]

@@ -26,7 +26,7 @@ from research.reproduce import ResultStore, Setting
 
 # Part of every stored result's key: raised whenever a change alters the team's decisions
 # on given settings, so that episodes of older code are never counted as this code's.
-TEAM_BENCH_VERSION = 1
+TEAM_BENCH_VERSION = 2
 
 
 class DeconflictionError(RuntimeError):

@@ -546,3 +546,29 @@ def test_the_sector_lawnmower_covers_the_field_in_its_strips() -> None:
     assert flown.all()
     # Drone 2 started westmost: it sweeps the west strip.
     assert [cell_of(n, where_of(n, c)) for c in cells][2][0] <= 1
+
+
+@pytest.mark.parametrize("coordination", ["arrival", "arrival-commit", "arrival-sweep", "macro",
+                                          "next", "none"])
+def test_a_team_of_one_hands_its_planner_the_callers_belief(coordination, monkeypatch) -> None:
+    """Alone, a drone plans on exactly the weights it is given, as field-search does: cells of
+    equal weight stay equal to the last bit (the planner reads their order), so no second
+    normalisation on the way (a belief summing to 3 here, as a filter's can drift from 1)."""
+    from planner.field_search import FieldSearch
+
+    n = 9
+    problem = SearchProblem(field(n=n, levels=3))
+    seen: list[np.ndarray] = []
+    plan = FieldSearch.plan
+
+    def spy(self, belief, *args, **kwargs):  # noqa: ANN001, ANN202
+        seen.append(belief.copy())
+        return plan(self, belief, *args, **kwargs)
+
+    monkeypatch.setattr(FieldSearch, "plan", spy)
+    belief = np.full(n * n, 0.1)
+    belief[20:40] = 0.7
+    belief *= 3.0 / belief.sum()
+    team = TeamSearch(problem, 1, TeamSearchSettings(coordination=coordination))
+    team.plan(belief, [where_of(n, (4, 4, 3))], 100, None, None)
+    assert seen and all(np.array_equal(view, belief) for view in seen)

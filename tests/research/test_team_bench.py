@@ -13,6 +13,8 @@ from research.field_bench import load_scenarios
 from research.team_bench import DeconflictionError, parse_team_policy, run_team_episode, team_starts
 from uav_search.cli import main
 
+FIELD_SCENARIOS = Path(__file__).resolve().parents[2] / "research" / "scenarios" / "field.toml"
+
 SMALL = """
 [defaults]
 p_move = 0.94
@@ -52,6 +54,20 @@ def test_a_team_of_one_flies_field_searchs_episode(scenario) -> None:
         team = run_team_episode(scenario, team_search(1), index)
         assert (team["steps"], team["found"], team["looks"]) == \
             (single.steps, single.found, single.looks)
+
+
+@pytest.mark.parametrize("index", [21])
+def test_a_team_of_one_flies_field_searchs_episode_on_a_tied_prior(index: int) -> None:
+    """The ring prior leaves many cells of equal weight, whose order the single-drone planner
+    reads: a team of one must hand it the very weights field-search's filter holds (a second
+    normalisation moves them by an ulp, reorders ties, and turns the drone elsewhere)."""
+    scenario = {s.name: s for s in load_scenarios(FIELD_SCENARIOS)}[
+        "41x41-dementia-static-centre"]
+    planner = PlannerConfig.from_dict({"algorithm": "field-search", "seed": 1, "time_ms": None})
+    single = run_episode(scenario.model, planner, index, start=scenario.start)
+    team = run_team_episode(scenario, {**team_search(1), "time_ms": None}, index)
+    assert (team["steps"], team["found"], team["looks"]) == \
+        (single.steps, single.found, single.looks)
 
 
 def test_the_team_launches_side_by_side(scenario) -> None:

@@ -50,9 +50,14 @@ away from where it was seen, so the plan prefers acting on fresh information.
 Budgets: `simulations` caps the leaves valued (deterministic: the same decision every
 time; it lowers `repeats` until the candidates' repeated looks, repeats (repeats + 3) / 2
 leaves each, fit), except that every candidate is always valued to one look (two leaves);
-`time_ms` is a ceiling checked between second-level expansions, which run in the order
-of the candidates' one-level values, and an expansion that would likely end past it is
-not started. Without either, every candidate is expanded.
+`time_ms` is a ceiling: the candidates are valued in batches of `VALUING_BATCH` (the
+macro being flown and the looks from the drone's own cell first, then by score), and a
+batch, or a second-level expansion (in the order of the candidates' one-level values),
+that would likely end past it is not started; the first batch always runs. A decision on
+a free core ends well inside 100 ms and values every candidate, so the deadline changes
+nothing there; a loaded machine, or a team round's small share per drone, gets a decision
+on time from fewer candidates (`stats["valued"]`). Without either budget, every candidate
+is valued and expanded.
 """
 
 from __future__ import annotations
@@ -80,6 +85,7 @@ NORTH, SOUTH, EAST, WEST, UP, DOWN = range(6)
 MAX_LOOKS = 2  # looks a posterior carries: the depth of the expectimax
 MAX_SWEEP_TILES = 64
 TEMPER_OF = ("belief", "prior", "evidence")  # FieldSearchSettings.temper_of
+VALUING_BATCH = 8  # candidates valued between two checks of a decision's deadline
 FALSE_ALARM_STEPS = 3.0  # a look sweep's cost of a false alarm: looks and moves to clear it
 # The coverage tail's cost of a false alarm: the steps flown inside a false alarm's clearing
 # at 41x41 (the field-search diagnosis study in docs/studies/).
@@ -919,8 +925,9 @@ def look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
 
 @jit
 def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
-                         candidates: np.ndarray, n_candidates: int, accuracies: np.ndarray,
-                         x0: int, y0: int, z0: int, repeats: int, tour_cells: int,
+                         candidates: np.ndarray, n_candidates: int, which: np.ndarray,
+                         accuracies: np.ndarray, x0: int, y0: int, z0: int, repeats: int,
+                         tour_cells: int,
                          sweep_cells: int, move_cost: float, log_gamma: float, remaining: float,
                          p_target_move: float, r_found: float, stamp: np.ndarray,
                          tokens: np.ndarray, lists: np.ndarray, lengths: np.ndarray,
@@ -931,8 +938,8 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
                          coverage_accuracy: float = 1.0,
                          coverage_localise: float = 0.0,
         budget_reward: bool = False) -> None:
-    """out[u] <- the value of look candidate u when the drone may look up to `repeats` times
-    from the same cell, choosing after each look between the tour and one more look (an
+    """out[u] <- the value of look candidate u, for u in `which`, when the drone may look up
+    to `repeats` times from the same cell, choosing after each look between the tour and one more look (an
     exact expectimax over the counts: after k looks of which s saw the target, a cell in the
     footprint has the factor a^s (1 - a)^(k - s) and one outside (1 - a)^s a^(k - s), so the
     posterior is one look's with those factors); leaves[0] += the leaves valued. With sweep
@@ -950,7 +957,8 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
     later = np.zeros(repeats + 2)
     now = np.zeros(repeats + 2)
     tile_mass = np.empty(sweep_tiles.shape[1])
-    for u in range(n_candidates):
+    for i in range(which.shape[0]):
+        u = which[i]
         ids[0] = u
         cx = candidates[u, 0]
         cy = candidates[u, 1]
@@ -1255,22 +1263,55 @@ class FieldSearch:
         while simulations is not None and repeats > 1 \
                 and 1 + count * repeats * (repeats + 3) // 2 > simulations:
             repeats -= 1
-        if settings.depth == 1 and (repeats > 1 or settings.sweep_levels > 0 or zoomed):
-            repeated_look_values(belief, order, self._sat, n, self._candidates, count,
-                                 self.accuracies, x0, y0, z0, repeats,
-                                 settings.tour_cells, *args, self._sweep_tiles,
-                                 self._sweep_counts, self._sweep_levels, self._sweep_localise,
-                                 FALSE_ALARM_STEPS, self._zoom_lo, self._zoom_hi, values,
-                                 self._leaves, *self._coverage)
+        repeated = settings.depth == 1 and (repeats > 1 or settings.sweep_levels > 0 or zoomed)
+
+        def value(which: np.ndarray) -> None:
+            if repeated:
+                repeated_look_values(belief, order, self._sat, n, self._candidates, count,
+                                     which, self.accuracies, x0, y0, z0, repeats,
+                                     settings.tour_cells, *args, self._sweep_tiles,
+                                     self._sweep_counts, self._sweep_levels,
+                                     self._sweep_localise, FALSE_ALARM_STEPS, self._zoom_lo,
+                                     self._zoom_hi, values, self._leaves, *self._coverage)
+            else:
+                look_values(belief, order, self._sat, n, self._candidates, count, which,
+                            self.accuracies, x0, y0, z0, 1, settings.tour_cells, *args,
+                            values, self._leaves, *self._coverage)
+
+        if deadline is None:
+            value(everyone)
+            valued = count
         else:
-            look_values(belief, order, self._sat, n, self._candidates, count, everyone,
-                        self.accuracies, x0, y0, z0, 1, settings.tour_cells, *args, values,
-                        self._leaves, *self._coverage)
+            # With a deadline the candidates are valued a few at a time, and valuing stops
+            # before a batch that would likely end past it: a loaded machine, or a team round
+            # that leaves a drone a small share, gets a decision on time from fewer
+            # candidates (at least one batch) rather than a late one. The macro being flown
+            # and the looks from the drone's own cell go first (a look again after a
+            # sighting is one of them), then the rest in the order of their scores. On a
+            # free core a decision ends long before 100 ms and values every candidate.
+            own = [j for j in range(count)
+                   if (int(self._candidates[j, 0]), int(self._candidates[j, 1])) == (x0, y0)
+                   or tuple(int(v) for v in self._candidates[j]) == self.macro]
+            first = set(own)
+            ranking = np.array(own + [j for j in range(count) if j not in first],
+                               dtype=np.int64)
+            valued, batches = 0, 0
+            valuing_since = time.perf_counter_ns()
+            while valued < count:
+                if batches:
+                    now = time.perf_counter_ns()
+                    if now + (now - valuing_since) / batches >= deadline:
+                        break
+                value(ranking[valued: valued + VALUING_BATCH])
+                valued = min(valued + VALUING_BATCH, count)
+                batches += 1
         expanded = 0
         if settings.depth >= 2:
             per_expansion = 2 + 4 * count
             expanding_since = time.perf_counter_ns()
             for u in np.argsort(-values[:count], kind="stable"):
+                if values[u] < 0.0:
+                    break  # not valued before the deadline
                 if simulations is not None and self._leaves[0] + per_expansion > simulations:
                     break
                 if deadline is not None:
@@ -1302,4 +1343,5 @@ class FieldSearch:
         elapsed_ms = (time.perf_counter_ns() - began) / 1e6
         return action, {"simulations": int(self._leaves[0]), "elapsed_ms": elapsed_ms,
                         "value": value, "macro": macro, "candidates": count,
+                        "valued": valued,
                         "expanded": expanded, "tour_value": float(tour)}

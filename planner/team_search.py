@@ -495,6 +495,7 @@ class TeamSearch:
         flying = [search.macro for search in self.searches]
         leaves = 0
         refused = [False] * k
+        cut = 0
         slowest = 0.0  # ms: the longest one drone has taken to plan in this decision
         order = list(range(k))
         if self.settings.coordination == "arrival-sweep":
@@ -518,6 +519,8 @@ class TeamSearch:
                                                        simulations)
             slowest = max(slowest, (time.perf_counter_ns() - planning) / 1e6)
             leaves += int(stats["simulations"])
+            # A drone's share of the round ran out before it valued all its candidates.
+            cut += int(stats.get("valued", stats["candidates"]) < stats["candidates"])
             refused[i] = replaced
             reserved[i] = intended_cell(self.n, self.levels, cells[i], action)
             actions[i] = action
@@ -527,7 +530,8 @@ class TeamSearch:
             self._age_intents(1.0)
         elapsed_ms = (time.perf_counter_ns() - began) / 1e6
         return actions, {"simulations": leaves, "elapsed_ms": elapsed_ms,
-                         "refused": sum(refused), "macros": macros, "replans": replans}
+                         "refused": sum(refused), "macros": macros, "replans": replans,
+                         "cut": cut}
 
     def forget(self, i: int) -> None:
         """Drone i has landed: its intention no longer counts for the others."""

@@ -26,7 +26,7 @@ from research.reproduce import ResultStore, Setting
 
 # Part of every stored result's key: raised whenever a change alters the team's decisions
 # on given settings, so that episodes of older code are never counted as this code's.
-TEAM_BENCH_VERSION = 2
+TEAM_BENCH_VERSION = 3
 
 
 class DeconflictionError(RuntimeError):
@@ -126,7 +126,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
 
 def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int) -> dict[str, Any]:
     """Play episode `index` of one setting's planner dict; the record of `field_bench`'s
-    statistics (steps = rounds) plus the team's: who found it, refusals, held moves."""
+    statistics (steps = rounds) plus the team's: who found it, refusals, held moves, and the
+    drone decisions the round's deadline cut short (`cut`)."""
     from planner.models import LOOK_ACTION
     from planner.problem import SearchProblem
     from planner.team import TeamBelief, TeamWorld
@@ -153,7 +154,7 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
         team.reset(starts)
     time_ms = planner.get("time_ms")
     latencies: list[float] = []
-    simulations = refused = held = looks = 0
+    simulations = refused = held = looks = cut = 0
     found_by = -1
     rounds = 0
     while rounds < model.max_steps:
@@ -167,6 +168,7 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
         latencies.append((time.perf_counter() - began) * 1000.0)
         simulations += int(stats["simulations"])
         refused += int(stats["refused"])
+        cut += int(stats.get("cut", 0))
         looks += sum(a == LOOK_ACTION for a in actions)
         try:
             observation = world.step(actions)
@@ -186,7 +188,8 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
     reward = model.r_found * model.discount ** (rounds - 1) if found else 0.0
     return {"index": index, "discounted_return": reward, "steps": rounds, "found": found,
             "found_by": found_by, "looks": looks, "simulations": simulations,
-            "latencies_ms": [round(v, 4) for v in latencies], "refused": refused, "held": held}
+            "latencies_ms": [round(v, 4) for v in latencies], "refused": refused, "held": held,
+            "cut": cut}
 
 
 def run_settings(store: ResultStore, settings: Sequence[Setting], scenarios: Mapping[str, Scenario],

@@ -808,8 +808,11 @@ def _team_bench(args: argparse.Namespace) -> int:
             summaries.append(bench.summarise_field(scenario, label, records, max_steps,
                                                    seed=args.seed))
             curves.setdefault(scenario, {})[label] = bench.success_curve(records, max_steps)
+            # Episodes stored before `cut` was recorded say nothing about it.
+            cut = (str(sum(r["cut"] for r in records)) if all("cut" in r for r in records)
+                   else "n/a")
             extra.append((scenario, label, sum(r["refused"] for r in records),
-                          sum(r["held"] for r in records), sum(r["steps"] for r in records)))
+                          sum(r["held"] for r in records), sum(r["steps"] for r in records), cut))
         report = Path(args.report) if args.report else out / "team-results.md"
         figures = report.parent / report.stem
         lines = [f"# Team benchmark\n\nCommand: `{command}`\n",
@@ -819,9 +822,10 @@ def _team_bench(args: argparse.Namespace) -> int:
                  "## Results\n", markdown_table(summaries), "\n## Against one drone and the "
                  "baseline\n", *team.ratio_rows(summaries),
                  "\n## Deconfliction\n",
-                 "| scenario | policy | rounds | actions replaced | moves held by the rule |",
-                 "| --- | --- | --- | --- | --- |"]
-        lines += [f"| {s} | {p} | {r} | {a} | {h} |" for s, p, a, h, r in extra]
+                 "| scenario | policy | rounds | actions replaced | moves held by the rule | "
+                 "drone decisions cut by the round's deadline |",
+                 "| --- | --- | --- | --- | --- | --- |"]
+        lines += [f"| {s} | {p} | {r} | {a} | {h} | {c} |" for s, p, a, h, r, c in extra]
         lines.append("\n## Probability of success\n")
         for name, by_label in curves.items():
             png = plot_success(name, by_label, figures / f"{name}.png", "team benchmark")

@@ -12,6 +12,7 @@ from planner.belief import ExactBelief, _predict_target_motion
 from planner.config import DOWN, LOOK, ModelConfig, Observation, PlannerConfig
 from planner.field_policy import FieldSearchPolicy
 from planner.field_search import (
+    VALUING_BATCH,
     FieldSearch,
     FieldSearchSettings,
     choose_candidates,
@@ -480,7 +481,7 @@ def test_repeated_looks_match_a_slow_expectimax(repeats: int, motion: float, swe
                     np.zeros(0, dtype=np.int64), np.zeros(0), 3.0)
         no_zoom = (np.zeros(4, dtype=np.int64), np.zeros(4, dtype=np.int64))
         out, leaves = np.zeros(4), np.zeros(1, dtype=np.int64)
-        repeated_look_values(b, order, sat, n, cand, 4, acc, x0, y0, z0, repeats, *kernel_args,
+        repeated_look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
                              *sweep_args, *no_zoom, out, leaves)
         slow_sweeps = [(level, [tuple(int(v) for v in row) for row in t], 6.0)
                        for level, t in zip(levels_swept, tiles, strict=True)]
@@ -491,7 +492,7 @@ def test_repeated_looks_match_a_slow_expectimax(repeats: int, motion: float, swe
         assert leaves[0] <= 4 * sum(k + 1 for k in range(1, repeats + 1))
         # One look from a cell is the one-look expectimax.
         single, depth_one = np.zeros(4), np.zeros(4)
-        repeated_look_values(b, order, sat, n, cand, 4, acc, x0, y0, z0, 1, *kernel_args,
+        repeated_look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, 1, *kernel_args,
                              *no_sweep, *no_zoom, single, np.zeros(1, dtype=np.int64))
         look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, 1,
                     *kernel_args[:9], kernel_args[9], kernel_args[10], depth_one,
@@ -526,14 +527,14 @@ def test_zoom_looks_match_a_slow_expectimax(repeats: int, motion: float) -> None
         no_sweep = (np.zeros((0, 1, 6), dtype=np.int64), np.zeros(0, dtype=np.int64),
                     np.zeros(0, dtype=np.int64), np.zeros(0), 3.0)
         out, plain = np.zeros(4), np.zeros(4)
-        repeated_look_values(b, order, sat, n, rows, 4, acc, x0, y0, z0, repeats, *kernel_args,
+        repeated_look_values(b, order, sat, n, rows, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
                              *no_sweep, lo.astype(np.int64), hi.astype(np.int64), out,
                              np.zeros(1, dtype=np.int64))
         expected = [_slow_repeated_look_value(b, n, rows, u, x0, y0, z0, repeats, 6, 30, 1.1,
                                               math.log(0.95), remaining, motion, acc,
                                               zooms=zooms[u]) for u in range(4)]
         np.testing.assert_allclose(out, expected, rtol=1e-9, atol=1e-12)
-        repeated_look_values(b, order, sat, n, rows, 4, acc, x0, y0, z0, repeats, *kernel_args,
+        repeated_look_values(b, order, sat, n, rows, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
                              *no_sweep, lo.astype(np.int64), lo.astype(np.int64), plain,
                              np.zeros(1, dtype=np.int64))
         assert (out >= plain - 1e-12).all()
@@ -897,3 +898,35 @@ def test_a_part_tempered_plan_is_the_plan_of_that_part_flattened(temper_of: str)
     assert whole["value"] != pytest.approx(stats["value"], rel=1e-6)
     with pytest.raises(ValueError, match="temper_of"):
         FieldSearchSettings(temper_of="likelihood")
+
+
+def test_a_decision_past_its_deadline_values_one_batch_with_the_flown_macro_first() -> None:
+    problem = SearchProblem(ModelConfig(variant="field", n=21, levels=5))
+    rng = np.random.default_rng(5)
+    belief = _random_belief(rng, 21)
+    where = problem.where_of(Observation(x=3, y=17, z=4))
+    settings = FieldSearchSettings(candidates=40)
+    whole = FieldSearch(problem, settings)
+    action, stats = whole.plan(belief, where, 100, None, None)
+    assert stats["valued"] == stats["candidates"] > 2 * VALUING_BATCH
+    # A generous deadline changes nothing: the same candidates valued, the same decision.
+    same_action, same = FieldSearch(problem, settings).plan(belief, where, 100, None, 60_000.0)
+    assert same_action == action
+    assert {k: v for k, v in same.items() if k != "elapsed_ms"} == \
+        {k: v for k, v in stats.items() if k != "elapsed_ms"}
+    # Flying a far macro: a deadline already past (0 ms) values one batch only, and the
+    # macro being flown and the looks from the drone's own cell are in it.
+    flown = (17, 4, 3)
+    late = FieldSearch(problem, settings)
+    late.macro = flown
+    _, cut = late.plan(belief, where, 100, None, 0.0)
+    assert cut["valued"] == VALUING_BATCH < cut["candidates"]
+    rows = [tuple(int(v) for v in r) for r in late._candidates[: cut["candidates"]]]
+    valued = [rows[j] for j in range(len(rows)) if late._values[j] >= 0.0]
+    assert len(valued) == VALUING_BATCH
+    assert flown in valued
+    own = [r for r in rows if r[:2] == (3, 17)]
+    assert own and all(r in valued for r in own)
+    # The decision is the best of what was valued: never an unvalued candidate.
+    assert cut["macro"] == "tour" or any(cut["macro"] == f"look ({x}, {y}) at z={z}"
+                                         for x, y, z in valued)

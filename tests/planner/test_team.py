@@ -572,3 +572,15 @@ def test_a_team_of_one_hands_its_planner_the_callers_belief(coordination, monkey
     team = TeamSearch(problem, 1, TeamSearchSettings(coordination=coordination))
     team.plan(belief, [where_of(n, (4, 4, 3))], 100, None, None)
     assert seen and all(np.array_equal(view, belief) for view in seen)
+
+
+def test_a_spent_round_budget_cuts_each_drones_valuation_and_says_so() -> None:
+    model = field(n=21, levels=5, max_steps=100)
+    wheres = [where_of(21, c) for c in [(10, 0, 5), (11, 0, 5)]]
+    belief = np.full(21 * 21, 1 / (21 * 21))
+    whole = TeamSearch(SearchProblem(model), 2).plan(belief, wheres, 100, None)
+    assert whole[1]["cut"] == 0
+    # No time at all: every drone values one batch of its candidates, and the round is legal.
+    actions, stats = TeamSearch(SearchProblem(model), 2).plan(belief, wheres, 100, 0.0)
+    assert stats["cut"] == 2
+    check_round(21, 5, [(10, 0, 5), (11, 0, 5)], actions)

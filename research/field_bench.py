@@ -325,6 +325,27 @@ def oracle_record(model: Any, seed: int, index: int, start: Mapping[str, int]) -
     return EpisodeRecord(index, float(total), int(steps), 0, bool(found), (), 0)
 
 
+def warm_field_search(settings: Any = None, drones: int = 0) -> None:
+    """Compile (or load from numba's cache) field-search's kernels, and with `drones` > 0 a
+    team's, by one untimed decision on a 5x5 field: a time-budgeted decision that paid for
+    the compile would run past its deadline and value fewer candidates, so the first
+    episode of a process would not be what every later one is."""
+    from planner.config import ModelConfig
+    from planner.field_search import FieldSearch, FieldSearchSettings
+    from planner.problem import SearchProblem
+
+    problem = SearchProblem(ModelConfig(variant="field", n=5, levels=3))
+    belief = np.full(25, 1.0 / 25)
+    search = FieldSearch(problem, settings if settings is not None else FieldSearchSettings())
+    for sighted in (False, True):
+        search.plan(belief, 2 + 5 * 2 + 25 * 2, 10, None, None, sighted=sighted)
+    if drones > 0:
+        from planner.team_search import TeamSearch
+
+        team = TeamSearch(problem, drones)
+        team.plan(belief, [x + 25 * 2 for x in range(drones)], 10, None)
+
+
 def run_field_chunk(setting: Setting, indices: Sequence[int],
                     vector_dir: str | None = None) -> list[dict[str, Any]]:
     """Episodes `indices` of one benchmark setting (what a Dask worker runs)."""
@@ -348,6 +369,7 @@ def run_field_chunk(setting: Setting, indices: Sequence[int],
 
         settings = field_search_settings(setting.extra_key["search"]["settings"])
         policy = FieldSearchPolicy(model, planner, start=start, settings=settings)
+        warm_field_search(settings)
     else:
         policy = build_policy(model, planner, start=start)
     for index in indices:

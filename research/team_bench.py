@@ -198,10 +198,17 @@ def run_settings(store: ResultStore, settings: Sequence[Setting], scenarios: Map
     rerun runs only what is missing). A `DeconflictionError` propagates: the run stops."""
     import os
 
+    from research.field_bench import warm_field_search
+
     ran: dict[str, int] = {}
+    warmed: set[int] = set()
     for setting in settings:
         have = store.load(setting)
         scenario = scenarios[setting.extra_key["scenario"]]
+        drones = int(setting.planner["drones"])
+        if setting.planner["algorithm"] == "team-search" and drones not in warmed:
+            warm_field_search(drones=drones)
+            warmed.add(drones)
         for index in range(episodes):
             if index in have:
                 continue

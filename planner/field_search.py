@@ -925,9 +925,8 @@ def look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
 
 @jit
 def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray, n: int,
-                         candidates: np.ndarray, n_candidates: int, which: np.ndarray,
-                         accuracies: np.ndarray, x0: int, y0: int, z0: int, repeats: int,
-                         tour_cells: int,
+                         candidates: np.ndarray, which: np.ndarray, accuracies: np.ndarray,
+                         x0: int, y0: int, z0: int, repeats: int, tour_cells: int,
                          sweep_cells: int, move_cost: float, log_gamma: float, remaining: float,
                          p_target_move: float, r_found: float, stamp: np.ndarray,
                          tokens: np.ndarray, lists: np.ndarray, lengths: np.ndarray,
@@ -939,8 +938,8 @@ def repeated_look_values(belief: np.ndarray, order: np.ndarray, sat: np.ndarray,
                          coverage_localise: float = 0.0,
         budget_reward: bool = False) -> None:
     """out[u] <- the value of look candidate u, for u in `which`, when the drone may look up
-    to `repeats` times from the same cell, choosing after each look between the tour and one more look (an
-    exact expectimax over the counts: after k looks of which s saw the target, a cell in the
+    to `repeats` times from the same cell, choosing after each look between the tour and one
+    more look (an exact expectimax over the counts: after k looks of which s saw the target, a cell in the
     footprint has the factor a^s (1 - a)^(k - s) and one outside (1 - a)^s a^(k - s), so the
     posterior is one look's with those factors); leaves[0] += the leaves valued. With sweep
     levels (sweep_levels[j], its tiles sweep_tiles[j, :sweep_counts[j]]), a node is worth the
@@ -1267,8 +1266,8 @@ class FieldSearch:
 
         def value(which: np.ndarray) -> None:
             if repeated:
-                repeated_look_values(belief, order, self._sat, n, self._candidates, count,
-                                     which, self.accuracies, x0, y0, z0, repeats,
+                repeated_look_values(belief, order, self._sat, n, self._candidates, which,
+                                     self.accuracies, x0, y0, z0, repeats,
                                      settings.tour_cells, *args, self._sweep_tiles,
                                      self._sweep_counts, self._sweep_levels,
                                      self._sweep_localise, FALSE_ALARM_STEPS, self._zoom_lo,
@@ -1289,12 +1288,11 @@ class FieldSearch:
             # and the looks from the drone's own cell go first (a look again after a
             # sighting is one of them), then the rest in the order of their scores. On a
             # free core a decision ends long before 100 ms and values every candidate.
-            own = [j for j in range(count)
-                   if (int(self._candidates[j, 0]), int(self._candidates[j, 1])) == (x0, y0)
-                   or tuple(int(v) for v in self._candidates[j]) == self.macro]
-            first = set(own)
-            ranking = np.array(own + [j for j in range(count) if j not in first],
-                               dtype=np.int64)
+            candidates = self._candidates[:count]
+            first = (candidates[:, 0] == x0) & (candidates[:, 1] == y0)
+            if self.macro is not None:
+                first |= (candidates == np.array(self.macro)).all(axis=1)
+            ranking = np.concatenate([np.flatnonzero(first), np.flatnonzero(~first)])
             valued, batches = 0, 0
             valuing_since = time.perf_counter_ns()
             while valued < count:

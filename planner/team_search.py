@@ -520,7 +520,7 @@ class TeamSearch:
             slowest = max(slowest, (time.perf_counter_ns() - planning) / 1e6)
             leaves += int(stats["simulations"])
             # A drone's share of the round ran out before it valued all its candidates.
-            cut += int(stats.get("valued", stats["candidates"]) < stats["candidates"])
+            cut += int(stats["valued"] < stats["candidates"])
             refused[i] = replaced
             reserved[i] = intended_cell(self.n, self.levels, cells[i], action)
             actions[i] = action

@@ -200,15 +200,13 @@ def run_settings(store: ResultStore, settings: Sequence[Setting], scenarios: Map
 
     from research.field_bench import warm_field_search
 
+    # The kernels are the same for any number of drones: one warm-up serves every setting.
+    if any(setting.planner["algorithm"] == "team-search" for setting in settings):
+        warm_field_search(drones=2)
     ran: dict[str, int] = {}
-    warmed: set[int] = set()
     for setting in settings:
         have = store.load(setting)
         scenario = scenarios[setting.extra_key["scenario"]]
-        drones = int(setting.planner["drones"])
-        if setting.planner["algorithm"] == "team-search" and drones not in warmed:
-            warm_field_search(drones=drones)
-            warmed.add(drones)
         for index in range(episodes):
             if index in have:
                 continue

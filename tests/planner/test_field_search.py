@@ -481,7 +481,7 @@ def test_repeated_looks_match_a_slow_expectimax(repeats: int, motion: float, swe
                     np.zeros(0, dtype=np.int64), np.zeros(0), 3.0)
         no_zoom = (np.zeros(4, dtype=np.int64), np.zeros(4, dtype=np.int64))
         out, leaves = np.zeros(4), np.zeros(1, dtype=np.int64)
-        repeated_look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
+        repeated_look_values(b, order, sat, n, cand, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
                              *sweep_args, *no_zoom, out, leaves)
         slow_sweeps = [(level, [tuple(int(v) for v in row) for row in t], 6.0)
                        for level, t in zip(levels_swept, tiles, strict=True)]
@@ -492,7 +492,7 @@ def test_repeated_looks_match_a_slow_expectimax(repeats: int, motion: float, swe
         assert leaves[0] <= 4 * sum(k + 1 for k in range(1, repeats + 1))
         # One look from a cell is the one-look expectimax.
         single, depth_one = np.zeros(4), np.zeros(4)
-        repeated_look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, 1, *kernel_args,
+        repeated_look_values(b, order, sat, n, cand, np.arange(4, dtype=np.int64), acc, x0, y0, z0, 1, *kernel_args,
                              *no_sweep, *no_zoom, single, np.zeros(1, dtype=np.int64))
         look_values(b, order, sat, n, cand, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, 1,
                     *kernel_args[:9], kernel_args[9], kernel_args[10], depth_one,
@@ -527,14 +527,14 @@ def test_zoom_looks_match_a_slow_expectimax(repeats: int, motion: float) -> None
         no_sweep = (np.zeros((0, 1, 6), dtype=np.int64), np.zeros(0, dtype=np.int64),
                     np.zeros(0, dtype=np.int64), np.zeros(0), 3.0)
         out, plain = np.zeros(4), np.zeros(4)
-        repeated_look_values(b, order, sat, n, rows, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
+        repeated_look_values(b, order, sat, n, rows, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
                              *no_sweep, lo.astype(np.int64), hi.astype(np.int64), out,
                              np.zeros(1, dtype=np.int64))
         expected = [_slow_repeated_look_value(b, n, rows, u, x0, y0, z0, repeats, 6, 30, 1.1,
                                               math.log(0.95), remaining, motion, acc,
                                               zooms=zooms[u]) for u in range(4)]
         np.testing.assert_allclose(out, expected, rtol=1e-9, atol=1e-12)
-        repeated_look_values(b, order, sat, n, rows, 4, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
+        repeated_look_values(b, order, sat, n, rows, np.arange(4, dtype=np.int64), acc, x0, y0, z0, repeats, *kernel_args,
                              *no_sweep, lo.astype(np.int64), lo.astype(np.int64), plain,
                              np.zeros(1, dtype=np.int64))
         assert (out >= plain - 1e-12).all()

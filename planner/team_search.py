@@ -29,6 +29,11 @@ greedy tour from its next cell (mass discounted by travel, as the planner's own 
   intention, legal against every other's newest reservation; a re-plan starts only while
   what is left of the round's budget holds one as long as the slowest so far. In
   `plan_drone` (one drone's step) it is `arrival`.
+- `yield_weight` (a knob of the `arrival` family, not a coordination): in drone i's view,
+  after the others' intentions, the cells another drone reaches sooner at level 1 weigh
+  `yield_weight` times their mass. An intention holds only what a drone flies to next;
+  beyond it, drone i's own tour would count the ground nearer the others as its own, and
+  drones launched side by side would leave for the same ground.
 - `macro`: the intentions of the drones planned before it in the same decision, whoever
   gets there first.
 - `next`: their next step's look or level-1 cell only.
@@ -98,6 +103,12 @@ class TeamSearchSettings:
         that look's value is at least (1 - commit_margin) times the plan's best.
     sweeps: `arrival-sweep`: re-planning sweeps over the team after its first pass, each
         drone against the others' newest intentions, as the round's budget allows.
+    yield_weight: the `arrival` family: in a drone's view, the weight of the cells another
+        drone reaches sooner at level 1 (1: no weighting; 0: the `voronoi` split on top of
+        the intentions). The intentions leave the others only what each drone flies to
+        next; the weight leaves them, softly, the ground nearer them, which a drone's own
+        tour would otherwise count as its own. 0.5: measured against 1, 0.75 and 0.25 in
+        the team-yield study in docs/studies/.
     field: the single-drone planner's settings.
     """
 
@@ -105,6 +116,7 @@ class TeamSearchSettings:
     tour_horizon: int = 8
     commit_margin: float = 0.1
     sweeps: int = 1
+    yield_weight: float = 0.5
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 
     def __post_init__(self) -> None:
@@ -121,6 +133,10 @@ class TeamSearchSettings:
         if isinstance(self.sweeps, bool) or not isinstance(self.sweeps, int) \
                 or not 0 <= self.sweeps <= 4:
             raise ValueError(f"sweeps: {self.sweeps!r} is outside [0, 4]")
+        if isinstance(self.yield_weight, bool) \
+                or not isinstance(self.yield_weight, int | float) \
+                or not 0.0 <= self.yield_weight <= 1.0 or math.isnan(self.yield_weight):
+            raise ValueError(f"yield_weight: {self.yield_weight!r} is outside [0, 1]")
 
 
 # Coordinations that plan on the others' intentions with their arrival times.
@@ -228,10 +244,12 @@ def restrict_to_columns(belief: np.ndarray, n: int, x_lo: int, x_hi: int,
 
 
 @jit
-def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
-                        zs: np.ndarray, i: int, out: np.ndarray) -> float:
-    """out <- belief on the cells drone i reaches first at level 1 (steps |dx| + |dy| + z - 1;
-    ties to the lower index), zero elsewhere, normalised; returns the mass kept."""
+def weigh_by_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
+                     zs: np.ndarray, i: int, weight: float, out: np.ndarray) -> float:
+    """out <- belief with the cells another drone reaches before drone i at level 1 (steps
+    |dx| + |dy| + z - 1; ties to the lower index) weighted by `weight`, normalised (`out` may
+    be `belief`); returns the mass kept (0: out is all zero). Weight 0 restricts the belief
+    to the cells drone i reaches first."""
     total = 0.0
     k = xs.shape[0]
     for t in range(n * n):
@@ -246,13 +264,20 @@ def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarr
             if theirs < mine or (theirs == mine and j < i):
                 nearest = False
                 break
-        out[t] = belief[t] if nearest else 0.0
+        out[t] = belief[t] if nearest else belief[t] * weight
         total += out[t]
     if total > 0.0:
         inverse = 1.0 / total
         for t in range(n * n):
             out[t] *= inverse
     return total
+
+
+def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
+                        zs: np.ndarray, i: int, out: np.ndarray) -> float:
+    """out <- belief on the cells drone i reaches first at level 1 (steps |dx| + |dy| + z - 1;
+    ties to the lower index), zero elsewhere, normalised; returns the mass kept."""
+    return weigh_by_nearest(belief, n, xs, ys, zs, i, 0.0, out)
 
 
 def strips(n: int, k: int) -> list[tuple[int, int]]:
@@ -321,6 +346,7 @@ class TeamSearch:
         m = self.n * self.n
         self._work = np.empty(m)
         self._sector = np.empty(m)
+        self._yielded = np.empty(m)
         self._tour = np.empty(max(self.settings.tour_horizon, 1), dtype=np.int64)  # a cell a step
         self._arrival = np.empty(self._tour.shape[0])
         self.reset()
@@ -440,10 +466,18 @@ class TeamSearch:
         view = self._work
         if coordination in ARRIVAL_FAMILY:
             view = self._arrival_view(cells, i)
+            # Landed drones (None) reach nothing. A drone alone in the air is left as it is:
+            # even a renormalisation by 1 moves weights by an ulp and reorders tied cells.
+            present = [j for j, c in enumerate(cells) if c is not None]
+            if self.settings.yield_weight < 1.0 and len(present) > 1:
+                xs, ys, zs = (np.array([cells[j][axis] for j in present], dtype=np.int64)
+                              for axis in range(3))
+                # At weight 0 nothing may be left to drone i: then its view stays unweighted.
+                if weigh_by_nearest(view, n, xs, ys, zs, present.index(i),
+                                    float(self.settings.yield_weight), self._yielded) > 0.0:
+                    view = self._yielded
         if coordination == "voronoi":
-            xs = np.array([c[0] for c in cells], dtype=np.int64)
-            ys = np.array([c[1] for c in cells], dtype=np.int64)
-            zs = np.array([c[2] for c in cells], dtype=np.int64)
+            xs, ys, zs = (np.array([c[axis] for c in cells], dtype=np.int64) for axis in range(3))
             if restrict_to_nearest(self._work, n, xs, ys, zs, i, self._sector) > 0.0:
                 view = self._sector
         if coordination == "sector":

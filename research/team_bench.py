@@ -27,6 +27,8 @@ from research.reproduce import ResultStore, Setting
 # Part of every stored result's key: raised whenever a change alters the team's decisions
 # on given settings, so that episodes of older code are never counted as this code's.
 TEAM_BENCH_VERSION = 3
+# `yield_weight` of a planner dict that names none: the episodes flown before the knob.
+YIELD_OFF = 1.0
 
 
 class DeconflictionError(RuntimeError):
@@ -82,7 +84,7 @@ def parse_team_policy(text: str) -> TeamPolicy:
 
 def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
-                 sweeps: int | None = None) -> Setting:
+                 sweeps: int | None = None, yield_weight: float | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
@@ -100,7 +102,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             coordination=policy.coordination or default.coordination,
             tour_horizon=default.tour_horizon if tour_horizon is None else tour_horizon,
             commit_margin=default.commit_margin if commit_margin is None else commit_margin,
-            sweeps=default.sweeps if sweeps is None else sweeps)
+            sweeps=default.sweeps if sweeps is None else sweeps,
+            yield_weight=default.yield_weight if yield_weight is None else yield_weight)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
@@ -115,6 +118,13 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             # Only when not the default: the default's stored episodes keep their key.
             planner["tour_horizon"] = settings.tour_horizon
             knobs.append(f"horizon={settings.tour_horizon}")
+        del stored["yield_weight"]
+        if settings.yield_weight != YIELD_OFF:
+            # In the key, and the planner, only when it weighs anything: the episodes flown
+            # before the knob (all at 1) keep their key.
+            stored["yield_weight"] = planner["yield_weight"] = settings.yield_weight
+        if settings.yield_weight != default.yield_weight:
+            knobs.append(f"yield={settings.yield_weight:g}")
         for name in ("commit_margin", "sweeps"):
             if name in planner and planner[name] != getattr(default, name):
                 knobs.append(f"{name.replace('_', '-')}={planner[name]}")
@@ -147,7 +157,8 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
             coordination=str(planner["coordination"]),
             tour_horizon=int(planner.get("tour_horizon", default.tour_horizon)),
             commit_margin=float(planner.get("commit_margin", default.commit_margin)),
-            sweeps=int(planner.get("sweeps", default.sweeps)))
+            sweeps=int(planner.get("sweeps", default.sweeps)),
+            yield_weight=float(planner.get("yield_weight", YIELD_OFF)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

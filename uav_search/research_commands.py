@@ -766,9 +766,12 @@ def _team_bench(args: argparse.Namespace) -> int:
             raise ValueError(f"--commit-margin: {args.commit_margin} is outside [0, 1)")
         if args.sweeps is not None and not 0 <= args.sweeps <= 4:
             raise ValueError(f"--sweeps: {args.sweeps} is outside [0, 4]")
+        if args.yield_weight is not None and not 0.0 <= args.yield_weight <= 1.0:
+            raise ValueError(f"--yield-weight: {args.yield_weight} is outside [0, 1]")
         settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed,
                                       tour_horizon=args.tour_horizon,
-                                      commit_margin=args.commit_margin, sweeps=args.sweeps)
+                                      commit_margin=args.commit_margin, sweeps=args.sweeps,
+                                      yield_weight=args.yield_weight)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
         return _fail(str(error))
@@ -880,6 +883,10 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--sweeps", type=int, default=None,
                         help="team-search:arrival-sweep: re-planning sweeps after the round's "
                              "first pass, as the budget allows (the planner's own when not given)")
+    parser.add_argument("--yield-weight", type=float, default=None,
+                        help="team-search, the arrival coordinations: the weight, in a drone's "
+                             "view, of the cells another drone reaches sooner (1: none; the "
+                             "planner's own when not given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
     parser.add_argument("--report", default=None,
                         help="the Markdown report (default OUT/team-results.md; its figures go "

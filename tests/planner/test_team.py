@@ -32,6 +32,7 @@ from planner.team_search import (
     greedy_tour,
     restrict_to_nearest,
     strips,
+    weigh_by_nearest,
 )
 
 
@@ -262,6 +263,9 @@ def test_settings_are_checked() -> None:
     for sweeps in (-1, 5, 1.0):
         with pytest.raises(ValueError, match="^sweeps: "):
             TeamSearchSettings(sweeps=sweeps)
+    for weight in (-0.1, 1.01, float("nan"), True, "0.5"):
+        with pytest.raises(ValueError, match="^yield_weight: "):
+            TeamSearchSettings(yield_weight=weight)
 
 
 # --- the planner's kernels ------------------------------------------------------------------------
@@ -315,6 +319,33 @@ def test_the_nearest_cells_of_a_drone() -> None:
     assert restrict_to_nearest(belief, n, xs, ys, zs, 1, out) == pytest.approx(5 / 25)
 
 
+@settings(max_examples=30, deadline=None)
+@given(data=st.data(), n=st.integers(2, 6), k=st.integers(2, 4),
+       weight=st.floats(0.0, 1.0))
+def test_the_cells_another_drone_reaches_sooner_are_weighted(data, n, k, weight) -> None:
+    """Against a slow reference: each cell times 1 where drone i is (one of) the nearest at
+    level 1, ties to the lower index, times `weight` elsewhere, normalised; in place too."""
+    belief = np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n * n,
+                                         max_size=n * n))) + 1e-6
+    xs = np.array(data.draw(st.lists(st.integers(0, n - 1), min_size=k, max_size=k)))
+    ys = np.array(data.draw(st.lists(st.integers(0, n - 1), min_size=k, max_size=k)))
+    zs = np.array(data.draw(st.lists(st.integers(1, 3), min_size=k, max_size=k)))
+    i = data.draw(st.integers(0, k - 1))
+    expected = belief.copy()
+    for t in range(n * n):
+        steps = [abs(t % n - xs[j]) + abs(t // n - ys[j]) + zs[j] - 1 for j in range(k)]
+        if steps.index(min(steps)) != i:
+            expected[t] *= weight
+    out = np.empty(n * n)
+    kept = weigh_by_nearest(belief, n, xs, ys, zs, i, weight, out)
+    assert kept == pytest.approx(expected.sum())
+    if kept > 0.0:
+        np.testing.assert_allclose(out, expected / expected.sum(), rtol=1e-12, atol=1e-15)
+        in_place = belief.copy()
+        weigh_by_nearest(in_place, n, xs, ys, zs, i, weight, in_place)
+        np.testing.assert_array_equal(in_place, out)
+
+
 # --- the team planner -----------------------------------------------------------------------------
 
 _PROBLEMS: dict[tuple[int, int], SearchProblem] = {}
@@ -341,7 +372,11 @@ def test_the_team_planner_never_puts_two_drones_in_one_cell_and_level(data, n, l
     # A peaked belief puts every drone on one cell: the hardest case for the rule.
     if data.draw(st.booleans()):
         belief[data.draw(st.integers(0, n * n - 1))] += 100.0
-    team = TeamSearch(_problem(n, levels), k, TeamSearchSettings(coordination=coordination),
+    # The arrival family's drones may also yield the ground nearer the others.
+    weight = data.draw(st.sampled_from([1.0, 0.5, 0.0])) if coordination.startswith("arrival") \
+        else 1.0
+    team = TeamSearch(_problem(n, levels), k,
+                      TeamSearchSettings(coordination=coordination, yield_weight=weight),
                       seed=data.draw(st.integers(0, 9)))
     wheres = [where_of(n, c) for c in cells]
     for _ in range(3):  # a few rounds, the drones moved exactly as commanded
@@ -426,6 +461,44 @@ def test_the_team_planner_spreads_drones_that_start_together() -> None:
     assert [nearer_east(c) for c in ends["none"]] == [False, False]
 
 
+def test_a_drone_yields_the_ground_another_reaches_sooner() -> None:
+    """Two heavy cells east, both nearer drone 1 (the second beyond its tour's horizon, so not
+    in its intention), light ground west. Before it knows drone 1's intention, drone 0 heads
+    east for them without the weight, and stays west with it."""
+    n = 21
+    problem = SearchProblem(field(n=n, levels=1, p_move=1.0))
+    first_moves = {}
+    for weight in (1.0, 0.5, 0.0):
+        belief = np.full(n * n, 1e-6)
+        belief.reshape(n, n)[:, :9] = 1e-3
+        belief[10 * n + 16] = belief[20 * n + 16] = 1.0
+        team = TeamSearch(problem, 2, TeamSearchSettings(yield_weight=weight))
+        cells = [(2, 10, 1), (14, 10, 1)]
+        actions, _ = team.plan(belief, [where_of(n, c) for c in cells], 100, None, None)
+        first_moves[weight] = check_round(n, 1, cells, actions)[0]
+    assert first_moves[1.0][0] == 3                  # east, toward (16, 10)
+    assert first_moves[0.5][0] <= 2 and first_moves[0.0][0] <= 2
+
+
+def test_a_landed_drone_claims_no_ground() -> None:
+    """A landed drone (None in `wheres`) reaches nothing: a drone alone in the air with the
+    weight plans as without it, where the same drone still flying would have changed it."""
+    n = 21
+    problem = SearchProblem(field(n=n, levels=1, p_move=1.0))
+    belief = np.full(n * n, 1e-6)
+    belief.reshape(n, n)[:, :9] = 1e-3
+    belief[10 * n + 16] = belief[20 * n + 16] = 1.0
+    here = where_of(n, (2, 10, 1))
+    moves = {}
+    for weight in (1.0, 0.0):
+        for other in (None, where_of(n, (14, 10, 1))):
+            team = TeamSearch(problem, 2, TeamSearchSettings(yield_weight=weight))
+            moves[weight, other] = team.plan_drone(belief, [here, other], [None, None], 0, 100,
+                                                   None, None)[0]
+    assert moves[0.0, None] == moves[1.0, None] == EAST
+    assert moves[0.0, where_of(n, (14, 10, 1))] != EAST
+
+
 def _two_blocks(n: int, west: float, east: float) -> np.ndarray:
     """A belief of two 5x5 blocks of mass, at x 1-5 and 15-19, rows 12-16."""
     belief = np.full(n * n, 1e-4)
@@ -484,25 +557,27 @@ def test_a_sweep_splits_drones_that_start_together_a_round_sooner() -> None:
     """Two drones side by side, a heavy cell nearer the second and a lighter one to the west.
     In the first round both go for the heavy one (the first plans before the second has an
     intention, the second gets there first); `arrival` sends the first west a round later,
-    when it sees the second's intention; one sweep (`arrival-sweep`) in the first round."""
+    when it sees the second's intention; one sweep (`arrival-sweep`) in the first round. The
+    intentions alone: no `yield_weight`."""
     n = 15
     problem = SearchProblem(field(n=n, levels=3, p_move=1.0))
     west = {}
-    for coordination in ("arrival", "arrival-sweep"):
+    for coordination, weight in (("arrival", 1.0), ("arrival-sweep", 1.0)):
         belief = np.full(n * n, 1e-6)
         belief[7 * n + 10] = 1.0
         belief[7 * n + 2] = 0.7
-        team = TeamSearch(problem, 2, TeamSearchSettings(coordination=coordination))
+        team = TeamSearch(problem, 2, TeamSearchSettings(coordination=coordination,
+                                                         yield_weight=weight))
         cells = [(7, 0, 2), (8, 0, 2)]
-        west[coordination] = []
+        west[coordination, weight] = []
         for _ in range(3):
             actions, stats = team.plan(belief, [where_of(n, c) for c in cells], 100, None, None)
             assert stats["replans"] == (2 if coordination == "arrival-sweep" else 0)
-            west[coordination].append(stats["macros"][0] == "tour from (2, 7)")
+            west[coordination, weight].append(stats["macros"][0] == "tour from (2, 7)")
             assert stats["macros"][1] == "tour from (10, 7)"
             cells = check_round(n, 3, cells, actions)
-    assert west["arrival"] == [False, False, True]
-    assert west["arrival-sweep"] == [False, True, True]
+    assert west["arrival", 1.0] == [False, False, True]
+    assert west["arrival-sweep", 1.0] == [False, True, True]
 
 
 def test_no_sweep_is_arrival_and_a_spent_budget_stops_the_sweep() -> None:
@@ -550,7 +625,9 @@ def test_the_sector_lawnmower_covers_the_field_in_its_strips() -> None:
 
 @pytest.mark.parametrize("coordination", ["arrival", "arrival-commit", "arrival-sweep", "macro",
                                           "next", "none"])
-def test_a_team_of_one_hands_its_planner_the_callers_belief(coordination, monkeypatch) -> None:
+@pytest.mark.parametrize("yield_weight", [1.0, 0.5])
+def test_a_team_of_one_hands_its_planner_the_callers_belief(coordination, yield_weight,
+                                                            monkeypatch) -> None:
     """Alone, a drone plans on exactly the weights it is given, as field-search does: cells of
     equal weight stay equal to the last bit (the planner reads their order), so no second
     normalisation on the way (a belief summing to 3 here, as a filter's can drift from 1)."""
@@ -569,7 +646,8 @@ def test_a_team_of_one_hands_its_planner_the_callers_belief(coordination, monkey
     belief = np.full(n * n, 0.1)
     belief[20:40] = 0.7
     belief *= 3.0 / belief.sum()
-    team = TeamSearch(problem, 1, TeamSearchSettings(coordination=coordination))
+    team = TeamSearch(problem, 1, TeamSearchSettings(coordination=coordination,
+                                                     yield_weight=yield_weight))
     team.plan(belief, [where_of(n, (4, 4, 3))], 100, None, None)
     assert seen and all(np.array_equal(view, belief) for view in seen)
 

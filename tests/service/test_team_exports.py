@@ -22,7 +22,7 @@ from geo.trace import DRONE_COLOURS, MissionTrace
 DRONES = 2
 # The target walks: the team's count (p_target_move / k per drone step) differs from a
 # single drone's.
-MODEL = {"variant": "field", "p_target_move": 0.05, "max_steps": 40}
+MODEL = {"variant": "field", "p_target_move": 0.05, "max_steps": 60}
 
 
 @pytest.fixture(scope="module")

@@ -184,3 +184,28 @@ def test_a_coordinations_knob_keys_only_its_own_settings(scenario) -> None:
     assert setting("arrival-sweep", sweeps=2).key != setting("arrival-sweep").key
     record = run_team_episode(scenario, wider.planner, 0)
     assert record["steps"] >= 1
+
+
+def test_the_yield_is_keyed_only_when_it_weighs_anything(scenario) -> None:
+    """Episodes flown before `yield_weight` (all at 1) keep their key, and a planner dict
+    that names no weight flies at 1; the default weight is in the key and the planner, not
+    in the label."""
+    from planner.team_search import TeamSearchSettings
+    from research.team_bench import TeamPolicy, team_setting
+
+    def setting(**knobs):
+        return team_setting(scenario, TeamPolicy("team-search", "arrival"), 2, time_ms=None,
+                            seed=1, **knobs)
+
+    default, off = setting(), setting(yield_weight=1.0)
+    assert default.planner["yield_weight"] == TeamSearchSettings().yield_weight < 1.0
+    assert "yield_weight" not in off.planner
+    assert "yield_weight" not in off.extra_key["search"]["settings"]
+    assert off.label == "small-walking/team-search[arrival][yield=1]/k2"
+    assert default.label == "small-walking/team-search[arrival]/k2"
+    assert setting(yield_weight=0.25).key not in (default.key, off.key)
+    named = run_team_episode(scenario, {**off.planner, "yield_weight": 1.0}, 0)
+    unnamed = run_team_episode(scenario, off.planner, 0)
+    for record in (named, unnamed):
+        record.pop("latencies_ms")
+    assert named == unnamed

@@ -89,7 +89,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
     from planner.field_search import FIELD_SEARCH_VERSION
-    from planner.team_search import TeamSearchSettings
+    from planner.team_search import ARRIVAL_FAMILY, TeamSearchSettings
 
     planner: dict[str, Any] = {"algorithm": policy.algorithm, "drones": drones, "seed": seed}
     key: dict[str, Any] = {"scenario": scenario.name, "bench": "team",
@@ -119,11 +119,14 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             planner["tour_horizon"] = settings.tour_horizon
             knobs.append(f"horizon={settings.tour_horizon}")
         del stored["yield_weight"]
-        if settings.yield_weight != YIELD_OFF:
+        weighs = settings.coordination in ARRIVAL_FAMILY and settings.yield_weight != YIELD_OFF
+        if weighs:
             # In the key, and the planner, only when it weighs anything: the episodes flown
-            # before the knob (all at 1) keep their key.
+            # before the knob (all at 1) keep their key, and the coordinations that do not
+            # read it keep theirs.
             stored["yield_weight"] = planner["yield_weight"] = settings.yield_weight
-        if settings.yield_weight != default.yield_weight:
+        if settings.coordination in ARRIVAL_FAMILY \
+                and settings.yield_weight != default.yield_weight:
             knobs.append(f"yield={settings.yield_weight:g}")
         for name in ("commit_margin", "sweeps"):
             if name in planner and planner[name] != getattr(default, name):

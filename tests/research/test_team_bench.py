@@ -204,6 +204,11 @@ def test_the_yield_is_keyed_only_when_it_weighs_anything(scenario) -> None:
     assert off.label == "small-walking/team-search[arrival][yield=1]/k2"
     assert default.label == "small-walking/team-search[arrival]/k2"
     assert setting(yield_weight=0.25).key not in (default.key, off.key)
+    # A coordination that does not read the weight: neither its key nor its label has it.
+    macro = team_setting(scenario, TeamPolicy("team-search", "macro"), 2, time_ms=None, seed=1)
+    assert "yield_weight" not in macro.planner and macro.label.endswith("[macro]/k2")
+    assert macro.key == team_setting(scenario, TeamPolicy("team-search", "macro"), 2,
+                                     time_ms=None, seed=1, yield_weight=0.25).key
     named = run_team_episode(scenario, {**off.planner, "yield_weight": 1.0}, 0)
     unnamed = run_team_episode(scenario, off.planner, 0)
     for record in (named, unnamed):

@@ -280,6 +280,12 @@ def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarr
     return weigh_by_nearest(belief, n, xs, ys, zs, i, 0.0, out)
 
 
+def drone_axes(cells: Sequence[Cell]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drones' x, y and z as three integer arrays, for the kernels that take them."""
+    return tuple(np.array([c[axis] for c in cells], dtype=np.int64)  # type: ignore[return-value]
+                 for axis in range(3))
+
+
 def strips(n: int, k: int) -> list[tuple[int, int]]:
     """The field's columns cut into k strips as even as can be: (x_lo, x_hi), west to east."""
     return [(i * n // k, (i + 1) * n // k - 1) for i in range(k)]
@@ -468,17 +474,14 @@ class TeamSearch:
             view = self._arrival_view(cells, i)
             # Landed drones (None) reach nothing. A drone alone in the air is left as it is:
             # even a renormalisation by 1 moves weights by an ulp and reorders tied cells.
-            present = [j for j, c in enumerate(cells) if c is not None]
+            present = [c for c in cells if c is not None]
             if self.settings.yield_weight < 1.0 and len(present) > 1:
-                xs, ys, zs = (np.array([cells[j][axis] for j in present], dtype=np.int64)
-                              for axis in range(3))
                 # At weight 0 nothing may be left to drone i: then its view stays unweighted.
-                if weigh_by_nearest(view, n, xs, ys, zs, present.index(i),
+                if weigh_by_nearest(view, n, *drone_axes(present), present.index(cells[i]),
                                     float(self.settings.yield_weight), self._yielded) > 0.0:
                     view = self._yielded
         if coordination == "voronoi":
-            xs, ys, zs = (np.array([c[axis] for c in cells], dtype=np.int64) for axis in range(3))
-            if restrict_to_nearest(self._work, n, xs, ys, zs, i, self._sector) > 0.0:
+            if restrict_to_nearest(self._work, n, *drone_axes(cells), i, self._sector) > 0.0:
                 view = self._sector
         if coordination == "sector":
             x_lo, x_hi = strips(n, k)[self._strips[i]]  # type: ignore[index]

@@ -119,14 +119,13 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             planner["tour_horizon"] = settings.tour_horizon
             knobs.append(f"horizon={settings.tour_horizon}")
         del stored["yield_weight"]
-        weighs = settings.coordination in ARRIVAL_FAMILY and settings.yield_weight != YIELD_OFF
-        if weighs:
+        reads_yield = settings.coordination in ARRIVAL_FAMILY
+        if reads_yield and settings.yield_weight != YIELD_OFF:
             # In the key, and the planner, only when it weighs anything: the episodes flown
             # before the knob (all at 1) keep their key, and the coordinations that do not
             # read it keep theirs.
             stored["yield_weight"] = planner["yield_weight"] = settings.yield_weight
-        if settings.coordination in ARRIVAL_FAMILY \
-                and settings.yield_weight != default.yield_weight:
+        if reads_yield and settings.yield_weight != default.yield_weight:
             knobs.append(f"yield={settings.yield_weight:g}")
         for name in ("commit_margin", "sweeps"):
             if name in planner and planner[name] != getattr(default, name):

@@ -33,7 +33,9 @@ greedy tour from its next cell (mass discounted by travel, as the planner's own 
   after the others' intentions, the cells another drone reaches sooner at level 1 weigh
   `yield_weight` times their mass. An intention holds only what a drone flies to next;
   beyond it, drone i's own tour would count the ground nearer the others as its own, and
-  drones launched side by side would leave for the same ground.
+  drones launched side by side would leave for the same ground. `balance` moves that split
+  so that each drone's ground holds an equal share of the belief; `spare_looks` exempts the
+  footprints of a drone's own sightings from it.
 - `macro`: the intentions of the drones planned before it in the same decision, whoever
   gets there first.
 - `next`: their next step's look or level-1 cell only.
@@ -109,6 +111,15 @@ class TeamSearchSettings:
         next; the weight leaves them, softly, the ground nearer them, which a drone's own
         tour would otherwise count as its own. 0.5: measured against 1, 0.75 and 0.25 in
         the team-yield study in docs/studies/.
+    spare_looks: with the weight, how many of a drone's latest looks are kept to spare its
+        sightings: the footprint of one that holds more of the belief now than when the
+        drone chose it (it saw something) keeps its full mass in that drone's view. 0: none.
+        Measured in the team-balance study in docs/studies/ (no resolved gain: off).
+    balance: with the weight, the ground each drone is nearest is taken by straight-line
+        distance plus z - 1 with an offset for each drone (`balance_offsets`), so that every
+        drone's ground holds an equal share of the belief: drones launched side by side
+        otherwise split the field by a line between them whatever the prior. False: steps
+        and no offsets. Measured in the team-balance study in docs/studies/.
     field: the single-drone planner's settings.
     """
 
@@ -117,6 +128,8 @@ class TeamSearchSettings:
     commit_margin: float = 0.1
     sweeps: int = 1
     yield_weight: float = 0.5
+    spare_looks: int = 0
+    balance: bool = False
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 
     def __post_init__(self) -> None:
@@ -137,10 +150,17 @@ class TeamSearchSettings:
                 or not isinstance(self.yield_weight, int | float) \
                 or not 0.0 <= self.yield_weight <= 1.0 or math.isnan(self.yield_weight):
             raise ValueError(f"yield_weight: {self.yield_weight!r} is outside [0, 1]")
+        if isinstance(self.spare_looks, bool) or not isinstance(self.spare_looks, int) \
+                or not 0 <= self.spare_looks <= 64:
+            raise ValueError(f"spare_looks: {self.spare_looks!r} is outside [0, 64]")
+        if not isinstance(self.balance, bool):
+            raise ValueError(f"balance: {self.balance!r} is not true or false")
 
 
 # Coordinations that plan on the others' intentions with their arrival times.
 ARRIVAL_FAMILY = ("arrival", "arrival-commit", "arrival-sweep")
+# `balance`: corrections of the drones' offsets; the share error shrinks about as 1/rounds.
+BALANCE_ROUNDS = 32
 
 
 # --- kernels ---------------------------------------------------------------------------------
@@ -244,8 +264,19 @@ def restrict_to_columns(belief: np.ndarray, n: int, x_lo: int, x_hi: int,
 
 
 @jit
+def reach(x: int, y: int, dx: int, dy: int, dz: int, straight: bool) -> float:
+    """How far cell (x, y) at level 1 is from a drone at (dx, dy, dz): its steps
+    |x - dx| + |y - dy| + dz - 1, or with `straight` the straight-line distance in x, y
+    plus dz - 1."""
+    if straight:
+        return math.sqrt((x - dx) ** 2 + (y - dy) ** 2) + dz - 1
+    return float(abs(x - dx) + abs(y - dy) + dz - 1)
+
+
+@jit
 def weigh_by_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
-                     zs: np.ndarray, i: int, weight: float, out: np.ndarray) -> float:
+                     zs: np.ndarray, offsets: np.ndarray, straight: bool, i: int,
+                     weight: float, spared: np.ndarray, out: np.ndarray) -> float:
     """out <- belief with the cells another drone reaches before drone i at level 1 (steps
     |dx| + |dy| + z - 1; ties to the lower index) weighted by `weight`, normalised (`out` may
     be `belief`); returns the mass kept (0: out is all zero). Weight 0 restricts the belief
@@ -255,16 +286,16 @@ def weigh_by_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
     for t in range(n * n):
         x = t % n
         y = t // n
-        mine = abs(x - xs[i]) + abs(y - ys[i]) + zs[i] - 1
+        mine = reach(x, y, xs[i], ys[i], zs[i], straight) + offsets[i]
         nearest = True
         for j in range(k):
             if j == i:
                 continue
-            theirs = abs(x - xs[j]) + abs(y - ys[j]) + zs[j] - 1
+            theirs = reach(x, y, xs[j], ys[j], zs[j], straight) + offsets[j]
             if theirs < mine or (theirs == mine and j < i):
                 nearest = False
                 break
-        out[t] = belief[t] if nearest else belief[t] * weight
+        out[t] = belief[t] if nearest or spared[t] else belief[t] * weight
         total += out[t]
     if total > 0.0:
         inverse = 1.0 / total
@@ -277,7 +308,52 @@ def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarr
                         zs: np.ndarray, i: int, out: np.ndarray) -> float:
     """out <- belief on the cells drone i reaches first at level 1 (steps |dx| + |dy| + z - 1;
     ties to the lower index), zero elsewhere, normalised; returns the mass kept."""
-    return weigh_by_nearest(belief, n, xs, ys, zs, i, 0.0, out)
+    return weigh_by_nearest(belief, n, xs, ys, zs, np.zeros(xs.shape[0]), False, i, 0.0,
+                            np.zeros(n * n, dtype=np.bool_), out)
+
+
+@jit
+def balance_offsets(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
+                    zs: np.ndarray, rounds: int, offsets: np.ndarray) -> None:
+    """offsets <- steps added to each drone's distance to a cell (straight-line in x, y,
+    plus z - 1) so that the cells each drone is nearest (ties to the lower index) hold about
+    equal shares of the belief. Straight-line, not steps: two drones side by side are one
+    step nearer their own side everywhere, and no offset could turn the split between them;
+    the straight-line difference varies with the bearing, so an offset turns the boundary
+    through them. `rounds` corrections: each drone's offset moves by a step (from half the
+    widest spread of the drones, shrinking by 0.85 a round) in the direction of its excess
+    share, scaled by that excess, so a drone whose ground holds more than 1/k cedes its edge."""
+    k = xs.shape[0]
+    offsets[:] = 0.0
+    total = 0.0
+    for t in range(n * n):
+        total += belief[t]
+    if total <= 0.0 or k < 2:
+        return
+    spread = 1.0
+    for a in range(k):
+        for b in range(a + 1, k):
+            d = math.sqrt((xs[a] - xs[b]) ** 2 + (ys[a] - ys[b]) ** 2) + abs(zs[a] - zs[b])
+            spread = max(spread, d)
+    step = spread / 2.0
+    share = np.zeros(k)
+    for _ in range(rounds):
+        share[:] = 0.0
+        for t in range(n * n):
+            x = t % n
+            y = t // n
+            best = 0
+            best_distance = np.inf
+            for j in range(k):
+                distance = reach(x, y, xs[j], ys[j], zs[j], True) + offsets[j]
+                if distance < best_distance:
+                    best_distance = distance
+                    best = j
+            share[best] += belief[t] / total
+        for j in range(k):
+            excess = (share[j] - 1.0 / k) * k
+            offsets[j] += step * max(-1.0, min(1.0, excess))
+        step *= 0.85
 
 
 def drone_axes(cells: Sequence[Cell]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -353,6 +429,8 @@ class TeamSearch:
         self._work = np.empty(m)
         self._sector = np.empty(m)
         self._yielded = np.empty(m)
+        self._spared = np.zeros(m, dtype=np.bool_)
+        self._offsets = np.zeros(self.drones)
         self._tour = np.empty(max(self.settings.tour_horizon, 1), dtype=np.int64)  # a cell a step
         self._arrival = np.empty(self._tour.shape[0])
         self.reset()
@@ -366,6 +444,9 @@ class TeamSearch:
         # looks (x, y, z, steps) and level-1 cells (cell, steps).
         self._intents: list[tuple[list[tuple[int, int, int, float]], list[tuple[int, float]]]
                             | None] = [None] * self.drones
+        # Each drone's latest looks, newest last: (x, y, z, the share of the team's belief in
+        # the footprint when the look was chosen); a sighting's footprint escapes the yield.
+        self._looks: list[list[tuple[int, int, int, float]]] = [[] for _ in range(self.drones)]
 
     def _leave_misses(self, cell: Cell, action: int, macro: tuple[int, int, int] | None) -> None:
         """Condition the working belief on drone's expected misses (see `coordination`)."""
@@ -477,8 +558,16 @@ class TeamSearch:
             present = [c for c in cells if c is not None]
             if self.settings.yield_weight < 1.0 and len(present) > 1:
                 # At weight 0 nothing may be left to drone i: then its view stays unweighted.
-                if weigh_by_nearest(view, n, *drone_axes(present), present.index(cells[i]),
-                                    float(self.settings.yield_weight), self._yielded) > 0.0:
+                spared = self._spared_cells(i)
+                axes = drone_axes(present)
+                offsets = self._offsets[:len(present)]
+                offsets[:] = 0.0
+                if self.settings.balance:
+                    balance_offsets(self._work, n, *axes, BALANCE_ROUNDS, offsets)
+                if weigh_by_nearest(view, n, *axes, offsets, self.settings.balance,
+                                    present.index(cells[i]),
+                                    float(self.settings.yield_weight), spared,
+                                    self._yielded) > 0.0:
                     view = self._yielded
         if coordination == "voronoi":
             if restrict_to_nearest(self._work, n, *drone_axes(cells), i, self._sector) > 0.0:
@@ -510,7 +599,31 @@ class TeamSearch:
             self._leave_misses(cells[i], action, macro)
         if coordination in ARRIVAL_FAMILY:
             self._intents[i] = self._intent(view, cells[i], action, macro)
+            if action == LOOK and self.settings.spare_looks > 0:
+                look = (*cells[i], self._footprint_share(*cells[i]))
+                self._looks[i] = (self._looks[i] + [look])[-self.settings.spare_looks:]
         return action, stats, replaced
+
+    def _footprint(self, x: int, y: int, z: int) -> tuple[slice, slice]:
+        """The footprint of a look from (x, y, z) as slices of the [y, x] grid."""
+        return slice(max(y - z + 1, 0), y + z), slice(max(x - z + 1, 0), x + z)
+
+    def _footprint_share(self, x: int, y: int, z: int) -> float:
+        """The share of the team's belief (as given this decision) in a look's footprint."""
+        grid = self._work.reshape(self.n, self.n)
+        return float(grid[self._footprint(x, y, z)].sum() / self._work.sum())
+
+    def _spared_cells(self, i: int) -> np.ndarray:
+        """The footprints of drone i's sightings, as a mask (`spare_looks`): of its latest
+        looks, those whose footprint holds more of the belief now than when it chose them
+        (the look saw something). A miss lowers that share, so a miss is not spared."""
+        spared = self._spared
+        spared[:] = False
+        grid = spared.reshape(self.n, self.n)
+        for x, y, z, share in self._looks[i]:
+            if self._footprint_share(x, y, z) > share:
+                grid[self._footprint(x, y, z)] = True
+        return spared
 
     def _age_intents(self, rounds: float) -> None:
         """`rounds` of time pass: every intention's expected arrivals come that much sooner."""
@@ -573,6 +686,7 @@ class TeamSearch:
     def forget(self, i: int) -> None:
         """Drone i has landed: its intention no longer counts for the others."""
         self._intents[i] = None
+        self._looks[i] = []
 
     def plan_drone(self, belief: np.ndarray, wheres: Sequence[int | None],
                    reserved: Sequence[Cell | None], i: int, steps_left: int,

@@ -29,6 +29,10 @@ from research.reproduce import ResultStore, Setting
 TEAM_BENCH_VERSION = 3
 # `yield_weight` of a planner dict that names none: the episodes flown before the knob.
 YIELD_OFF = 1.0
+# `spare_looks` and `balance` of a planner dict that names none: the episodes flown before
+# those knobs.
+SPARE_OFF = 0
+BALANCE_OFF = False
 
 
 class DeconflictionError(RuntimeError):
@@ -84,7 +88,8 @@ def parse_team_policy(text: str) -> TeamPolicy:
 
 def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
-                 sweeps: int | None = None, yield_weight: float | None = None) -> Setting:
+                 sweeps: int | None = None, yield_weight: float | None = None,
+                 spare_looks: int | None = None, balance: bool | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
@@ -103,7 +108,9 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             tour_horizon=default.tour_horizon if tour_horizon is None else tour_horizon,
             commit_margin=default.commit_margin if commit_margin is None else commit_margin,
             sweeps=default.sweeps if sweeps is None else sweeps,
-            yield_weight=default.yield_weight if yield_weight is None else yield_weight)
+            yield_weight=default.yield_weight if yield_weight is None else yield_weight,
+            spare_looks=default.spare_looks if spare_looks is None else spare_looks,
+            balance=default.balance if balance is None else balance)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
@@ -118,15 +125,20 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             # Only when not the default: the default's stored episodes keep their key.
             planner["tour_horizon"] = settings.tour_horizon
             knobs.append(f"horizon={settings.tour_horizon}")
-        del stored["yield_weight"]
         reads_yield = settings.coordination in ARRIVAL_FAMILY
-        if reads_yield and settings.yield_weight != YIELD_OFF:
-            # In the key, and the planner, only when it weighs anything: the episodes flown
-            # before the knob (all at 1) keep their key, and the coordinations that do not
-            # read it keep theirs.
-            stored["yield_weight"] = planner["yield_weight"] = settings.yield_weight
-        if reads_yield and settings.yield_weight != default.yield_weight:
-            knobs.append(f"yield={settings.yield_weight:g}")
+        for name, off, tag in (("yield_weight", YIELD_OFF, "yield"),
+                               ("spare_looks", SPARE_OFF, "spare"),
+                               ("balance", BALANCE_OFF, "balance")):
+            del stored[name]
+            value = getattr(settings, name)
+            if reads_yield and value != off:
+                # In the key, and the planner, only when it changes anything: the episodes
+                # flown before the knob keep their key, and the coordinations that do not
+                # read it keep theirs.
+                stored[name] = planner[name] = value
+            if reads_yield and value != getattr(default, name):
+                knobs.append(f"{tag}={value:g}" if not isinstance(value, bool)
+                             else tag if value else f"no-{tag}")
         for name in ("commit_margin", "sweeps"):
             if name in planner and planner[name] != getattr(default, name):
                 knobs.append(f"{name.replace('_', '-')}={planner[name]}")
@@ -160,7 +172,9 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
             tour_horizon=int(planner.get("tour_horizon", default.tour_horizon)),
             commit_margin=float(planner.get("commit_margin", default.commit_margin)),
             sweeps=int(planner.get("sweeps", default.sweeps)),
-            yield_weight=float(planner.get("yield_weight", YIELD_OFF)))
+            yield_weight=float(planner.get("yield_weight", YIELD_OFF)),
+            spare_looks=int(planner.get("spare_looks", SPARE_OFF)),
+            balance=bool(planner.get("balance", BALANCE_OFF)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

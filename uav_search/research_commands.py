@@ -768,10 +768,13 @@ def _team_bench(args: argparse.Namespace) -> int:
             raise ValueError(f"--sweeps: {args.sweeps} is outside [0, 4]")
         if args.yield_weight is not None and not 0.0 <= args.yield_weight <= 1.0:
             raise ValueError(f"--yield-weight: {args.yield_weight} is outside [0, 1]")
+        if args.spare_looks is not None and not 0 <= args.spare_looks <= 64:
+            raise ValueError(f"--spare-looks: {args.spare_looks} is outside [0, 64]")
         settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed,
                                       tour_horizon=args.tour_horizon,
                                       commit_margin=args.commit_margin, sweeps=args.sweeps,
-                                      yield_weight=args.yield_weight)
+                                      yield_weight=args.yield_weight,
+                                      spare_looks=args.spare_looks, balance=args.balance)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
         return _fail(str(error))
@@ -887,6 +890,14 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                         help="team-search, the arrival coordinations: the weight, in a drone's "
                              "view, of the cells another drone reaches sooner (1: none; the "
                              "planner's own when not given)")
+    parser.add_argument("--spare-looks", type=int, default=None,
+                        help="team-search, the arrival coordinations: how many of a drone's "
+                             "latest looks keep their footprints out of that weight (0: none; "
+                             "the planner's own when not given)")
+    parser.add_argument("--balance", action=argparse.BooleanOptionalAction, default=None,
+                        help="team-search, the arrival coordinations: split the ground for "
+                             "that weight so that each drone's share of the belief is equal "
+                             "(the planner's own when not given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
     parser.add_argument("--report", default=None,
                         help="the Markdown report (default OUT/team-results.md; its figures go "

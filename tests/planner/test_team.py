@@ -25,8 +25,10 @@ from planner.team import (
 )
 from planner.team_baselines import SectorLawnmower
 from planner.team_search import (
+    BALANCE_ROUNDS,
     TeamSearch,
     TeamSearchSettings,
+    balance_offsets,
     condition_look_miss,
     condition_pass_miss,
     greedy_tour,
@@ -266,6 +268,12 @@ def test_settings_are_checked() -> None:
     for weight in (-0.1, 1.01, float("nan"), True, "0.5"):
         with pytest.raises(ValueError, match="^yield_weight: "):
             TeamSearchSettings(yield_weight=weight)
+    for looks in (-1, 65, 2.0, True):
+        with pytest.raises(ValueError, match="^spare_looks: "):
+            TeamSearchSettings(spare_looks=looks)
+    for balance in (1, "yes", None):
+        with pytest.raises(ValueError, match="^balance: "):
+            TeamSearchSettings(balance=balance)
 
 
 # --- the planner's kernels ------------------------------------------------------------------------
@@ -324,26 +332,66 @@ def test_the_nearest_cells_of_a_drone() -> None:
        weight=st.floats(0.0, 1.0))
 def test_the_cells_another_drone_reaches_sooner_are_weighted(data, n, k, weight) -> None:
     """Against a slow reference: each cell times 1 where drone i is (one of) the nearest at
-    level 1, ties to the lower index, times `weight` elsewhere, normalised; in place too."""
+    level 1, ties to the lower index, or where it is spared, times `weight` elsewhere,
+    normalised; in place too."""
     belief = np.array(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n * n,
                                          max_size=n * n))) + 1e-6
     xs = np.array(data.draw(st.lists(st.integers(0, n - 1), min_size=k, max_size=k)))
     ys = np.array(data.draw(st.lists(st.integers(0, n - 1), min_size=k, max_size=k)))
     zs = np.array(data.draw(st.lists(st.integers(1, 3), min_size=k, max_size=k)))
     i = data.draw(st.integers(0, k - 1))
+    spared = np.array(data.draw(st.lists(st.booleans(), min_size=n * n, max_size=n * n)))
     expected = belief.copy()
     for t in range(n * n):
         steps = [abs(t % n - xs[j]) + abs(t // n - ys[j]) + zs[j] - 1 for j in range(k)]
-        if steps.index(min(steps)) != i:
+        if steps.index(min(steps)) != i and not spared[t]:
             expected[t] *= weight
     out = np.empty(n * n)
-    kept = weigh_by_nearest(belief, n, xs, ys, zs, i, weight, out)
+    kept = weigh_by_nearest(belief, n, xs, ys, zs, np.zeros(k), False, i, weight, spared, out)
     assert kept == pytest.approx(expected.sum())
     if kept > 0.0:
         np.testing.assert_allclose(out, expected / expected.sum(), rtol=1e-12, atol=1e-15)
         in_place = belief.copy()
-        weigh_by_nearest(in_place, n, xs, ys, zs, i, weight, in_place)
+        weigh_by_nearest(in_place, n, xs, ys, zs, np.zeros(k), False, i, weight, spared, in_place)
         np.testing.assert_array_equal(in_place, out)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_balanced_offsets_split_the_belief_evenly_between_drones_side_by_side(k) -> None:
+    """Drones side by side at the south edge, all the mass in the field's west half: by
+    distance the westmost drone holds nearly all of it; with the balanced offsets every drone
+    is nearest a 1/k share (within 0.03), and the offsets split the same way again."""
+    n = 21
+    belief = np.zeros(n * n)
+    belief.reshape(n, n)[:, :10] = 1.0
+    xs, ys, zs = np.arange(9, 9 + k), np.zeros(k, dtype=np.int64), np.full(k, 3)
+    out, spared = np.empty(n * n), np.zeros(n * n, dtype=bool)
+    flat = np.zeros(k)
+    unbalanced = [weigh_by_nearest(belief, n, xs, ys, zs, flat, True, i, 0.0, spared, out)
+                  for i in range(k)]
+    assert max(unbalanced) > 0.9 * belief.sum()
+    offsets = np.empty(k)
+    balance_offsets(belief, n, xs, ys, zs, BALANCE_ROUNDS, offsets)
+    shares = [weigh_by_nearest(belief, n, xs, ys, zs, offsets, True, i, 0.0, spared, out)
+              / belief.sum() for i in range(k)]
+    np.testing.assert_allclose(shares, 1.0 / k, atol=0.03)
+    again = np.empty(k)
+    balance_offsets(belief, n, xs, ys, zs, BALANCE_ROUNDS, again)
+    np.testing.assert_array_equal(again, offsets)
+
+
+def test_the_straight_line_reach_and_the_steps() -> None:
+    """`weigh_by_nearest` with `straight`: the straight-line distance plus z - 1 decides; a
+    cell two east and two north of drone 0 (2.83) and three east of drone 1 (3) is drone 0's,
+    by steps (4 against 3) drone 1's."""
+    n = 7
+    belief = np.zeros(n * n)
+    belief[2 * n + 3] = 1.0  # (3, 2)
+    xs, ys, zs = np.array([1, 0]), np.array([0, 2]), np.array([1, 1])
+    out, spared = np.empty(n * n), np.zeros(n * n, dtype=bool)
+    flat = np.zeros(2)
+    assert weigh_by_nearest(belief, n, xs, ys, zs, flat, True, 0, 0.0, spared, out) == 1.0
+    assert weigh_by_nearest(belief, n, xs, ys, zs, flat, False, 0, 0.0, spared, out) == 0.0
 
 
 # --- the team planner -----------------------------------------------------------------------------
@@ -497,6 +545,32 @@ def test_a_landed_drone_claims_no_ground() -> None:
                                                    None, None)[0]
     assert moves[0.0, None] == moves[1.0, None] == EAST
     assert moves[0.0, where_of(n, (14, 10, 1))] != EAST
+
+
+@pytest.mark.parametrize("seen", [True, False])
+def test_a_drones_sighting_escapes_the_yield_and_a_miss_does_not(seen) -> None:
+    """Both drones look in the first round, drone 0's footprint overlapping ground nearer
+    drone 1 (x = 11). After drone 0 sees something there its footprint keeps its weight in
+    its view (`spare_looks`); after a miss nothing is spared; drone 1's miss spares nothing."""
+    n = 21
+    model = ModelConfig.from_dict({"variant": "field", "n": n, "levels": 3, "p_move": 1.0,
+                                   "obs_accuracy": 0.85, "max_steps": 200})
+    cells = [(9, 10, 3), (12, 10, 3)]
+    wheres = [where_of(n, c) for c in cells]
+    team = TeamSearch(SearchProblem(model), 2, TeamSearchSettings(spare_looks=2))
+    belief = TeamBelief(model, cells)
+    belief.probabilities[:] = 0.5
+    belief.probabilities.reshape(n, n)[8:13, 7:12] = 1.0
+    belief.probabilities /= belief.probabilities.sum()
+    actions, _ = team.plan(belief.probabilities, wheres, 100, None, None)
+    assert actions == [LOOK, LOOK]
+    detections = (DET_POSITIVE if seen else DET_NEGATIVE, DET_NEGATIVE)
+    belief.update(wheres, actions, TeamObservation(tuple(wheres), detections, False, -1, (0, 0)))
+    footprint = np.zeros((n, n), dtype=bool)
+    footprint[8:13, 7:12] = True
+    team.plan(belief.probabilities, wheres, 99, None, None)
+    np.testing.assert_array_equal(team._spared_cells(0).reshape(n, n), footprint & seen)
+    assert not team._spared_cells(1).any()
 
 
 def _two_blocks(n: int, west: float, east: float) -> np.ndarray:

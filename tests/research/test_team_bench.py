@@ -214,3 +214,32 @@ def test_the_yield_is_keyed_only_when_it_weighs_anything(scenario) -> None:
     for record in (named, unnamed):
         record.pop("latencies_ms")
     assert named == unnamed
+
+
+def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
+    """`spare_looks` and `balance` at their defaults (off) leave the key and the planner dict
+    as before them; set, they change the key and the label, and a planner dict that names
+    neither flies with both off."""
+    from research.team_bench import TeamPolicy, team_setting
+
+    def setting(**knobs):
+        return team_setting(scenario, TeamPolicy("team-search", "arrival"), 2, time_ms=None,
+                            seed=1, **knobs)
+
+    default = setting()
+    assert "spare_looks" not in default.planner and "balance" not in default.planner
+    assert "spare_looks" not in default.extra_key["search"]["settings"]
+    assert "balance" not in default.extra_key["search"]["settings"]
+    spared, balanced = setting(spare_looks=4), setting(balance=True)
+    assert len({default.key, spared.key, balanced.key}) == 3
+    assert spared.label.endswith("[arrival][spare=4]/k2")
+    assert balanced.label.endswith("[arrival][balance]/k2")
+    assert balanced.planner["balance"] is True and spared.planner["spare_looks"] == 4
+    macro = team_setting(scenario, TeamPolicy("team-search", "macro"), 2, time_ms=None, seed=1)
+    assert macro.key == team_setting(scenario, TeamPolicy("team-search", "macro"), 2,
+                                     time_ms=None, seed=1, balance=True, spare_looks=4).key
+    named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": False}, 0)
+    unnamed = run_team_episode(scenario, default.planner, 0)
+    for record in (named, unnamed):
+        record.pop("latencies_ms")
+    assert named == unnamed

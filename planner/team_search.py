@@ -431,6 +431,7 @@ class TeamSearch:
         self._yielded = np.empty(m)
         self._spared = np.zeros(m, dtype=np.bool_)
         self._offsets = np.zeros(self.drones)
+        self._balanced = False
         self._tour = np.empty(max(self.settings.tour_horizon, 1), dtype=np.int64)  # a cell a step
         self._arrival = np.empty(self._tour.shape[0])
         self.reset()
@@ -538,6 +539,7 @@ class TeamSearch:
                              "every drone's cell")
         cells = [None if w is None else cell_of(n, int(w)) for w in wheres]
         self._work[:] = belief
+        self._balanced = False  # the offsets of `balance`, for this belief and these cells
         if self.settings.coordination == "sector" and self._strips is None:
             self._strips = strip_order(cells)
         return cells  # type: ignore[return-value]
@@ -561,9 +563,12 @@ class TeamSearch:
                 spared = self._spared_cells(i)
                 axes = drone_axes(present)
                 offsets = self._offsets[:len(present)]
-                offsets[:] = 0.0
-                if self.settings.balance:
-                    balance_offsets(self._work, n, *axes, BALANCE_ROUNDS, offsets)
+                if not self._balanced:
+                    # Once a decision: the team's belief and cells are the same for every drone.
+                    offsets[:] = 0.0
+                    if self.settings.balance:
+                        balance_offsets(self._work, n, *axes, BALANCE_ROUNDS, offsets)
+                    self._balanced = True
                 if weigh_by_nearest(view, n, *axes, offsets, self.settings.balance,
                                     present.index(cells[i]),
                                     float(self.settings.yield_weight), spared,

@@ -115,11 +115,13 @@ class TeamSearchSettings:
         sightings: the footprint of one that holds more of the belief now than when the
         drone chose it (it saw something) keeps its full mass in that drone's view. 0: none.
         Measured in the team-balance study in docs/studies/ (no resolved gain: off).
-    balance: with the weight, the ground each drone is nearest is taken by straight-line
-        distance plus z - 1 with an offset for each drone (`balance_offsets`), so that every
-        drone's ground holds an equal share of the belief: drones launched side by side
-        otherwise split the field by a line between them whatever the prior. False: steps
-        and no offsets. Measured in the team-balance study in docs/studies/.
+    balance: with the weight, 0 (off), or a power p in (0, 1]: the ground each drone is
+        nearest is taken by straight-line distance plus z - 1 with an offset for each drone
+        (`balance_offsets`), so that every drone's ground holds an equal share of the
+        belief raised to p (1: of the belief; towards 0: of the area the belief covers):
+        drones launched side by side otherwise split the field by a line between them,
+        whatever the prior. Off: steps, no offsets. Measured in the team-balance study in
+        docs/studies/.
     field: the single-drone planner's settings.
     """
 
@@ -129,7 +131,7 @@ class TeamSearchSettings:
     sweeps: int = 1
     yield_weight: float = 0.5
     spare_looks: int = 0
-    balance: bool = False
+    balance: float = 0.0
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 
     def __post_init__(self) -> None:
@@ -153,8 +155,9 @@ class TeamSearchSettings:
         if isinstance(self.spare_looks, bool) or not isinstance(self.spare_looks, int) \
                 or not 0 <= self.spare_looks <= 64:
             raise ValueError(f"spare_looks: {self.spare_looks!r} is outside [0, 64]")
-        if not isinstance(self.balance, bool):
-            raise ValueError(f"balance: {self.balance!r} is not true or false")
+        if isinstance(self.balance, bool) or not isinstance(self.balance, int | float) \
+                or not 0.0 <= self.balance <= 1.0 or math.isnan(self.balance):
+            raise ValueError(f"balance: {self.balance!r} is outside [0, 1]")
 
 
 # Coordinations that plan on the others' intentions with their arrival times.
@@ -314,20 +317,22 @@ def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarr
 
 @jit
 def balance_offsets(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
-                    zs: np.ndarray, rounds: int, offsets: np.ndarray) -> None:
+                    zs: np.ndarray, power: float, rounds: int, offsets: np.ndarray) -> None:
     """offsets <- steps added to each drone's distance to a cell (straight-line in x, y,
     plus z - 1) so that the cells each drone is nearest (ties to the lower index) hold about
-    equal shares of the belief. Straight-line, not steps: two drones side by side are one
+    equal shares of the belief raised to `power` (0 < power <= 1). Straight-line, not steps: two drones side by side are one
     step nearer their own side everywhere, and no offset could turn the split between them;
     the straight-line difference varies with the bearing, so an offset turns the boundary
     through them. `rounds` corrections: each drone's offset moves by a step (from half the
     widest spread of the drones, shrinking by 0.85 a round) in the direction of its excess
     share, scaled by that excess, so a drone whose ground holds more than 1/k cedes its edge."""
     k = xs.shape[0]
+    m = n * n
     offsets[:] = 0.0
+    mass = belief.copy() if power == 1.0 else belief ** power
     total = 0.0
-    for t in range(n * n):
-        total += belief[t]
+    for t in range(m):
+        total += mass[t]
     if total <= 0.0 or k < 2:
         return
     spread = 1.0
@@ -349,7 +354,7 @@ def balance_offsets(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
                 if distance < best_distance:
                     best_distance = distance
                     best = j
-            share[best] += belief[t] / total
+            share[best] += mass[t] / total
         for j in range(k):
             excess = (share[j] - 1.0 / k) * k
             offsets[j] += step * max(-1.0, min(1.0, excess))
@@ -566,10 +571,11 @@ class TeamSearch:
                 if not self._balanced:
                     # Once a decision: the team's belief and cells are the same for every drone.
                     offsets[:] = 0.0
-                    if self.settings.balance:
-                        balance_offsets(self._work, n, *axes, BALANCE_ROUNDS, offsets)
+                    if self.settings.balance > 0.0:
+                        balance_offsets(self._work, n, *axes, float(self.settings.balance),
+                                        BALANCE_ROUNDS, offsets)
                     self._balanced = True
-                if weigh_by_nearest(view, n, *axes, offsets, self.settings.balance,
+                if weigh_by_nearest(view, n, *axes, offsets, self.settings.balance > 0.0,
                                     present.index(cells[i]),
                                     float(self.settings.yield_weight), spared,
                                     self._yielded) > 0.0:

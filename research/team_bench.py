@@ -32,7 +32,7 @@ YIELD_OFF = 1.0
 # `spare_looks` and `balance` of a planner dict that names none: the episodes flown before
 # those knobs.
 SPARE_OFF = 0
-BALANCE_OFF = False
+BALANCE_OFF = 0.0
 
 
 class DeconflictionError(RuntimeError):
@@ -89,7 +89,7 @@ def parse_team_policy(text: str) -> TeamPolicy:
 def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
                  sweeps: int | None = None, yield_weight: float | None = None,
-                 spare_looks: int | None = None, balance: bool | None = None) -> Setting:
+                 spare_looks: int | None = None, balance: float | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
@@ -137,8 +137,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                 # read it keep theirs.
                 stored[name] = planner[name] = value
             if reads_yield and value != getattr(default, name):
-                knobs.append(f"{tag}={value:g}" if not isinstance(value, bool)
-                             else tag if value else f"no-{tag}")
+                knobs.append(f"{tag}={value:g}")
         for name in ("commit_margin", "sweeps"):
             if name in planner and planner[name] != getattr(default, name):
                 knobs.append(f"{name.replace('_', '-')}={planner[name]}")
@@ -174,7 +173,7 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
             sweeps=int(planner.get("sweeps", default.sweeps)),
             yield_weight=float(planner.get("yield_weight", YIELD_OFF)),
             spare_looks=int(planner.get("spare_looks", SPARE_OFF)),
-            balance=bool(planner.get("balance", BALANCE_OFF)))
+            balance=float(planner.get("balance", BALANCE_OFF)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

@@ -770,6 +770,8 @@ def _team_bench(args: argparse.Namespace) -> int:
             raise ValueError(f"--yield-weight: {args.yield_weight} is outside [0, 1]")
         if args.spare_looks is not None and not 0 <= args.spare_looks <= 64:
             raise ValueError(f"--spare-looks: {args.spare_looks} is outside [0, 64]")
+        if args.balance is not None and not 0.0 <= args.balance <= 1.0:
+            raise ValueError(f"--balance: {args.balance} is outside [0, 1]")
         settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed,
                                       tour_horizon=args.tour_horizon,
                                       commit_margin=args.commit_margin, sweeps=args.sweeps,
@@ -894,10 +896,11 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                         help="team-search, the arrival coordinations: how many of a drone's "
                              "latest looks keep their footprints out of that weight (0: none; "
                              "the planner's own when not given)")
-    parser.add_argument("--balance", action=argparse.BooleanOptionalAction, default=None,
+    parser.add_argument("--balance", type=float, default=None,
                         help="team-search, the arrival coordinations: split the ground for "
-                             "that weight so that each drone's share of the belief is equal "
-                             "(the planner's own when not given)")
+                             "that weight so that each drone holds an equal share of the "
+                             "belief raised to this power (0: off; the planner's own when "
+                             "not given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
     parser.add_argument("--report", default=None,
                         help="the Markdown report (default OUT/team-results.md; its figures go "

@@ -271,7 +271,7 @@ def test_settings_are_checked() -> None:
     for looks in (-1, 65, 2.0, True):
         with pytest.raises(ValueError, match="^spare_looks: "):
             TeamSearchSettings(spare_looks=looks)
-    for balance in (1, "yes", None):
+    for balance in (-0.1, 1.5, float("nan"), True, "yes", None):
         with pytest.raises(ValueError, match="^balance: "):
             TeamSearchSettings(balance=balance)
 
@@ -357,26 +357,30 @@ def test_the_cells_another_drone_reaches_sooner_are_weighted(data, n, k, weight)
 
 
 @pytest.mark.parametrize("k", [2, 3, 4])
-def test_balanced_offsets_split_the_belief_evenly_between_drones_side_by_side(k) -> None:
-    """Drones side by side at the south edge, all the mass in the field's west half: by
-    distance the westmost drone holds nearly all of it; with the balanced offsets every drone
-    is nearest a 1/k share (within 0.03), and the offsets split the same way again."""
+@pytest.mark.parametrize("power", [1.0, 0.25])
+def test_balanced_offsets_split_the_belief_evenly_between_drones_side_by_side(k, power
+                                                                            ) -> None:
+    """Drones side by side at the south edge, nearly all the mass in the field's west half:
+    by distance the westmost drone holds nearly all of it; with the balanced offsets every
+    drone is nearest a 1/k share (within 0.03) of the belief raised to `power`, and the
+    offsets split the same way again."""
     n = 21
-    belief = np.zeros(n * n)
+    belief = np.full(n * n, 1e-3)
     belief.reshape(n, n)[:, :10] = 1.0
+    mass = belief ** power
     xs, ys, zs = np.arange(9, 9 + k), np.zeros(k, dtype=np.int64), np.full(k, 3)
     out, spared = np.empty(n * n), np.zeros(n * n, dtype=bool)
     flat = np.zeros(k)
-    unbalanced = [weigh_by_nearest(belief, n, xs, ys, zs, flat, True, i, 0.0, spared, out)
+    unbalanced = [weigh_by_nearest(mass, n, xs, ys, zs, flat, True, i, 0.0, spared, out)
                   for i in range(k)]
-    assert max(unbalanced) > 0.9 * belief.sum()
+    assert max(unbalanced) > 0.75 * mass.sum()
     offsets = np.empty(k)
-    balance_offsets(belief, n, xs, ys, zs, BALANCE_ROUNDS, offsets)
-    shares = [weigh_by_nearest(belief, n, xs, ys, zs, offsets, True, i, 0.0, spared, out)
-              / belief.sum() for i in range(k)]
+    balance_offsets(belief, n, xs, ys, zs, power, BALANCE_ROUNDS, offsets)
+    shares = [weigh_by_nearest(mass, n, xs, ys, zs, offsets, True, i, 0.0, spared, out)
+              / mass.sum() for i in range(k)]
     np.testing.assert_allclose(shares, 1.0 / k, atol=0.03)
     again = np.empty(k)
-    balance_offsets(belief, n, xs, ys, zs, BALANCE_ROUNDS, again)
+    balance_offsets(belief, n, xs, ys, zs, power, BALANCE_ROUNDS, again)
     np.testing.assert_array_equal(again, offsets)
 
 

@@ -230,15 +230,15 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     assert "spare_looks" not in default.planner and "balance" not in default.planner
     assert "spare_looks" not in default.extra_key["search"]["settings"]
     assert "balance" not in default.extra_key["search"]["settings"]
-    spared, balanced = setting(spare_looks=4), setting(balance=True)
+    spared, balanced = setting(spare_looks=4), setting(balance=1.0)
     assert len({default.key, spared.key, balanced.key}) == 3
     assert spared.label.endswith("[arrival][spare=4]/k2")
-    assert balanced.label.endswith("[arrival][balance]/k2")
-    assert balanced.planner["balance"] is True and spared.planner["spare_looks"] == 4
+    assert balanced.label.endswith("[arrival][balance=1]/k2")
+    assert balanced.planner["balance"] == 1.0 and spared.planner["spare_looks"] == 4
     macro = team_setting(scenario, TeamPolicy("team-search", "macro"), 2, time_ms=None, seed=1)
     assert macro.key == team_setting(scenario, TeamPolicy("team-search", "macro"), 2,
-                                     time_ms=None, seed=1, balance=True, spare_looks=4).key
-    named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": False}, 0)
+                                     time_ms=None, seed=1, balance=1.0, spare_looks=4).key
+    named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": 0.0}, 0)
     unnamed = run_team_episode(scenario, default.planner, 0)
     for record in (named, unnamed):
         record.pop("latencies_ms")

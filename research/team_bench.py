@@ -89,11 +89,12 @@ def parse_team_policy(text: str) -> TeamPolicy:
 def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
                  sweeps: int | None = None, yield_weight: float | None = None,
-                 spare_looks: int | None = None, balance: float | None = None) -> Setting:
+                 spare_looks: int | None = None, balance: float | None = None,
+                 planning_temper: float | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
-    from planner.field_search import FIELD_SEARCH_VERSION
+    from planner.field_search import FIELD_SEARCH_VERSION, FieldSearchSettings
     from planner.team_search import ARRIVAL_FAMILY, TeamSearchSettings
 
     planner: dict[str, Any] = {"algorithm": policy.algorithm, "drones": drones, "seed": seed}
@@ -110,7 +111,9 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             sweeps=default.sweeps if sweeps is None else sweeps,
             yield_weight=default.yield_weight if yield_weight is None else yield_weight,
             spare_looks=default.spare_looks if spare_looks is None else spare_looks,
-            balance=default.balance if balance is None else balance)
+            balance=default.balance if balance is None else balance,
+            field=default.field if planning_temper is None
+            else FieldSearchSettings(planning_temper=planning_temper))
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
@@ -125,6 +128,10 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
             # Only when not the default: the default's stored episodes keep their key.
             planner["tour_horizon"] = settings.tour_horizon
             knobs.append(f"horizon={settings.tour_horizon}")
+        if settings.field.planning_temper != default.field.planning_temper:
+            # Each drone's planner's temper (the key has it already, in the field settings).
+            planner["planning_temper"] = settings.field.planning_temper
+            knobs.append(f"temper={settings.field.planning_temper:g}")
         reads_yield = settings.coordination in ARRIVAL_FAMILY
         for name, off, tag in (("yield_weight", YIELD_OFF, "yield"),
                                ("spare_looks", SPARE_OFF, "spare"),
@@ -151,6 +158,7 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
     """Play episode `index` of one setting's planner dict; the record of `field_bench`'s
     statistics (steps = rounds) plus the team's: who found it, refusals, held moves, and the
     drone decisions the round's deadline cut short (`cut`)."""
+    from planner.field_search import FieldSearchSettings
     from planner.models import LOOK_ACTION
     from planner.problem import SearchProblem
     from planner.team import TeamBelief, TeamWorld
@@ -173,7 +181,9 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
             sweeps=int(planner.get("sweeps", default.sweeps)),
             yield_weight=float(planner.get("yield_weight", YIELD_OFF)),
             spare_looks=int(planner.get("spare_looks", SPARE_OFF)),
-            balance=float(planner.get("balance", BALANCE_OFF)))
+            balance=float(planner.get("balance", BALANCE_OFF)),
+            field=FieldSearchSettings(planning_temper=float(planner.get(
+                "planning_temper", FieldSearchSettings().planning_temper))))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

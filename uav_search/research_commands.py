@@ -772,11 +772,14 @@ def _team_bench(args: argparse.Namespace) -> int:
             raise ValueError(f"--spare-looks: {args.spare_looks} is outside [0, 64]")
         if args.balance is not None and not 0.0 <= args.balance <= 1.0:
             raise ValueError(f"--balance: {args.balance} is outside [0, 1]")
+        if args.planning_temper is not None and not 0.0 < args.planning_temper <= 1.0:
+            raise ValueError(f"--planning-temper: {args.planning_temper} is outside (0, 1]")
         settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed,
                                       tour_horizon=args.tour_horizon,
                                       commit_margin=args.commit_margin, sweeps=args.sweeps,
                                       yield_weight=args.yield_weight,
-                                      spare_looks=args.spare_looks, balance=args.balance)
+                                      spare_looks=args.spare_looks, balance=args.balance,
+                                      planning_temper=args.planning_temper)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
         return _fail(str(error))
@@ -901,6 +904,10 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              "that weight so that each drone holds an equal share of the "
                              "belief raised to this power (0: off; the planner's own when "
                              "not given)")
+    parser.add_argument("--planning-temper", type=float, default=None,
+                        help="team-search: each drone's planner plans on the belief raised to "
+                             "this power (field-search's planning_temper; its own when not "
+                             "given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
     parser.add_argument("--report", default=None,
                         help="the Markdown report (default OUT/team-results.md; its figures go "

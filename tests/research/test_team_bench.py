@@ -219,7 +219,7 @@ def test_the_yield_is_keyed_only_when_it_weighs_anything(scenario) -> None:
 def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     """`spare_looks` and `balance` at their defaults (off) leave the key and the planner dict
     as before them; set, they change the key and the label, and a planner dict that names
-    neither flies with both off."""
+    neither flies with both off; so does the drones' planning temper, at field-search's."""
     from research.team_bench import TeamPolicy, team_setting
 
     def setting(**knobs):
@@ -238,7 +238,12 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     macro = team_setting(scenario, TeamPolicy("team-search", "macro"), 2, time_ms=None, seed=1)
     assert macro.key == team_setting(scenario, TeamPolicy("team-search", "macro"), 2,
                                      time_ms=None, seed=1, balance=1.0, spare_looks=4).key
-    named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": 0.0}, 0)
+    tempered = setting(planning_temper=0.35)
+    assert tempered.key != default.key and tempered.planner["planning_temper"] == 0.35
+    assert tempered.label.endswith("[arrival][temper=0.35]/k2")
+    assert "planning_temper" not in default.planner
+    named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": 0.0,
+                                        "planning_temper": 0.5}, 0)
     unnamed = run_team_episode(scenario, default.planner, 0)
     for record in (named, unnamed):
         record.pop("latencies_ms")

@@ -162,7 +162,7 @@ class TeamSearchSettings:
 
 # Coordinations that plan on the others' intentions with their arrival times.
 ARRIVAL_FAMILY = ("arrival", "arrival-commit", "arrival-sweep")
-# `balance`: corrections of the drones' offsets; the share error shrinks about as 1/rounds.
+# `balance`: corrections of the drones' offsets; the last step is 0.85^32, 0.6%, of the first.
 BALANCE_ROUNDS = 32
 
 
@@ -280,10 +280,11 @@ def reach(x: int, y: int, dx: int, dy: int, dz: int, straight: bool) -> float:
 def weigh_by_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
                      zs: np.ndarray, offsets: np.ndarray, straight: bool, i: int,
                      weight: float, spared: np.ndarray, out: np.ndarray) -> float:
-    """out <- belief with the cells another drone reaches before drone i at level 1 (steps
-    |dx| + |dy| + z - 1; ties to the lower index) weighted by `weight`, normalised (`out` may
-    be `belief`); returns the mass kept (0: out is all zero). Weight 0 restricts the belief
-    to the cells drone i reaches first."""
+    """out <- belief with the cells another drone reaches before drone i at level 1
+    (`reach`: steps |dx| + |dy| + z - 1, or with `straight` the straight-line distance plus
+    z - 1; plus each drone's `offsets`; ties to the lower index) weighted by `weight`, but
+    not the `spared` cells; normalised (`out` may be `belief`); returns the mass kept (0: out
+    is all zero). Weight 0 restricts the belief to the cells drone i reaches first."""
     total = 0.0
     k = xs.shape[0]
     for t in range(n * n):
@@ -319,13 +320,15 @@ def restrict_to_nearest(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarr
 def balance_offsets(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
                     zs: np.ndarray, power: float, rounds: int, offsets: np.ndarray) -> None:
     """offsets <- steps added to each drone's distance to a cell (straight-line in x, y,
-    plus z - 1) so that the cells each drone is nearest (ties to the lower index) hold about
-    equal shares of the belief raised to `power` (0 < power <= 1). Straight-line, not steps: two drones side by side are one
-    step nearer their own side everywhere, and no offset could turn the split between them;
-    the straight-line difference varies with the bearing, so an offset turns the boundary
-    through them. `rounds` corrections: each drone's offset moves by a step (from half the
-    widest spread of the drones, shrinking by 0.85 a round) in the direction of its excess
-    share, scaled by that excess, so a drone whose ground holds more than 1/k cedes its edge."""
+    plus z - 1) so that the cells each drone is nearest (ties to the lower index) hold
+    about equal shares of the belief raised to `power` (0 < power <= 1).
+
+    Straight-line, not steps: two drones side by side are one step nearer their own side
+    everywhere, and no offset could turn the split between them; the straight-line
+    difference varies with the bearing, so an offset turns the boundary through them.
+    `rounds` corrections: each drone's offset moves by a step (from half the widest spread
+    of the drones, shrinking by 0.85 a round) in the direction of its excess share, scaled
+    by that excess, so a drone whose ground holds more than 1/k cedes its edge."""
     k = xs.shape[0]
     m = n * n
     offsets[:] = 0.0

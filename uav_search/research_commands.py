@@ -896,9 +896,9 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              "view, of the cells another drone reaches sooner (1: none; the "
                              "planner's own when not given)")
     parser.add_argument("--spare-looks", type=int, default=None,
-                        help="team-search, the arrival coordinations: how many of a drone's "
-                             "latest looks keep their footprints out of that weight (0: none; "
-                             "the planner's own when not given)")
+                        help="team-search, the arrival coordinations: of a drone's latest N "
+                             "looks, the sightings keep their footprints out of that weight (0: "
+                             "none; the planner's own when not given)")
     parser.add_argument("--balance", type=float, default=None,
                         help="team-search, the arrival coordinations: split the ground for "
                              "that weight so that each drone holds an equal share of the "

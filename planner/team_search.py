@@ -347,7 +347,7 @@ def balance_offsets(belief: np.ndarray, n: int, xs: np.ndarray, ys: np.ndarray,
     share = np.zeros(k)
     for _ in range(rounds):
         share[:] = 0.0
-        for t in range(n * n):
+        for t in range(m):
             x = t % n
             y = t // n
             best = 0
@@ -618,7 +618,8 @@ class TeamSearch:
                 self._looks[i] = (self._looks[i] + [look])[-self.settings.spare_looks:]
         return action, stats, replaced
 
-    def _footprint(self, x: int, y: int, z: int) -> tuple[slice, slice]:
+    @staticmethod
+    def _footprint(x: int, y: int, z: int) -> tuple[slice, slice]:
         """The footprint of a look from (x, y, z) as slices of the [y, x] grid."""
         return slice(max(y - z + 1, 0), y + z), slice(max(x - z + 1, 0), x + z)
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from research.field_bench import Scenario
@@ -86,6 +86,21 @@ def parse_team_policy(text: str) -> TeamPolicy:
     return TeamPolicy(name, coordination)
 
 
+def team_search_settings(coordination: str | None = None, *,
+                         planning_temper: float | None = None, **knobs: Any) -> Any:
+    """`TeamSearchSettings` with the knobs given (None: the planner's own), checked by it;
+    `planning_temper` is each drone's field-search's. Raises ValueError naming the knob."""
+    from planner.field_search import FieldSearchSettings
+    from planner.team_search import TeamSearchSettings
+
+    default = TeamSearchSettings()
+    field = default.field if planning_temper is None \
+        else FieldSearchSettings(planning_temper=planning_temper)
+    given = {name: value for name, value in knobs.items() if value is not None}
+    return replace(default, coordination=coordination or default.coordination, field=field,
+                   **given)
+
+
 def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms: float | None,
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
                  sweeps: int | None = None, yield_weight: float | None = None,
@@ -94,7 +109,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
-    from planner.field_search import FIELD_SEARCH_VERSION, FieldSearchSettings
+    from planner.field_search import FIELD_SEARCH_VERSION
     from planner.team_search import ARRIVAL_FAMILY, TeamSearchSettings
 
     planner: dict[str, Any] = {"algorithm": policy.algorithm, "drones": drones, "seed": seed}
@@ -104,16 +119,10 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
     label = f"{scenario.name}/{policy.label}"
     if policy.algorithm == "team-search":
         default = TeamSearchSettings()
-        settings = TeamSearchSettings(
-            coordination=policy.coordination or default.coordination,
-            tour_horizon=default.tour_horizon if tour_horizon is None else tour_horizon,
-            commit_margin=default.commit_margin if commit_margin is None else commit_margin,
-            sweeps=default.sweeps if sweeps is None else sweeps,
-            yield_weight=default.yield_weight if yield_weight is None else yield_weight,
-            spare_looks=default.spare_looks if spare_looks is None else spare_looks,
-            balance=default.balance if balance is None else balance,
-            field=default.field if planning_temper is None
-            else FieldSearchSettings(planning_temper=planning_temper))
+        settings = team_search_settings(
+            policy.coordination, planning_temper=planning_temper, tour_horizon=tour_horizon,
+            commit_margin=commit_margin, sweeps=sweeps, yield_weight=yield_weight,
+            spare_looks=spare_looks, balance=balance)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
@@ -158,12 +167,11 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
     """Play episode `index` of one setting's planner dict; the record of `field_bench`'s
     statistics (steps = rounds) plus the team's: who found it, refusals, held moves, and the
     drone decisions the round's deadline cut short (`cut`)."""
-    from planner.field_search import FieldSearchSettings
     from planner.models import LOOK_ACTION
     from planner.problem import SearchProblem
     from planner.team import TeamBelief, TeamWorld
     from planner.team_baselines import SectorLawnmower
-    from planner.team_search import TeamSearch, TeamSearchSettings
+    from planner.team_search import TeamSearch
     from research.episodes import WORLD_STREAM
 
     model = scenario.model
@@ -173,17 +181,14 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
     world = TeamWorld(model, starts, seed=seed, stream=WORLD_STREAM + index)
     belief = TeamBelief(model, starts)
     if planner["algorithm"] == "team-search":
-        default = TeamSearchSettings()
-        settings = TeamSearchSettings(
-            coordination=str(planner["coordination"]),
-            tour_horizon=int(planner.get("tour_horizon", default.tour_horizon)),
-            commit_margin=float(planner.get("commit_margin", default.commit_margin)),
-            sweeps=int(planner.get("sweeps", default.sweeps)),
-            yield_weight=float(planner.get("yield_weight", YIELD_OFF)),
+        # A knob the dict does not name: the planner's own, but the knobs added after
+        # episodes were stored: what those were flown at.
+        settings = team_search_settings(
+            str(planner["coordination"]), planning_temper=planner.get("planning_temper"),
+            tour_horizon=planner.get("tour_horizon"), commit_margin=planner.get("commit_margin"),
+            sweeps=planner.get("sweeps"), yield_weight=float(planner.get("yield_weight", YIELD_OFF)),
             spare_looks=int(planner.get("spare_looks", SPARE_OFF)),
-            balance=float(planner.get("balance", BALANCE_OFF)),
-            field=FieldSearchSettings(planning_temper=float(planner.get(
-                "planning_temper", FieldSearchSettings().planning_temper))))
+            balance=float(planner.get("balance", BALANCE_OFF)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

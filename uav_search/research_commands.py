@@ -729,6 +729,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 TEAM_POLICIES = "team-search,sector-lawnmower"
 
 
+# team-bench's flags of the team planner's settings (each None: the planner's own).
+TEAM_KNOBS = ("tour_horizon", "commit_margin", "sweeps", "yield_weight", "spare_looks",
+              "balance", "planning_temper")
+
+
 def _team_bench(args: argparse.Namespace) -> int:
     import os
     import time
@@ -760,26 +765,14 @@ def _team_bench(args: argparse.Namespace) -> int:
         if args.episodes < 1:
             raise ValueError("--episodes: must be at least 1")
         time_ms = None if args.time_ms in ("none", None) else _floats(args.time_ms, "--time-ms")[0]
-        if args.tour_horizon is not None and not 0 <= args.tour_horizon <= 256:
-            raise ValueError(f"--tour-horizon: {args.tour_horizon} is outside [0, 256]")
-        if args.commit_margin is not None and not 0.0 <= args.commit_margin < 1.0:
-            raise ValueError(f"--commit-margin: {args.commit_margin} is outside [0, 1)")
-        if args.sweeps is not None and not 0 <= args.sweeps <= 4:
-            raise ValueError(f"--sweeps: {args.sweeps} is outside [0, 4]")
-        if args.yield_weight is not None and not 0.0 <= args.yield_weight <= 1.0:
-            raise ValueError(f"--yield-weight: {args.yield_weight} is outside [0, 1]")
-        if args.spare_looks is not None and not 0 <= args.spare_looks <= 64:
-            raise ValueError(f"--spare-looks: {args.spare_looks} is outside [0, 64]")
-        if args.balance is not None and not 0.0 <= args.balance <= 1.0:
-            raise ValueError(f"--balance: {args.balance} is outside [0, 1]")
-        if args.planning_temper is not None and not 0.0 < args.planning_temper <= 1.0:
-            raise ValueError(f"--planning-temper: {args.planning_temper} is outside (0, 1]")
-        settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed,
-                                      tour_horizon=args.tour_horizon,
-                                      commit_margin=args.commit_margin, sweeps=args.sweeps,
-                                      yield_weight=args.yield_weight,
-                                      spare_looks=args.spare_looks, balance=args.balance,
-                                      planning_temper=args.planning_temper)
+        knobs = {name: getattr(args, name) for name in TEAM_KNOBS}
+        try:
+            # The planner's settings check every knob, whichever policies fly.
+            team.team_search_settings(**knobs)
+        except ValueError as error:
+            name, _, reason = str(error).partition(": ")
+            raise ValueError(f"--{name.replace('_', '-')}: {reason}") from None
+        settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed, **knobs)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
         return _fail(str(error))

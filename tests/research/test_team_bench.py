@@ -136,6 +136,10 @@ def test_the_command_runs_resumes_and_reports(scenario_file: Path, tmp_path: Pat
     ("--tour-horizon", "-1", "--tour-horizon: -1 is outside [0, 256]"),
     ("--commit-margin", "1.5", "--commit-margin: 1.5 is outside [0, 1)"),
     ("--sweeps", "9", "--sweeps: 9 is outside [0, 4]"),
+    ("--yield-weight", "1.5", "--yield-weight: 1.5 is outside [0, 1]"),
+    ("--spare-looks", "65", "--spare-looks: 65 is outside [0, 64]"),
+    ("--balance", "-0.5", "--balance: -0.5 is outside [0, 1]"),
+    ("--planning-temper", "0", "--planning-temper: 0.0 is outside (0, 1]"),
 ])
 def test_bad_input_is_a_clear_error_and_runs_nothing(scenario_file: Path, tmp_path: Path,
                                                      capsys, flag, value, message) -> None:

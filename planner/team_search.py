@@ -122,6 +122,11 @@ class TeamSearchSettings:
         drones launched side by side otherwise split the field by a line between them,
         whatever the prior. Off: steps, no offsets. Measured in the team-balance study in
         docs/studies/.
+    lead: the `arrival` family: drone 0 plans on the team's belief alone, as one drone
+        would (neither the others' intentions nor the weight), and the others plan around
+        it: a hedge between the targets one drone finds soon, near the prior's heart, which
+        the leader flies to as one drone does, and those far from it, which the others'
+        yield sends them to. Off: every drone plans around the others.
     field: the single-drone planner's settings.
     """
 
@@ -132,6 +137,7 @@ class TeamSearchSettings:
     yield_weight: float = 0.5
     spare_looks: int = 0
     balance: float = 0.0
+    lead: bool = False
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 
     def __post_init__(self) -> None:
@@ -158,6 +164,8 @@ class TeamSearchSettings:
         if isinstance(self.balance, bool) or not isinstance(self.balance, int | float) \
                 or not 0.0 <= self.balance <= 1.0 or math.isnan(self.balance):
             raise ValueError(f"balance: {self.balance!r} is outside [0, 1]")
+        if not isinstance(self.lead, bool):
+            raise ValueError(f"lead: {self.lead!r} is not true or false")
 
 
 # Coordinations that plan on the others' intentions with their arrival times.
@@ -561,7 +569,7 @@ class TeamSearch:
         n, k = self.n, self.drones
         coordination = self.settings.coordination
         view = self._work
-        if coordination in ARRIVAL_FAMILY:
+        if coordination in ARRIVAL_FAMILY and not (self.settings.lead and i == 0):
             view = self._arrival_view(cells, i)
             # Landed drones (None) reach nothing. A drone alone in the air is left as it is:
             # even a renormalisation by 1 moves weights by an ulp and reorders tied cells.

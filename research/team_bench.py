@@ -29,10 +29,11 @@ from research.reproduce import ResultStore, Setting
 TEAM_BENCH_VERSION = 3
 # `yield_weight` of a planner dict that names none: the episodes flown before the knob.
 YIELD_OFF = 1.0
-# `spare_looks` and `balance` of a planner dict that names none: the episodes flown before
-# those knobs.
+# `spare_looks`, `balance` and `lead` of a planner dict that names none: the episodes flown
+# before those knobs.
 SPARE_OFF = 0
 BALANCE_OFF = 0.0
+LEAD_OFF = False
 
 
 class DeconflictionError(RuntimeError):
@@ -105,7 +106,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
                  sweeps: int | None = None, yield_weight: float | None = None,
                  spare_looks: int | None = None, balance: float | None = None,
-                 planning_temper: float | None = None) -> Setting:
+                 lead: bool | None = None, planning_temper: float | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
@@ -122,7 +123,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
         settings = team_search_settings(
             policy.coordination, planning_temper=planning_temper, tour_horizon=tour_horizon,
             commit_margin=commit_margin, sweeps=sweeps, yield_weight=yield_weight,
-            spare_looks=spare_looks, balance=balance)
+            spare_looks=spare_looks, balance=balance, lead=lead)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
@@ -144,7 +145,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
         reads_yield = settings.coordination in ARRIVAL_FAMILY
         for name, off, tag in (("yield_weight", YIELD_OFF, "yield"),
                                ("spare_looks", SPARE_OFF, "spare"),
-                               ("balance", BALANCE_OFF, "balance")):
+                               ("balance", BALANCE_OFF, "balance"),
+                               ("lead", LEAD_OFF, "lead")):
             del stored[name]
             value = getattr(settings, name)
             if reads_yield and value != off:
@@ -188,7 +190,8 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
             tour_horizon=planner.get("tour_horizon"), commit_margin=planner.get("commit_margin"),
             sweeps=planner.get("sweeps"), yield_weight=float(planner.get("yield_weight", YIELD_OFF)),
             spare_looks=int(planner.get("spare_looks", SPARE_OFF)),
-            balance=float(planner.get("balance", BALANCE_OFF)))
+            balance=float(planner.get("balance", BALANCE_OFF)),
+            lead=bool(planner.get("lead", LEAD_OFF)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

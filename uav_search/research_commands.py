@@ -731,7 +731,7 @@ TEAM_POLICIES = "team-search,sector-lawnmower"
 
 # team-bench's flags of the team planner's settings (each None: the planner's own).
 TEAM_KNOBS = ("tour_horizon", "commit_margin", "sweeps", "yield_weight", "spare_looks",
-              "balance", "planning_temper")
+              "balance", "lead", "planning_temper")
 
 
 def _team_bench(args: argparse.Namespace) -> int:
@@ -897,6 +897,10 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              "that weight so that each drone holds an equal share of the "
                              "belief raised to this power (0: off; the planner's own when "
                              "not given)")
+    parser.add_argument("--lead", action="store_true", default=None,
+                        help="team-search, the arrival coordinations: drone 0 plans as one "
+                             "drone would, the others around it (the planner's own when not "
+                             "given)")
     parser.add_argument("--planning-temper", type=float, default=None,
                         help="team-search: each drone's planner plans on the belief raised to "
                              "this power (field-search's planning_temper; its own when not "

@@ -274,6 +274,9 @@ def test_settings_are_checked() -> None:
     for balance in (-0.1, 1.5, float("nan"), True, "yes", None):
         with pytest.raises(ValueError, match="^balance: "):
             TeamSearchSettings(balance=balance)
+    for lead in (1, 0, "yes", None):
+        with pytest.raises(ValueError, match="^lead: "):
+            TeamSearchSettings(lead=lead)
 
 
 # --- the planner's kernels ------------------------------------------------------------------------
@@ -530,6 +533,34 @@ def test_a_drone_yields_the_ground_another_reaches_sooner() -> None:
         first_moves[weight] = check_round(n, 1, cells, actions)[0]
     assert first_moves[1.0][0] == 3                  # east, toward (16, 10)
     assert first_moves[0.5][0] <= 2 and first_moves[0.0][0] <= 2
+
+
+def test_the_leader_plans_as_one_drone_would() -> None:
+    """The belief of the yield's test: with `lead`, drone 0 heads east for the heavy cells
+    nearer drone 1, as one drone's planner does on the team's belief, where the weight keeps
+    it west."""
+    n = 21
+    problem = SearchProblem(field(n=n, levels=1, p_move=1.0))
+    belief = np.full(n * n, 1e-6)
+    belief.reshape(n, n)[:, :9] = 1e-3
+    belief[10 * n + 16] = belief[20 * n + 16] = 1.0
+    cells = [(2, 10, 1), (14, 10, 1)]
+    wheres = [where_of(n, c) for c in cells]
+    from planner.field_search import FieldSearch
+
+    alone = FieldSearch(problem).plan(belief, wheres[0], 100, None, None)[0]
+    rounds = {}
+    for lead in (False, True):
+        team = TeamSearch(problem, 2, TeamSearchSettings(yield_weight=0.5, lead=lead))
+        rounds[lead] = team.plan(belief, wheres, 100, None, None)[0]
+    assert alone == EAST and rounds[True][0] == EAST
+    assert rounds[False][0] != EAST
+    # And it keeps heading east in the rounds after, drone 1's intentions notwithstanding.
+    team = TeamSearch(problem, 2, TeamSearchSettings(yield_weight=0.5, lead=True))
+    for _ in range(3):
+        actions = team.plan(belief, [where_of(n, c) for c in cells], 100, None, None)[0]
+        cells = check_round(n, 1, cells, actions)
+    assert cells[0][0] == 5
 
 
 def test_a_landed_drone_claims_no_ground() -> None:

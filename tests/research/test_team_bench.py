@@ -221,9 +221,9 @@ def test_the_yield_is_keyed_only_when_it_weighs_anything(scenario) -> None:
 
 
 def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
-    """`spare_looks` and `balance` at their defaults (off) leave the key and the planner dict
-    as before them; set, they change the key and the label, and a planner dict that names
-    neither flies with both off; so does the drones' planning temper, at field-search's."""
+    """`spare_looks`, `balance` and `lead` at their defaults (off) leave the key and the planner
+    dict as before them; set, they change the key and the label, and a planner dict that
+    names none flies with all off; so does the drones' planning temper, at field-search's."""
     from research.team_bench import TeamPolicy, team_setting
 
     def setting(**knobs):
@@ -239,6 +239,10 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     assert spared.label.endswith("[arrival][spare=4]/k2")
     assert balanced.label.endswith("[arrival][balance=1]/k2")
     assert balanced.planner["balance"] == 1.0 and spared.planner["spare_looks"] == 4
+    led = setting(lead=True)
+    assert "lead" not in default.planner and "lead" not in default.extra_key["search"]["settings"]
+    assert led.key not in (default.key, spared.key, balanced.key) and led.planner["lead"] is True
+    assert led.label.endswith("[arrival][lead=1]/k2")
     macro = team_setting(scenario, TeamPolicy("team-search", "macro"), 2, time_ms=None, seed=1)
     assert macro.key == team_setting(scenario, TeamPolicy("team-search", "macro"), 2,
                                      time_ms=None, seed=1, balance=1.0, spare_looks=4).key
@@ -247,7 +251,7 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     assert tempered.label.endswith("[arrival][temper=0.35]/k2")
     assert "planning_temper" not in default.planner
     named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": 0.0,
-                                        "planning_temper": 0.5}, 0)
+                                        "lead": False, "planning_temper": 0.5}, 0)
     unnamed = run_team_episode(scenario, default.planner, 0)
     for record in (named, unnamed):
         record.pop("latencies_ms")

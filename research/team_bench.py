@@ -165,10 +165,15 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
     return Setting(f"{label}/k{drones}", scenario.model.to_dict(), planner, key)
 
 
-def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int) -> dict[str, Any]:
+def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int, *,
+                     fly_past: int | None = None) -> dict[str, Any]:
     """Play episode `index` of one setting's planner dict; the record of `field_bench`'s
     statistics (steps = rounds) plus the team's: who found it, refusals, held moves, and the
-    drone decisions the round's deadline cut short (`cut`)."""
+    drone decisions the round's deadline cut short (`cut`).
+
+    `fly_past`: a longer flight than the scenario's budget, for measuring what the budget
+    cuts off (`benchmarks/team_budget.py`): the rounds within the budget are decided as
+    without it (the same steps left), then the team flies on to `fly_past` rounds."""
     from planner.models import LOOK_ACTION
     from planner.problem import SearchProblem
     from planner.team import TeamBelief, TeamWorld
@@ -201,12 +206,18 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int)
     simulations = refused = held = looks = cut = 0
     found_by = -1
     rounds = 0
-    while rounds < model.max_steps:
+    budget = model.max_steps
+    if fly_past is not None and (isinstance(fly_past, bool) or not isinstance(fly_past, int)
+                                 or fly_past < budget):
+        raise ValueError(f"fly_past: {fly_past!r} is not a whole number of rounds of at least "
+                         f"the budget's {budget}")
+    last = budget if fly_past is None else fly_past
+    while rounds < last:
         before = world.wheres
         began = time.perf_counter()
         if planner["algorithm"] == "team-search":
-            actions, stats = team.plan(belief.probabilities, before, model.max_steps - rounds,
-                                       time_ms)
+            left = budget - rounds if rounds < budget else last - rounds
+            actions, stats = team.plan(belief.probabilities, before, left, time_ms)
         else:
             actions, stats = team.plan(before)
         latencies.append((time.perf_counter() - began) * 1000.0)

@@ -256,3 +256,27 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     for record in (named, unnamed):
         record.pop("latencies_ms")
     assert named == unnamed
+
+
+def test_a_flight_past_the_budget_decides_the_budgets_rounds_as_without_it(scenario) -> None:
+    """`fly_past` (benchmarks/team_budget.py): a search found within the budget is the same
+    search; one not found flies on, and may be found later; a `fly_past` below the budget
+    is refused."""
+    from dataclasses import replace
+
+    short = replace(scenario, model=replace(scenario.model, max_steps=12))
+    planner = {**team_search(2), "time_ms": None}
+    within = past = 0
+    for index in range(8):
+        capped = run_team_episode(short, planner, index)
+        longer = run_team_episode(short, planner, index, fly_past=400)
+        if capped["found"]:
+            within += 1
+            assert longer["steps"] == capped["steps"] and longer["found_by"] == capped["found_by"]
+        else:
+            assert capped["steps"] == 12
+            past += longer["found"] and longer["steps"] > 12
+    assert within and past
+    for bad in (11, 12.5, True):
+        with pytest.raises(ValueError, match="^fly_past: "):
+            run_team_episode(short, planner, 0, fly_past=bad)

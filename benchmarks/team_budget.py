@@ -8,7 +8,7 @@ team-bench counts a search not found within the scenario's budget (300 rounds) a
 its means are E[min(T, 300)]. One drone leaves more searches unfound than a team, so the
 censoring shrinks one drone's mean more than a team's, and the ratio of the two is not the
 ratio of the searches' true lengths. This flies the team-search (its defaults) on the same
-targets as team-bench (world seed (1, i), episode i), deciding the budget's rounds as
+targets as team-bench (world seed (seed, i), episode i), deciding the budget's rounds as
 team-bench does (the same steps left), then on to `--fly-past` rounds, and prints for the
 budgets B = 300, 600, ... up to `--fly-past`: each team's E[min(T, B)], the searches still
 unfound, and its ratio to one drone at the same B. "ideal split" is the issue's 0.5x (k
@@ -50,6 +50,8 @@ def main() -> int:
                         help="rounds to fly on to (default 1200: four budgets of 300)")
     parser.add_argument("--time-ms", default="100", help="a round's planning budget in ms, "
                         "or 'none' (default 100, as team-bench)")
+    parser.add_argument("--seed", type=int, default=1,
+                        help="episode i uses world seed (seed, i), as team-bench (default 1)")
     parser.add_argument("--scenarios", default=bench.SCENARIOS_FILE)
     parser.add_argument("--out", required=True, type=Path)
     args = parser.parse_args()
@@ -77,9 +79,10 @@ def main() -> int:
         budget = scenario.model.max_steps
         flown: dict[int, dict[int, int | None]] = {}
         for k in drones:
-            setting = team.team_setting(scenario, policy, k, time_ms=time_ms, seed=1)
+            setting = team.team_setting(scenario, policy, k, time_ms=time_ms, seed=args.seed)
+            seeded = "" if args.seed == 1 else f"_seed-{args.seed}"
             path = args.out / (f"{scenario.name}_k{k}_past-{args.fly_past}_time-"
-                               f"{args.time_ms.lower()}.jsonl")
+                               f"{args.time_ms.lower()}{seeded}.jsonl")
             steps: dict[int, int | None] = {}
             if path.exists():
                 for line in path.read_text(encoding="utf-8").splitlines():
@@ -100,7 +103,8 @@ def main() -> int:
             flown[k] = steps
         indices = list(range(args.episodes))
         caps = list(range(budget, args.fly_past + 1, budget))
-        print(f"\n{scenario.name} ({args.episodes} searches, time {args.time_ms} ms a round)\n")
+        print(f"\n{scenario.name} ({args.episodes} searches, world seed {args.seed}, time "
+              f"{args.time_ms} ms a round)\n")
         print("| drones | " + " | ".join(f"E[min(T, {b})]" for b in caps)
               + " | unfound at " + " / ".join(map(str, caps)) + " | vs 1 drone at "
               + " / ".join(map(str, caps)) + " | ideal split |")

@@ -182,6 +182,12 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int,
     from research.episodes import WORLD_STREAM
 
     model = scenario.model
+    budget = model.max_steps
+    if fly_past is not None and (isinstance(fly_past, bool) or not isinstance(fly_past, int)
+                                 or fly_past < budget):
+        raise ValueError(f"fly_past: {fly_past!r} is not a whole number of rounds of at least "
+                         f"the budget's {budget}")
+    last = budget if fly_past is None else fly_past
     drones = int(planner["drones"])
     seed = int(planner["seed"])
     starts = team_starts(scenario, drones)
@@ -206,12 +212,6 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int,
     simulations = refused = held = looks = cut = 0
     found_by = -1
     rounds = 0
-    budget = model.max_steps
-    if fly_past is not None and (isinstance(fly_past, bool) or not isinstance(fly_past, int)
-                                 or fly_past < budget):
-        raise ValueError(f"fly_past: {fly_past!r} is not a whole number of rounds of at least "
-                         f"the budget's {budget}")
-    last = budget if fly_past is None else fly_past
     while rounds < last:
         before = world.wheres
         began = time.perf_counter()

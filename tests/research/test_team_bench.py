@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -280,3 +282,56 @@ def test_a_flight_past_the_budget_decides_the_budgets_rounds_as_without_it(scena
     for bad in (11, 12.5, True):
         with pytest.raises(ValueError, match="^fly_past: "):
             run_team_episode(short, planner, 0, fly_past=bad)
+
+
+def _team_budget_module():
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "team_budget.py"
+    spec = importlib.util.spec_from_file_location("team_budget", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_budget_benchmark_flies_on_resumes_and_refuses_bad_flags(tmp_path, monkeypatch,
+                                                                     capsys) -> None:
+    """benchmarks/team_budget.py on a small field with a 16-round budget: each team's capped
+    means, its ratio to one drone and the ideal split, from the stored searches; a rerun
+    flies nothing; a bad flag is an error naming it that writes nothing."""
+    budget = _team_budget_module()
+    scenarios = tmp_path / "small.toml"
+    scenarios.write_text(SMALL.replace("max_steps = 60", "max_steps = 16"))
+    out = tmp_path / "out"
+    argv = ["team_budget.py", "--scenarios", str(scenarios), "--only", "small-walking",
+            "--drones", "1,2", "--episodes", "4", "--fly-past", "64", "--time-ms", "none",
+            "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    assert budget.main() == 0
+    table = capsys.readouterr().out
+    one = {json.loads(line)["index"]: json.loads(line)["steps"]
+           for line in (out / "small-walking_k1_past-64_time-none.jsonl").read_text().splitlines()}
+    assert sorted(one) == [0, 1, 2, 3]
+    capped = {b: sum(b if s is None else min(s, b) for s in one.values()) / 4 for b in (16, 32)}
+    row = next(line for line in table.splitlines() if line.startswith("| 2 |"))
+    two = {json.loads(line)["index"]: json.loads(line)["steps"]
+           for line in (out / "small-walking_k2_past-64_time-none.jsonl").read_text().splitlines()}
+    two_capped = sum(16 if s is None else min(s, 16) for s in two.values()) / 4
+    assert row.startswith(f"| 2 | {two_capped:.1f} |")
+    assert row.endswith(f"| {capped[32] / 2 / capped[16]:.3f} |")  # the ideal split
+    assert budget.capped_mean({0: 5, 1: None, 2: 30}, 12, [0, 1, 2]) == (5 + 12 + 12) / 3
+    # A rerun reads the stored searches and flies none.
+    from research import team_bench
+    monkeypatch.setattr(team_bench, "run_team_episode",
+                        lambda *a, **k: pytest.fail("a stored search was flown again"))
+    assert budget.main() == 0
+    for flag, value, message in (("--fly-past", "6", "--fly-past: 6 is below"),
+                                 ("--drones", "1,5", "--drones: '1,5'"),
+                                 ("--only", "nowhere", "--only: no scenario 'nowhere'")):
+        bad = tmp_path / "bad"
+        changed = [a if a != str(out) else str(bad) for a in argv]
+        changed[changed.index(flag) + 1] = value
+        monkeypatch.setattr(sys, "argv", changed)
+        assert budget.main() == 2
+        assert message in capsys.readouterr().err
+        assert not bad.exists()

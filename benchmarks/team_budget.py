@@ -63,7 +63,13 @@ def main() -> int:
             drones = [check_drones(int(k)) for k in args.drones.split(",")]
         except ValueError as error:
             raise ValueError(f"--drones: {args.drones!r}: {error}") from None
-        time_ms = None if args.time_ms.lower() == "none" else float(args.time_ms)
+        try:
+            time_ms = None if args.time_ms.lower() == "none" else float(args.time_ms)
+        except ValueError:
+            raise ValueError(f"--time-ms: {args.time_ms!r} is not a number of ms or "
+                             "'none'") from None
+        if time_ms is not None and not time_ms > 0:
+            raise ValueError(f"--time-ms: {args.time_ms!r} is not a positive number of ms")
         if args.episodes < 1:
             raise ValueError(f"--episodes: {args.episodes} is not a positive count")
         for scenario in scenarios:

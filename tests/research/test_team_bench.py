@@ -327,7 +327,9 @@ def test_the_budget_benchmark_flies_on_resumes_and_refuses_bad_flags(tmp_path, m
     assert budget.main() == 0
     for flag, value, message in (("--fly-past", "6", "--fly-past: 6 is below"),
                                  ("--drones", "1,5", "--drones: '1,5'"),
-                                 ("--only", "nowhere", "--only: no scenario 'nowhere'")):
+                                 ("--only", "nowhere", "--only: no scenario 'nowhere'"),
+                                 ("--time-ms", "soon", "--time-ms: 'soon'"),
+                                 ("--time-ms", "0", "--time-ms: '0'")):
         bad = tmp_path / "bad"
         changed = [a if a != str(out) else str(bad) for a in argv]
         changed[changed.index(flag) + 1] = value

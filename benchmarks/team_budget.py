@@ -18,7 +18,8 @@ k*300 <= --fly-past). It is the issue's yardstick, not a bound: k drones can do 
 one drone's k*t steps (they fly to two places at once; a walking target has walked for t
 rounds, not k*t).
 
-Episodes are stored as they end (OUT/SCENARIO_kK_past-P_time-T.jsonl), and a rerun flies
+Episodes are stored as they end (OUT/SCENARIO_kK_past-P_time-T.jsonl, `_seed-S` before the
+.jsonl for a seed other than 1), and a rerun flies
 only the missing ones.
 """
 

@@ -19,8 +19,7 @@ one drone's k*t steps (they fly to two places at once; a walking target has walk
 rounds, not k*t).
 
 Episodes are stored as they end (OUT/SCENARIO_kK_past-P_time-T.jsonl, `_seed-S` before the
-.jsonl for a seed other than 1), and a rerun flies
-only the missing ones.
+.jsonl for a seed other than 1), and a rerun flies only the missing ones.
 """
 
 from __future__ import annotations

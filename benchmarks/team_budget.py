@@ -38,6 +38,7 @@ def capped_mean(steps: dict[int, int | None], cap: int, indices: list[int]) -> f
 
 
 def main() -> int:
+    from planner.team import check_drones
     from research import field_bench as bench
     from research import team_bench as team
 
@@ -57,8 +58,6 @@ def main() -> int:
     args = parser.parse_args()
     try:
         scenarios = bench.load_scenarios(args.scenarios, args.only.split(","))
-        from planner.team import check_drones
-
         try:
             drones = [check_drones(int(k)) for k in args.drones.split(",")]
         except ValueError as error:

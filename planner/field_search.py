@@ -169,6 +169,13 @@ class FieldSearchSettings:
         both are the same reweighting by a fixed map of the prior. They tell the temper's
         two effects apart: each alone was 8-29 mean steps worse than both at 41x41 (the
         field-search temper study).
+    temper_horizon: 0 (off): the power is planning_temper all flight long. H > 0 (with
+        temper_of "belief" only): the power rises from planning_temper to 1 over the last H
+        steps of the flight budget, k = 1 - (1 - planning_temper) * min(1, steps_left / H).
+        The temper stands in for a horizon longer than the discount's, which matters while
+        much of the budget is left; near its end the budget's own horizon is short, and a
+        flattened plan keeps looking where the evidence has already said enough (the
+        temper study's k = 0.3 found a third of its walking targets in the last 25 steps).
     """
 
     candidates: int = 96
@@ -186,6 +193,7 @@ class FieldSearchSettings:
     lowest_look_level: int = 2
     planning_temper: float = 0.5
     temper_of: str = "belief"
+    temper_horizon: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) \
@@ -228,6 +236,12 @@ class FieldSearchSettings:
             raise ValueError("budget_reward: expected true or false")
         if self.temper_of not in TEMPER_OF:
             raise ValueError(f"temper_of: {self.temper_of!r} is not one of {list(TEMPER_OF)}")
+        if isinstance(self.temper_horizon, bool) or not isinstance(self.temper_horizon, int) \
+                or not 0 <= self.temper_horizon <= 100_000:
+            raise ValueError(f"temper_horizon: {self.temper_horizon!r} is outside [0, 100000]")
+        if self.temper_horizon > 0 and self.temper_of != "belief":
+            raise ValueError("temper_horizon: a temper that changes with the steps left needs "
+                             "temper_of 'belief'")
         if self.budget_reward and self.sweep_levels > 0:
             raise ValueError("budget_reward: the look sweeps value finds by the discount only")
         if not isinstance(self.motion, bool):
@@ -1170,6 +1184,14 @@ class FieldSearch:
         self.macro = None
         self._valued = 0
 
+    def temper(self, steps_left: int) -> float:
+        """The power the plan raises the belief to with `steps_left` steps of budget
+        (`planning_temper`, rising to 1 over the last `temper_horizon` steps when set)."""
+        power, horizon = self.settings.planning_temper, self.settings.temper_horizon
+        if horizon == 0:
+            return power
+        return 1.0 - (1.0 - power) * min(1.0, steps_left / horizon)
+
     def look_value(self, look: tuple[int, int, int]) -> float | None:
         """The value the last `plan` gave flying to `look` (x, y, z) and looking there; None
         when it was not one of that plan's candidates (a team planner compares the macro a
@@ -1200,7 +1222,7 @@ class FieldSearch:
         belief = np.ascontiguousarray(belief / total)
         if settings.planning_temper != 1.0:
             if settings.temper_of != "prior":
-                belief = belief ** settings.planning_temper
+                belief = belief ** self.temper(steps_left)
             if settings.temper_of != "belief":
                 belief = belief * self._prior_weight
             belief /= belief.sum()

@@ -35,7 +35,7 @@ import json
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -282,16 +282,29 @@ def build_settings(scenarios: Sequence[Scenario], policies: Sequence[PolicySpec]
             if spec.algorithm == "pomcp":
                 key["search"] = resolved_search(scenario.model, planner)
             elif spec.algorithm == "field-search":
-                from dataclasses import asdict
-
                 from planner.field_search import FIELD_SEARCH_VERSION, FieldSearchSettings
 
                 # Its knobs are not planner fields: the settings flown and the code's version are.
-                key["search"] = {"settings": asdict(field_settings or FieldSearchSettings()),
+                key["search"] = {"settings": settings_key(field_settings or FieldSearchSettings()),
                                  "version": FIELD_SEARCH_VERSION}
             settings.append(Setting(f"{scenario.name}/{policy_label(planner.to_dict(), spec.fields)}",
                                     model_dict, planner.to_dict(), key))
     return settings
+
+
+# FieldSearchSettings fields added after episodes were stored, with the value that changes
+# nothing: a key holds them only when set, so that the stored episodes keep their keys.
+KEYED_WHEN_SET = {"temper_horizon": 0}
+
+
+def settings_key(settings: Any) -> dict[str, Any]:
+    """The stored key's form of `FieldSearchSettings` (every field, but those of
+    `KEYED_WHEN_SET` at their value that changes nothing)."""
+    fields = asdict(settings)
+    for name, off in KEYED_WHEN_SET.items():
+        if fields.get(name) == off:
+            del fields[name]
+    return fields
 
 
 def field_search_settings(fields: Any) -> Any:

@@ -21,7 +21,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
-from research.field_bench import Scenario
+from research.field_bench import Scenario, settings_key
 from research.reproduce import ResultStore, Setting
 
 # Part of every stored result's key: raised whenever a change alters the team's decisions
@@ -127,6 +127,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
+        stored["field"] = settings_key(settings.field)
         # Knobs of one coordination: in the planner and the key only with it.
         for name, coordination in (("commit_margin", "arrival-commit"),
                                    ("sweeps", "arrival-sweep")):

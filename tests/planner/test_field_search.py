@@ -900,6 +900,37 @@ def test_a_part_tempered_plan_is_the_plan_of_that_part_flattened(temper_of: str)
         FieldSearchSettings(temper_of="likelihood")
 
 
+def test_a_temper_horizon_raises_the_power_to_one_as_the_budget_runs_out() -> None:
+    problem = SearchProblem(ModelConfig(variant="field", n=15, levels=4))
+    rng = np.random.default_rng(13)
+    belief = _random_belief(rng, 15) ** 3
+    belief /= belief.sum()
+    where = problem.where_of(Observation(x=2, y=12, z=4))
+    horizon = FieldSearch(problem, FieldSearchSettings(candidates=24, temper_horizon=80))
+    plain = FieldSearch(problem, FieldSearchSettings(candidates=24, planning_temper=1.0))
+    # The power, by hand: 0.5 with 80 steps or more left, 1 - 0.5 * s / 80 below.
+    for steps_left, power in ((200, 0.5), (80, 0.5), (60, 0.625), (20, 0.875), (1, 1.0 - 0.5 / 80)):
+        assert horizon.temper(steps_left) == pytest.approx(power, rel=1e-12)
+        flat = belief ** power / (belief ** power).sum()
+        action, stats = horizon.plan(belief, where, steps_left, None, None)
+        same_action, same_stats = plain.plan(flat, where, steps_left, None, None)
+        assert (action, stats["macro"]) == (same_action, same_stats["macro"])
+        assert stats["value"] == pytest.approx(same_stats["value"], rel=1e-9)
+    # Off, and with the budget's steps beyond the horizon: the default's plan.
+    default = FieldSearch(problem, FieldSearchSettings(candidates=24))
+    assert default.temper(20) == 0.5
+    assert horizon.plan(belief, where, 100, None, None)[1]["value"] == \
+        default.plan(belief, where, 100, None, None)[1]["value"]
+    # Near the end of the budget it is not the default's plan on this belief.
+    assert horizon.plan(belief, where, 20, None, None)[1]["value"] != \
+        pytest.approx(default.plan(belief, where, 20, None, None)[1]["value"], rel=1e-6)
+    for bad in (-1, 1.5, True, 100_001):
+        with pytest.raises(ValueError, match="temper_horizon"):
+            FieldSearchSettings(temper_horizon=bad)
+    with pytest.raises(ValueError, match="temper_horizon"):
+        FieldSearchSettings(temper_horizon=50, temper_of="prior")
+
+
 def test_a_decision_past_its_deadline_values_one_batch_with_the_flown_macro_first() -> None:
     problem = SearchProblem(ModelConfig(variant="field", n=21, levels=5))
     rng = np.random.default_rng(5)

@@ -273,6 +273,22 @@ def test_field_search_episodes_are_keyed_by_its_settings_and_code_version(tmp_pa
     assert after.key != before.key
 
 
+def test_a_later_knob_is_keyed_only_when_set(tmp_path: Path) -> None:
+    """A settings field added after episodes were stored leaves their key as it was."""
+    from research.field_bench import KEYED_WHEN_SET, build_settings, parse_policy
+
+    (scenario,) = load_scenarios(_write(tmp_path, TINY), ["tiny-uniform"])
+    (_, default) = build_settings([scenario], [parse_policy("field-search")], time_ms=100.0, seed=5)
+    (_, off) = build_settings([scenario], [parse_policy('field-search:{"settings": {"temper_horizon": 0}}')],
+                              time_ms=100.0, seed=5)
+    (_, on) = build_settings([scenario], [parse_policy('field-search:{"settings": {"temper_horizon": 150}}')],
+                             time_ms=100.0, seed=5)
+    assert "temper_horizon" in KEYED_WHEN_SET
+    assert "temper_horizon" not in default.extra_key["search"]["settings"]
+    assert off.key == default.key
+    assert on.extra_key["search"]["settings"]["temper_horizon"] == 150 and on.key != default.key
+
+
 def test_field_search_settings_are_flown_keyed_and_checked(tmp_path: Path) -> None:
     """`field-search:{"settings": {...}}` flies those FieldSearchSettings, under its own key."""
     from planner.config import PlannerConfig

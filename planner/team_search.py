@@ -66,12 +66,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from planner._numba import jit
-from planner.config import LOOK, TEAM_COORDINATIONS
+from planner.config import LOOK, MAX_DRONES, TEAM_COORDINATIONS
 from planner.field_search import FieldSearch, FieldSearchSettings, step_toward
 from planner.models import (
     FP_OBS_ACCURACY,
@@ -127,6 +127,12 @@ class TeamSearchSettings:
         it: a hedge between the targets one drone finds soon, near the prior's heart, which
         the leader flies to as one drone does, and those far from it, which the others'
         yield sends them to. Off: every drone plans around the others.
+    drone_tempers: empty (the default): every drone's planner plans on the belief raised to
+        `field.planning_temper`. Else one power in (0, 1] per drone, in drone order, that
+        drone's planner's temper: a hedge by temper, a drone with a sharper view for the
+        prior's heart and one with a flatter view for its low ground, where a temper shared
+        by the team spends its extra effort on the low ground evenly (the team-balance study
+        in docs/studies/).
     field: the single-drone planner's settings.
     """
 
@@ -138,6 +144,7 @@ class TeamSearchSettings:
     spare_looks: int = 0
     balance: float = 0.0
     lead: bool = False
+    drone_tempers: tuple[float, ...] = ()
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 
     def __post_init__(self) -> None:
@@ -166,6 +173,14 @@ class TeamSearchSettings:
             raise ValueError(f"balance: {self.balance!r} is outside [0, 1]")
         if not isinstance(self.lead, bool):
             raise ValueError(f"lead: {self.lead!r} is not true or false")
+        if not isinstance(self.drone_tempers, tuple) or len(self.drone_tempers) > MAX_DRONES \
+                or any(isinstance(t, bool) or not isinstance(t, int | float) or not 0.0 < t <= 1.0
+                       for t in self.drone_tempers):
+            raise ValueError(f"drone_tempers: {self.drone_tempers!r} is not a tuple of at most "
+                             f"{MAX_DRONES} powers in (0, 1]")
+        if self.drone_tempers and self.field.temper_of != "belief":
+            raise ValueError("drone_tempers: a temper per drone needs the field settings' "
+                             "temper_of 'belief'")
 
 
 # Coordinations that plan on the others' intentions with their arrival times.
@@ -440,7 +455,12 @@ class TeamSearch:
         self.move_cost = 1.0 + 2.0 * (1.0 - p) / p
         gamma = self.settings.field.planning_discount or float(problem.discount)
         self.log_gamma = math.log(gamma)
-        self.searches = [FieldSearch(problem, self.settings.field) for _ in range(self.drones)]
+        tempers = self.settings.drone_tempers
+        if tempers and len(tempers) != self.drones:
+            raise ValueError(f"drone_tempers: {len(tempers)} powers for {self.drones} drones")
+        self.searches = [FieldSearch(problem, replace(self.settings.field, planning_temper=float(tempers[i]))
+                                     if tempers else self.settings.field)
+                         for i in range(self.drones)]
         m = self.n * self.n
         self._work = np.empty(m)
         self._sector = np.empty(m)

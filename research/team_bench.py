@@ -34,6 +34,8 @@ YIELD_OFF = 1.0
 SPARE_OFF = 0
 BALANCE_OFF = 0.0
 LEAD_OFF = False
+# `drone_tempers` of a planner dict that names none: every drone at field-search's temper.
+TEMPERS_OFF: tuple[float, ...] = ()
 
 
 class DeconflictionError(RuntimeError):
@@ -106,7 +108,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
                  sweeps: int | None = None, yield_weight: float | None = None,
                  spare_looks: int | None = None, balance: float | None = None,
-                 lead: bool | None = None, planning_temper: float | None = None) -> Setting:
+                 lead: bool | None = None, planning_temper: float | None = None,
+                 drone_tempers: tuple[float, ...] | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
@@ -123,7 +126,7 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
         settings = team_search_settings(
             policy.coordination, planning_temper=planning_temper, tour_horizon=tour_horizon,
             commit_margin=commit_margin, sweeps=sweeps, yield_weight=yield_weight,
-            spare_looks=spare_looks, balance=balance, lead=lead)
+            spare_looks=spare_looks, balance=balance, lead=lead, drone_tempers=drone_tempers)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
@@ -157,6 +160,11 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                 stored[name] = planner[name] = value
             if reads_yield and value != getattr(default, name):
                 knobs.append(f"{tag}={value:g}")
+        del stored["drone_tempers"]
+        if settings.drone_tempers != TEMPERS_OFF:
+            # Every coordination reads it; keyed only when set, as the knobs above.
+            stored["drone_tempers"] = planner["drone_tempers"] = list(settings.drone_tempers)
+            knobs.append("tempers=" + "/".join(f"{t:g}" for t in settings.drone_tempers))
         for name in ("commit_margin", "sweeps"):
             if name in planner and planner[name] != getattr(default, name):
                 knobs.append(f"{name.replace('_', '-')}={planner[name]}")
@@ -203,7 +211,8 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int,
             sweeps=planner.get("sweeps"), yield_weight=float(planner.get("yield_weight", YIELD_OFF)),
             spare_looks=int(planner.get("spare_looks", SPARE_OFF)),
             balance=float(planner.get("balance", BALANCE_OFF)),
-            lead=bool(planner.get("lead", LEAD_OFF)))
+            lead=bool(planner.get("lead", LEAD_OFF)),
+            drone_tempers=tuple(float(t) for t in planner.get("drone_tempers", TEMPERS_OFF)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:
         team = SectorLawnmower(model.n, model.n_levels, drones, seed=seed + index)

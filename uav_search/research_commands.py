@@ -731,7 +731,15 @@ TEAM_POLICIES = "team-search,sector-lawnmower"
 
 # team-bench's flags of the team planner's settings (each None: the planner's own).
 TEAM_KNOBS = ("tour_horizon", "commit_margin", "sweeps", "yield_weight", "spare_looks",
-              "balance", "lead", "planning_temper")
+              "balance", "lead", "planning_temper", "drone_tempers")
+
+
+def _powers(text: str) -> tuple[float, ...]:
+    """`--drone-tempers`: comma-separated powers, one per drone."""
+    try:
+        return tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not comma-separated numbers") from None
 
 
 def _team_bench(args: argparse.Namespace) -> int:
@@ -772,6 +780,9 @@ def _team_bench(args: argparse.Namespace) -> int:
         except ValueError as error:
             name, _, reason = str(error).partition(": ")
             raise ValueError(f"--{name.replace('_', '-')}: {reason}") from None
+        if args.drone_tempers is not None and drones != [len(args.drone_tempers)]:
+            raise ValueError(f"--drone-tempers: {len(args.drone_tempers)} powers, one per drone, "
+                             f"need --drones {len(args.drone_tempers)} alone")
         settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed, **knobs)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
@@ -905,6 +916,9 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                         help="team-search: each drone's planner plans on the belief raised to "
                              "this power (field-search's planning_temper; its own when not "
                              "given)")
+    parser.add_argument("--drone-tempers", type=_powers, default=None,
+                        help="team-search: one planning temper per drone, in drone order, "
+                             "e.g. 0.7,0.3 (every drone at --planning-temper when not given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
     parser.add_argument("--report", default=None,
                         help="the Markdown report (default OUT/team-results.md; its figures go "

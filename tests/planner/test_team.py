@@ -563,6 +563,42 @@ def test_the_leader_plans_as_one_drone_would() -> None:
     assert cells[0][0] == 5
 
 
+def test_each_drone_plans_with_its_own_temper() -> None:
+    """`drone_tempers`: drone i's planner plans on the belief raised to its own power. Every
+    drone at 1 is the team whose field settings say 1; drone 0 at the default's 0.5 plans
+    the default's first move (nobody has an intention yet), drone 1 at 1 then differs."""
+    from planner.field_search import FieldSearchSettings
+
+    n = 15
+    problem = SearchProblem(field(n=n, levels=4))
+    rng = np.random.default_rng(21)
+    belief = rng.random(n * n) ** 6
+    belief /= belief.sum()
+    cells = [(7, 7, 4), (8, 7, 4)]
+    wheres = [where_of(n, c) for c in cells]
+
+    def first_round(settings: TeamSearchSettings) -> tuple[list[int], list]:
+        actions, stats = TeamSearch(problem, 2, settings).plan(belief, wheres, 100, None, None)
+        return actions, stats["macros"]
+
+    sharp = first_round(TeamSearchSettings(field=FieldSearchSettings(planning_temper=1.0)))
+    assert first_round(TeamSearchSettings(drone_tempers=(1.0, 1.0))) == sharp
+    default = first_round(TeamSearchSettings())
+    assert default != sharp  # the temper is not a no-op on this belief
+    assert first_round(TeamSearchSettings(drone_tempers=(0.5, 0.5))) == default
+    mixed = first_round(TeamSearchSettings(drone_tempers=(0.5, 1.0)))
+    assert mixed[1][0] == default[1][0] and mixed[1][1] != default[1][1]
+    team = TeamSearch(problem, 2, TeamSearchSettings(drone_tempers=(0.5, 1.0)))
+    assert [s.settings.planning_temper for s in team.searches] == [0.5, 1.0]
+    with pytest.raises(ValueError, match="drone_tempers: 3 powers for 2 drones"):
+        TeamSearch(problem, 2, TeamSearchSettings(drone_tempers=(0.5, 0.5, 0.5)))
+    for bad in ((0.0, 0.5), (0.5, 1.5), (True,), [0.5, 0.5], (0.5,) * 5):
+        with pytest.raises(ValueError, match="drone_tempers"):
+            TeamSearchSettings(drone_tempers=bad)
+    with pytest.raises(ValueError, match="drone_tempers"):
+        TeamSearchSettings(drone_tempers=(0.5, 0.5), field=FieldSearchSettings(temper_of="prior"))
+
+
 def test_a_landed_drone_claims_no_ground() -> None:
     """A landed drone (None in `wheres`) reaches nothing: a drone alone in the air with the
     weight plans as without it, where the same drone still flying would have changed it."""

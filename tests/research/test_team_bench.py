@@ -142,6 +142,8 @@ def test_the_command_runs_resumes_and_reports(scenario_file: Path, tmp_path: Pat
     ("--spare-looks", "65", "--spare-looks: 65 is outside [0, 64]"),
     ("--balance", "-0.5", "--balance: -0.5 is outside [0, 1]"),
     ("--planning-temper", "0", "--planning-temper: 0.0 is outside (0, 1]"),
+    ("--drone-tempers", "0.5,1.5", "--drone-tempers: (0.5, 1.5) is not a tuple of at most 4 powers"),
+    ("--drone-tempers", "0.5,0.3", "--drone-tempers: 2 powers, one per drone, need --drones 2 alone"),
 ])
 def test_bad_input_is_a_clear_error_and_runs_nothing(scenario_file: Path, tmp_path: Path,
                                                      capsys, flag, value, message) -> None:
@@ -252,8 +254,17 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     assert tempered.key != default.key and tempered.planner["planning_temper"] == 0.35
     assert tempered.label.endswith("[arrival][temper=0.35]/k2")
     assert "planning_temper" not in default.planner
+    # A field-search knob added after the team's episodes were stored: not in their key.
+    assert "temper_horizon" not in default.extra_key["search"]["settings"]["field"]
+    assert "drone_tempers" not in default.planner
+    assert "drone_tempers" not in default.extra_key["search"]["settings"]
+    hedged = setting(drone_tempers=(0.7, 0.3))
+    assert hedged.key != default.key and hedged.planner["drone_tempers"] == [0.7, 0.3]
+    assert hedged.label.endswith("[arrival][tempers=0.7/0.3]/k2")
+    assert setting(drone_tempers=()).key == default.key
     named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": 0.0,
-                                        "lead": False, "planning_temper": 0.5}, 0)
+                                        "lead": False, "planning_temper": 0.5,
+                                        "drone_tempers": [0.5, 0.5]}, 0)
     unnamed = run_team_episode(scenario, default.planner, 0)
     for record in (named, unnamed):
         record.pop("latencies_ms")

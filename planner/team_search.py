@@ -127,6 +127,13 @@ class TeamSearchSettings:
         it: a hedge between the targets one drone finds soon, near the prior's heart, which
         the leader flies to as one drone does, and those far from it, which the others'
         yield sends them to. Off: every drone plans around the others.
+    alone_after_sighting: the `arrival` family: a drone whose latest look saw something (its
+        footprint holds more of the team's belief now than when the drone chose it) plans on
+        the team's belief alone, as one drone would (as `lead`'s leader does), until that
+        share falls back: one drone confirms a sighting and descends to it in about 15
+        rounds, two drones took 35 (the team-yield study in docs/studies/), the yield and the
+        others' intentions pulling the drone off its own evidence. Off: the drone plans
+        around the others throughout.
     drone_tempers: empty (the default): every drone's planner plans on the belief raised to
         `field.planning_temper`. Else one power in (0, 1] per drone, in drone order, that
         drone's planner's temper: a hedge by temper, a drone with a sharper view for the
@@ -144,6 +151,7 @@ class TeamSearchSettings:
     spare_looks: int = 0
     balance: float = 0.0
     lead: bool = False
+    alone_after_sighting: bool = False
     drone_tempers: tuple[float, ...] = ()
     field: FieldSearchSettings = field(default_factory=FieldSearchSettings)
 
@@ -173,6 +181,9 @@ class TeamSearchSettings:
             raise ValueError(f"balance: {self.balance!r} is outside [0, 1]")
         if not isinstance(self.lead, bool):
             raise ValueError(f"lead: {self.lead!r} is not true or false")
+        if not isinstance(self.alone_after_sighting, bool):
+            raise ValueError(f"alone_after_sighting: {self.alone_after_sighting!r} is not true "
+                             "or false")
         if not isinstance(self.drone_tempers, tuple) or len(self.drone_tempers) > MAX_DRONES \
                 or any(isinstance(t, bool) or not isinstance(t, int | float) or not 0.0 < t <= 1.0
                        for t in self.drone_tempers):
@@ -589,7 +600,8 @@ class TeamSearch:
         n, k = self.n, self.drones
         coordination = self.settings.coordination
         view = self._work
-        if coordination in ARRIVAL_FAMILY and not (self.settings.lead and i == 0):
+        if coordination in ARRIVAL_FAMILY and not (self.settings.lead and i == 0) \
+                and not (self.settings.alone_after_sighting and self._sighting(i)):
             view = self._arrival_view(cells, i)
             # Landed drones (None) reach nothing. A drone alone in the air is left as it is:
             # even a renormalisation by 1 moves weights by an ulp and reorders tied cells.
@@ -641,9 +653,10 @@ class TeamSearch:
             self._leave_misses(cells[i], action, macro)
         if coordination in ARRIVAL_FAMILY:
             self._intents[i] = self._intent(view, cells[i], action, macro)
-            if action == LOOK and self.settings.spare_looks > 0:
+            kept = max(self.settings.spare_looks, int(self.settings.alone_after_sighting))
+            if action == LOOK and kept > 0:
                 look = (*cells[i], self._footprint_share(*cells[i]))
-                self._looks[i] = (self._looks[i] + [look])[-self.settings.spare_looks:]
+                self._looks[i] = (self._looks[i] + [look])[-kept:]
         return action, stats, replaced
 
     @staticmethod
@@ -667,6 +680,14 @@ class TeamSearch:
             if self._footprint_share(x, y, z) > share:
                 grid[self._footprint(x, y, z)] = True
         return spared
+
+    def _sighting(self, i: int) -> bool:
+        """Whether drone i's latest look saw something: its footprint holds more of the team's
+        belief now than when the drone chose it (`alone_after_sighting`)."""
+        if not self._looks[i]:
+            return False
+        x, y, z, share = self._looks[i][-1]
+        return self._footprint_share(x, y, z) > share
 
     def _age_intents(self, rounds: float) -> None:
         """`rounds` of time pass: every intention's expected arrivals come that much sooner."""

@@ -34,6 +34,7 @@ YIELD_OFF = 1.0
 SPARE_OFF = 0
 BALANCE_OFF = 0.0
 LEAD_OFF = False
+ALONE_OFF = False
 # `drone_tempers` of a planner dict that names none: every drone at field-search's temper.
 TEMPERS_OFF: tuple[float, ...] = ()
 
@@ -108,8 +109,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                  seed: int, tour_horizon: int | None = None, commit_margin: float | None = None,
                  sweeps: int | None = None, yield_weight: float | None = None,
                  spare_looks: int | None = None, balance: float | None = None,
-                 lead: bool | None = None, planning_temper: float | None = None,
-                 drone_tempers: tuple[float, ...] | None = None) -> Setting:
+                 lead: bool | None = None, alone_after_sighting: bool | None = None,
+                 planning_temper: float | None = None, drone_tempers: tuple[float, ...] | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
@@ -126,7 +127,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
         settings = team_search_settings(
             policy.coordination, planning_temper=planning_temper, tour_horizon=tour_horizon,
             commit_margin=commit_margin, sweeps=sweeps, yield_weight=yield_weight,
-            spare_looks=spare_looks, balance=balance, lead=lead, drone_tempers=drone_tempers)
+            spare_looks=spare_looks, balance=balance, lead=lead,
+            alone_after_sighting=alone_after_sighting, drone_tempers=drone_tempers)
         planner["time_ms"] = time_ms
         planner["coordination"] = settings.coordination
         stored = asdict(settings)
@@ -150,7 +152,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
         for name, off, tag in (("yield_weight", YIELD_OFF, "yield"),
                                ("spare_looks", SPARE_OFF, "spare"),
                                ("balance", BALANCE_OFF, "balance"),
-                               ("lead", LEAD_OFF, "lead")):
+                               ("lead", LEAD_OFF, "lead"),
+                               ("alone_after_sighting", ALONE_OFF, "alone")):
             del stored[name]
             value = getattr(settings, name)
             if reads_yield and value != off:
@@ -212,6 +215,7 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int,
             spare_looks=int(planner.get("spare_looks", SPARE_OFF)),
             balance=float(planner.get("balance", BALANCE_OFF)),
             lead=bool(planner.get("lead", LEAD_OFF)),
+            alone_after_sighting=bool(planner.get("alone_after_sighting", ALONE_OFF)),
             drone_tempers=tuple(float(t) for t in planner.get("drone_tempers", TEMPERS_OFF)))
         team: Any = TeamSearch(SearchProblem(model), drones, settings, seed=seed + index)
     else:

@@ -731,7 +731,7 @@ TEAM_POLICIES = "team-search,sector-lawnmower"
 
 # team-bench's flags of the team planner's settings (each None: the planner's own).
 TEAM_KNOBS = ("tour_horizon", "commit_margin", "sweeps", "yield_weight", "spare_looks",
-              "balance", "lead", "planning_temper", "drone_tempers")
+              "balance", "lead", "alone_after_sighting", "planning_temper", "drone_tempers")
 
 
 def _powers(text: str) -> tuple[float, ...]:
@@ -912,6 +912,10 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                         help="team-search, the arrival coordinations: drone 0 plans as one "
                              "drone would, the others around it (the planner's own when not "
                              "given)")
+    parser.add_argument("--alone-after-sighting", action="store_true", default=None,
+                        help="team-search, the arrival coordinations: a drone whose latest look "
+                             "saw something plans as one drone would until that is resolved "
+                             "(the planner's own when not given)")
     parser.add_argument("--planning-temper", type=float, default=None,
                         help="team-search: each drone's planner plans on the belief raised to "
                              "this power (field-search's planning_temper; its own when not "

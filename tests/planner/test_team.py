@@ -563,6 +563,45 @@ def test_the_leader_plans_as_one_drone_would() -> None:
     assert cells[0][0] == 5
 
 
+def test_a_drone_plans_alone_after_its_own_sighting() -> None:
+    """`alone_after_sighting`: the belief of the yield's test, where the weight keeps drone 0
+    west. With its latest look's footprint holding more of the belief than when it chose the
+    look (a sighting), drone 0 heads east as one drone's planner does; after a miss (the share
+    fell), or with the knob off, it stays west."""
+    n = 21
+    problem = SearchProblem(field(n=n, levels=1, p_move=1.0))
+    belief = np.full(n * n, 1e-6)
+    belief.reshape(n, n)[:, :9] = 1e-3
+    belief[10 * n + 16] = belief[20 * n + 16] = 1.0
+    cells = [(2, 10, 1), (14, 10, 1)]
+    wheres = [where_of(n, c) for c in cells]
+    from planner.field_search import FieldSearch
+
+    alone = FieldSearch(problem).plan(belief, wheres[0], 100, None, None)[0]
+    assert alone == EAST
+    moves = {}
+    for knob in (False, True):
+        for chosen_share in (0.0, 1.0):  # the look's share when chosen: below now, above now
+            team = TeamSearch(problem, 2, TeamSearchSettings(yield_weight=0.5,
+                                                             alone_after_sighting=knob))
+            team._looks[0] = [(2, 10, 1, chosen_share)]
+            moves[(knob, chosen_share)] = team.plan(belief, wheres, 100, None, None)[0][0]
+    assert moves[(True, 0.0)] == EAST
+    assert EAST not in (moves[(True, 1.0)], moves[(False, 0.0)], moves[(False, 1.0)])
+    # The knob keeps the drone's latest look on record, as `spare_looks` does.
+    team = TeamSearch(SearchProblem(field(n=n, levels=3)), 2,
+                      TeamSearchSettings(alone_after_sighting=True))
+    flat = np.full(n * n, 1.0 / (n * n))
+    for _ in range(6):
+        actions = team.plan(flat, [where_of(n, (10, 10, 3)), where_of(n, (11, 10, 3))], 100,
+                            None, None)[0]
+        if actions[0] == LOOK:
+            break
+    assert actions[0] == LOOK and len(team._looks[0]) == 1 and team._looks[0][0][:3] == (10, 10, 3)
+    with pytest.raises(ValueError, match="alone_after_sighting"):
+        TeamSearchSettings(alone_after_sighting=1)
+
+
 def test_each_drone_plans_with_its_own_temper() -> None:
     """`drone_tempers`: drone i's planner plans on the belief raised to its own power. Every
     drone at 1 is the team whose field settings say 1; drone 0 at the default's 0.5 plans

@@ -247,6 +247,11 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     assert "lead" not in default.planner and "lead" not in default.extra_key["search"]["settings"]
     assert led.key not in (default.key, spared.key, balanced.key) and led.planner["lead"] is True
     assert led.label.endswith("[arrival][lead=1]/k2")
+    alone = setting(alone_after_sighting=True)
+    assert "alone_after_sighting" not in default.planner
+    assert "alone_after_sighting" not in default.extra_key["search"]["settings"]
+    assert alone.key not in (default.key, led.key) and alone.planner["alone_after_sighting"] is True
+    assert alone.label.endswith("[arrival][alone=1]/k2")
     macro = team_setting(scenario, TeamPolicy("team-search", "macro"), 2, time_ms=None, seed=1)
     assert macro.key == team_setting(scenario, TeamPolicy("team-search", "macro"), 2,
                                      time_ms=None, seed=1, balance=1.0, spare_looks=4).key
@@ -263,7 +268,8 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     assert hedged.label.endswith("[arrival][tempers=0.7/0.3]/k2")
     assert setting(drone_tempers=()).key == default.key
     named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": 0.0,
-                                        "lead": False, "planning_temper": 0.5,
+                                        "lead": False, "alone_after_sighting": False,
+                                        "planning_temper": 0.5,
                                         "drone_tempers": [0.5, 0.5]}, 0)
     unnamed = run_team_episode(scenario, default.planner, 0)
     for record in (named, unnamed):

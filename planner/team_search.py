@@ -127,10 +127,11 @@ class TeamSearchSettings:
         it: a hedge between the targets one drone finds soon, near the prior's heart, which
         the leader flies to as one drone does, and those far from it, which the others'
         yield sends them to. Off: every drone plans around the others.
-    alone_after_sighting: the `arrival` family: a drone whose latest look saw something (its
-        footprint holds more of the team's belief now than when the drone chose it) plans on
-        the team's belief alone, as one drone would (as `lead`'s leader does), until that
-        share falls back: one drone confirms a sighting and descends to it in about 15
+    alone_after_sighting: the `arrival` family: a drone whose looks from its latest look's
+        cell saw something on balance (the footprint holds more of the team's belief now than
+        when the drone chose the first of them: a repeated look that misses after a sighting
+        does not end it) plans on the team's belief alone, as one drone would (as `lead`'s
+        leader does), until that share falls back: one drone confirms a sighting and descends to it in about 15
         rounds, two drones took 35 (the team-yield study in docs/studies/), the yield and the
         others' intentions pulling the drone off its own evidence. Off: the drone plans
         around the others throughout.
@@ -495,6 +496,9 @@ class TeamSearch:
         # Each drone's latest looks, newest last: (x, y, z, the share of the team's belief in
         # the footprint when the look was chosen); a sighting's footprint escapes the yield.
         self._looks: list[list[tuple[int, int, int, float]]] = [[] for _ in range(self.drones)]
+        # `alone_after_sighting`: each drone's first look of its latest run of looks from one
+        # cell, with the share of the team's belief its footprint held when chosen.
+        self._first_look: list[tuple[int, int, int, float] | None] = [None] * self.drones
 
     def _leave_misses(self, cell: Cell, action: int, macro: tuple[int, int, int] | None) -> None:
         """Condition the working belief on drone's expected misses (see `coordination`)."""
@@ -653,10 +657,12 @@ class TeamSearch:
             self._leave_misses(cells[i], action, macro)
         if coordination in ARRIVAL_FAMILY:
             self._intents[i] = self._intent(view, cells[i], action, macro)
-            kept = max(self.settings.spare_looks, int(self.settings.alone_after_sighting))
-            if action == LOOK and kept > 0:
+            if action == LOOK and self.settings.spare_looks > 0:
                 look = (*cells[i], self._footprint_share(*cells[i]))
-                self._looks[i] = (self._looks[i] + [look])[-kept:]
+                self._looks[i] = (self._looks[i] + [look])[-self.settings.spare_looks:]
+            if action == LOOK and self.settings.alone_after_sighting \
+                    and (self._first_look[i] is None or self._first_look[i][:3] != cells[i]):
+                self._first_look[i] = (*cells[i], self._footprint_share(*cells[i]))
         return action, stats, replaced
 
     @staticmethod
@@ -682,11 +688,12 @@ class TeamSearch:
         return spared
 
     def _sighting(self, i: int) -> bool:
-        """Whether drone i's latest look saw something: its footprint holds more of the team's
-        belief now than when the drone chose it (`alone_after_sighting`)."""
-        if not self._looks[i]:
+        """Whether drone i's looks from its latest look's cell saw something on balance: the
+        footprint holds more of the team's belief now than when the drone chose the first of
+        them (`alone_after_sighting`)."""
+        if self._first_look[i] is None:
             return False
-        x, y, z, share = self._looks[i][-1]
+        x, y, z, share = self._first_look[i]
         return self._footprint_share(x, y, z) > share
 
     def _age_intents(self, rounds: float) -> None:
@@ -751,6 +758,7 @@ class TeamSearch:
         """Drone i has landed: its intention no longer counts for the others."""
         self._intents[i] = None
         self._looks[i] = []
+        self._first_look[i] = None
 
     def plan_drone(self, belief: np.ndarray, wheres: Sequence[int | None],
                    reserved: Sequence[Cell | None], i: int, steps_left: int,

@@ -584,20 +584,31 @@ def test_a_drone_plans_alone_after_its_own_sighting() -> None:
         for chosen_share in (0.0, 1.0):  # the look's share when chosen: below now, above now
             team = TeamSearch(problem, 2, TeamSearchSettings(yield_weight=0.5,
                                                              alone_after_sighting=knob))
-            team._looks[0] = [(2, 10, 1, chosen_share)]
+            team._first_look[0] = (2, 10, 1, chosen_share)
             moves[(knob, chosen_share)] = team.plan(belief, wheres, 100, None, None)[0][0]
     assert moves[(True, 0.0)] == EAST
     assert EAST not in (moves[(True, 1.0)], moves[(False, 0.0)], moves[(False, 1.0)])
-    # The knob keeps the drone's latest look on record, as `spare_looks` does.
+    # The knob keeps the first look of the drone's latest run of looks from one cell: a
+    # second look from the same cell leaves it, so a miss after a sighting weighs against the
+    # share before the sighting.
     team = TeamSearch(SearchProblem(field(n=n, levels=3)), 2,
                       TeamSearchSettings(alone_after_sighting=True))
     flat = np.full(n * n, 1.0 / (n * n))
+    wheres = [where_of(n, (10, 10, 3)), where_of(n, (11, 10, 3))]
     for _ in range(6):
-        actions = team.plan(flat, [where_of(n, (10, 10, 3)), where_of(n, (11, 10, 3))], 100,
-                            None, None)[0]
+        actions = team.plan(flat, wheres, 100, None, None)[0]
         if actions[0] == LOOK:
             break
-    assert actions[0] == LOOK and len(team._looks[0]) == 1 and team._looks[0][0][:3] == (10, 10, 3)
+    assert actions[0] == LOOK and team._first_look[0][:3] == (10, 10, 3)
+    first = team._first_look[0]
+    seen = flat.copy()
+    seen.reshape(n, n)[8:13, 8:13] *= 2.0  # a sighting there, not yet enough to descend
+    seen /= seen.sum()
+    again = team.plan(seen, wheres, 100, None, None)[0][0]
+    assert again == LOOK  # it looks again from the cell of its sighting
+    assert team._first_look[0] == first and team._sighting(0)
+    team.forget(0)
+    assert team._first_look[0] is None and not team._sighting(0)
     with pytest.raises(ValueError, match="alone_after_sighting"):
         TeamSearchSettings(alone_after_sighting=1)
 

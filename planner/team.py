@@ -12,7 +12,11 @@ decision round is every drone taking one action. The round is resolved in drone 
 
 The world draws from the same stream in the same order as the single-drone model's step
 (`planner.models.search_step`), drone after drone, so a team of one replays the field
-model's episode exactly.
+model's episode exactly. With `noise="keyed"` (for paired comparisons of policies) each
+draw is instead keyed by what it decides: a look's by its cell and how many looks that
+cell has had, a drone's move noise by the drone and the round, the target's walk by the
+round. Two policies that take the same look get the same answer, whatever they did
+before, and a walking target walks the same path under every policy until it is found.
 
 The belief is one (`TeamBelief`): every drone's look multiplies it by that look's
 likelihood, every drone at level 1 empties its cell (it is there and has not found the
@@ -55,6 +59,11 @@ from planner.models import (
 )
 
 Cell = tuple[int, int, int]
+
+# TeamWorld's noise: "stream" (the single-drone model's order of draws) or "keyed".
+WORLD_NOISE = ("stream", "keyed")
+# `keyed`: the first number of each kind of draw's key.
+_LOOK_DRAW, _SLIP_DRAW, _ASTRAY_DRAW, _WALK_DRAW, _WALK_TO_DRAW = range(5)
 
 
 def check_drones(drones: object) -> int:
@@ -190,9 +199,15 @@ class TeamWorld:
     """
 
     def __init__(self, model: ModelConfig, starts: Sequence[Sequence[int]], seed: int = 0,
-                 stream: int = 0, target: tuple[int, int] | None = None) -> None:
+                 stream: int = 0, target: tuple[int, int] | None = None,
+                 noise: str = "stream") -> None:
         if model.variant != "field":
             raise ValueError("variant: a team flies the field variant only")
+        if noise not in WORLD_NOISE:
+            raise ValueError(f"noise: {noise!r} is not one of {list(WORLD_NOISE)}")
+        self.noise = noise
+        self._key = (int(seed), int(stream))
+        self._looks_from: dict[Cell, int] = {}  # `keyed`: looks taken from each cell
         self.model = model
         self.n = model.n
         self.levels = model.n_levels
@@ -220,6 +235,13 @@ class TeamWorld:
     def wheres(self) -> list[int]:
         return [where_of(self.n, c) for c in self.cells]
 
+    def _draw(self, *key: int) -> float:
+        """A uniform in [0, 1): the stream's next (`noise` "stream"), or one fixed by the
+        episode's seed and `key` (`noise` "keyed")."""
+        if self.noise == "stream":
+            return rng_uniform(self.rng)
+        return float(np.random.default_rng([*self._key, *key]).random())
+
     def _found_by(self) -> int:
         tx, ty = self.target
         for i, (x, y, z) in enumerate(self.cells):
@@ -241,7 +263,9 @@ class TeamWorld:
             x, y, z = self.cells[i]
             if a == LOOK:
                 inside = abs(x - tx) <= z - 1 and abs(y - ty) <= z - 1
-                right = rng_uniform(self.rng) < self.accuracies[z]
+                count = self._looks_from.get((x, y, z), 0)
+                self._looks_from[(x, y, z)] = count + 1
+                right = self._draw(_LOOK_DRAW, x, y, z, count) < self.accuracies[z]
                 detections.append(DET_POSITIVE if inside == right else DET_NEGATIVE)
                 continue
             detections.append(DET_NONE)
@@ -249,8 +273,9 @@ class TeamWorld:
                       and 0 <= x + MOVE_DX[d] < n and 0 <= y + MOVE_DY[d] < n
                       and 1 <= z + MOVE_DZ[d] <= levels]
             attempted = a
-            if others and rng_uniform(self.rng) >= p_move:
-                attempted = others[rng_int(self.rng, len(others))]
+            if others and self._draw(_SLIP_DRAW, i, self.rounds) >= p_move:
+                attempted = others[rng_int(self.rng, len(others)) if self.noise == "stream"
+                                   else int(self._draw(_ASTRAY_DRAW, i, self.rounds) * len(others))]
             landing = intended_cell(n, levels, (x, y, z), attempted)
             if landing != (x, y, z) and conflict(self.cells, reserved, i, landing) is not None:
                 held.append(i)  # its avoidance keeps it where it is
@@ -259,10 +284,11 @@ class TeamWorld:
         self.rounds += 1
         found_by = self._found_by()
         if found_by < 0 and self.model.p_target_move > 0.0:
-            if rng_uniform(self.rng) < self.model.p_target_move:
+            if self._draw(_WALK_DRAW, self.rounds) < self.model.p_target_move:
                 neighbours = np.empty(4, dtype=np.int64)
                 count = _target_neighbours(n, tx, ty, neighbours)
-                t = int(neighbours[rng_int(self.rng, count)])
+                t = int(neighbours[rng_int(self.rng, count) if self.noise == "stream"
+                                   else int(self._draw(_WALK_TO_DRAW, self.rounds) * count)])
                 self.target = (t % n, t // n)
             found_by = self._found_by()
         if found_by >= 0:

@@ -37,6 +37,8 @@ LEAD_OFF = False
 ALONE_OFF = False
 # `drone_tempers` of a planner dict that names none: every drone at field-search's temper.
 TEMPERS_OFF: tuple[float, ...] = ()
+# The world's `noise` of a planner dict that names none: the single-drone model's stream.
+NOISE_OFF = "stream"
 
 
 class DeconflictionError(RuntimeError):
@@ -110,7 +112,8 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
                  sweeps: int | None = None, yield_weight: float | None = None,
                  spare_looks: int | None = None, balance: float | None = None,
                  lead: bool | None = None, alone_after_sighting: bool | None = None,
-                 planning_temper: float | None = None, drone_tempers: tuple[float, ...] | None = None) -> Setting:
+                 planning_temper: float | None = None, drone_tempers: tuple[float, ...] | None = None,
+                 noise: str | None = None) -> Setting:
     """The stored setting of one scenario, policy and team size (its key holds the code's
     versions and the planner's settings; a knob of one coordination only with it, so that
     the others' keys do not change with it)."""
@@ -174,6 +177,14 @@ def team_setting(scenario: Scenario, policy: TeamPolicy, drones: int, *, time_ms
         if knobs:
             label += f"[{','.join(knobs)}]"
         key["search"] = {"settings": stored, "field_search_version": FIELD_SEARCH_VERSION}
+    if noise is not None and noise != NOISE_OFF:
+        from planner.team import WORLD_NOISE
+
+        if noise not in WORLD_NOISE:
+            raise ValueError(f"noise: {noise!r} is not one of {list(WORLD_NOISE)}")
+        # The world's, for every policy; keyed only when not the stream's, as the knobs.
+        planner["noise"] = key["noise"] = noise
+        label += f"[noise={noise}]"
     return Setting(f"{label}/k{drones}", scenario.model.to_dict(), planner, key)
 
 
@@ -203,7 +214,8 @@ def run_team_episode(scenario: Scenario, planner: Mapping[str, Any], index: int,
     drones = int(planner["drones"])
     seed = int(planner["seed"])
     starts = team_starts(scenario, drones)
-    world = TeamWorld(model, starts, seed=seed, stream=WORLD_STREAM + index)
+    world = TeamWorld(model, starts, seed=seed, stream=WORLD_STREAM + index,
+                      noise=str(planner.get("noise", NOISE_OFF)))
     belief = TeamBelief(model, starts)
     if planner["algorithm"] == "team-search":
         # A knob the dict does not name: the planner's own, but the knobs added after

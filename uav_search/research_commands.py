@@ -783,7 +783,8 @@ def _team_bench(args: argparse.Namespace) -> int:
         if args.drone_tempers is not None and drones != [len(args.drone_tempers)]:
             raise ValueError(f"--drone-tempers: {len(args.drone_tempers)} powers, one per drone, "
                              f"need --drones {len(args.drone_tempers)} alone")
-        settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed, **knobs)
+        settings = [team.team_setting(s, p, k, time_ms=time_ms, seed=args.seed, noise=args.noise,
+                                      **knobs)
                     for s in scenarios for p in policies for k in drones]
     except ValueError as error:
         return _fail(str(error))
@@ -920,6 +921,11 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                         help="team-search: each drone's planner plans on the belief raised to "
                              "this power (field-search's planning_temper; its own when not "
                              "given)")
+    parser.add_argument("--noise", choices=("stream", "keyed"), default=None,
+                        help="the world's noise: 'stream' (the default: the single-drone "
+                             "model's draws in order) or 'keyed' (each look's answer fixed by "
+                             "its cell and count, the target's walk by the round: for paired "
+                             "comparisons of policies)")
     parser.add_argument("--drone-tempers", type=_powers, default=None,
                         help="team-search: one planning temper per drone, in drone order, "
                              "e.g. 0.7,0.3 (every drone at --planning-temper when not given)")

@@ -221,6 +221,49 @@ def test_noise_never_carries_a_drone_into_another() -> None:
     assert held > 0  # the hold rule was exercised
 
 
+def test_keyed_noise_gives_one_look_one_answer_and_the_target_one_path() -> None:
+    """`noise="keyed"`: a look's answer is fixed by its cell and how many looks that cell has
+    had, whatever came before, and a walking target walks the same path under any flight;
+    the detector's rates are the model's. The default stream is not keyed: there the same
+    flights give other answers and another path."""
+    starts = [(1, 1, 3), (7, 7, 3)]
+
+    def fly(noise: str, detour: bool, target: tuple[int, int] | None = None, walk: float = 0.0):
+        # With the walk, moves mostly go astray (p_move 0.2), so that the detour takes more
+        # of the stream's draws than a look would.
+        model = field(n=9, levels=3, p_target_move=walk, obs_accuracy=0.6,
+                      p_move=0.2 if walk else 0.9)
+        world = TeamWorld(model, starts, seed=6 if walk else 4, stream=9, target=target,
+                          noise=noise)
+        answers, path = [], []
+        for r in range(14):
+            if detour and r < 2:  # drone 0 flies east and back first; drone 1 looks
+                seen = world.step([(EAST, WEST)[r], LOOK])
+            else:
+                seen = world.step([LOOK, LOOK])
+                answers.append(seen.detections[0])
+            assert not seen.found
+            path.append(world.target)
+        return answers[:12], path
+
+    keyed = fly("keyed", False, (2, 2)), fly("keyed", True, (2, 2))
+    assert keyed[0][0] == keyed[1][0]  # drone 0's 12 looks from (1, 1, 3): the same answers
+    assert len(set(keyed[0][0])) == 2  # and not all alike
+    streamed = fly("stream", False, (2, 2)), fly("stream", True, (2, 2))
+    assert streamed[0][0] != streamed[1][0]
+    walked = fly("keyed", False, walk=0.3)[1], fly("keyed", True, walk=0.3)[1]
+    assert walked[0] == walked[1] and len(set(walked[0])) > 1  # one path, and it walks
+    assert fly("stream", False, walk=0.3)[1] != fly("stream", True, walk=0.3)[1]
+    # The detector's rates: 3,000 looks, each the next count of one cell.
+    world = TeamWorld(field(n=9, levels=3, obs_accuracy=0.6), [(4, 4, 3)], seed=1,
+                      target=(4, 4), noise="keyed")
+    right = sum(world.step([LOOK]).detections[0] == DET_POSITIVE for _ in range(3000))
+    accuracy = world.accuracies[3]
+    assert abs(right / 3000 - accuracy) < 4 * (accuracy * (1 - accuracy) / 3000) ** 0.5
+    with pytest.raises(ValueError, match="noise"):
+        TeamWorld(field(), [(0, 0, 1)], noise="shared")
+
+
 def _legal_with(world: TeamWorld, chosen: list[int], i: int, a: int) -> bool:
     try:
         check_round(world.n, world.levels, world.cells[:i + 1], [*chosen, a])

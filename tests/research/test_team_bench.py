@@ -267,6 +267,16 @@ def test_the_later_knobs_are_keyed_only_when_set(scenario) -> None:
     assert hedged.key != default.key and hedged.planner["drone_tempers"] == [0.7, 0.3]
     assert hedged.label.endswith("[arrival][tempers=0.7/0.3]/k2")
     assert setting(drone_tempers=()).key == default.key
+    keyed = setting(noise="keyed")
+    assert "noise" not in default.planner and "noise" not in default.extra_key
+    assert keyed.key != default.key and keyed.planner["noise"] == "keyed"
+    assert keyed.label.endswith("[arrival][noise=keyed]/k2")
+    assert setting(noise="stream").key == default.key
+    with pytest.raises(ValueError, match="noise: 'shared' is not one of"):
+        setting(noise="shared")
+    # The episode flies the world's keyed noise: other draws, other searches.
+    streamed = [run_team_episode(scenario, default.planner, i)["steps"] for i in range(4)]
+    assert [run_team_episode(scenario, keyed.planner, i)["steps"] for i in range(4)] != streamed
     named = run_team_episode(scenario, {**default.planner, "spare_looks": 0, "balance": 0.0,
                                         "lead": False, "alone_after_sighting": False,
                                         "planning_temper": 0.5,

@@ -578,10 +578,11 @@ def test_a_drone_yields_the_ground_another_reaches_sooner() -> None:
     assert first_moves[0.5][0] <= 2 and first_moves[0.0][0] <= 2
 
 
-def test_the_leader_plans_as_one_drone_would() -> None:
-    """The belief of the yield's test: with `lead`, drone 0 heads east for the heavy cells
-    nearer drone 1, as one drone's planner does on the team's belief, where the weight keeps
-    it west."""
+def _heavy_ground_east() -> tuple[int, SearchProblem, np.ndarray, list, list[int], int]:
+    """The belief of the yield's test (two heavy cells east, nearer drone 1; light ground
+    west), the two drones' cells, and drone 0's first move by one drone's planner on it."""
+    from planner.field_search import FieldSearch
+
     n = 21
     problem = SearchProblem(field(n=n, levels=1, p_move=1.0))
     belief = np.full(n * n, 1e-6)
@@ -589,9 +590,15 @@ def test_the_leader_plans_as_one_drone_would() -> None:
     belief[10 * n + 16] = belief[20 * n + 16] = 1.0
     cells = [(2, 10, 1), (14, 10, 1)]
     wheres = [where_of(n, c) for c in cells]
-    from planner.field_search import FieldSearch
-
     alone = FieldSearch(problem).plan(belief, wheres[0], 100, None, None)[0]
+    return n, problem, belief, cells, wheres, alone
+
+
+def test_the_leader_plans_as_one_drone_would() -> None:
+    """The belief of the yield's test: with `lead`, drone 0 heads east for the heavy cells
+    nearer drone 1, as one drone's planner does on the team's belief, where the weight keeps
+    it west."""
+    n, problem, belief, cells, wheres, alone = _heavy_ground_east()
     rounds = {}
     for lead in (False, True):
         team = TeamSearch(problem, 2, TeamSearchSettings(yield_weight=0.5, lead=lead))
@@ -608,19 +615,10 @@ def test_the_leader_plans_as_one_drone_would() -> None:
 
 def test_a_drone_plans_alone_after_its_own_sighting() -> None:
     """`alone_after_sighting`: the belief of the yield's test, where the weight keeps drone 0
-    west. With its latest look's footprint holding more of the belief than when it chose the
-    look (a sighting), drone 0 heads east as one drone's planner does; after a miss (the share
-    fell), or with the knob off, it stays west."""
-    n = 21
-    problem = SearchProblem(field(n=n, levels=1, p_move=1.0))
-    belief = np.full(n * n, 1e-6)
-    belief.reshape(n, n)[:, :9] = 1e-3
-    belief[10 * n + 16] = belief[20 * n + 16] = 1.0
-    cells = [(2, 10, 1), (14, 10, 1)]
-    wheres = [where_of(n, c) for c in cells]
-    from planner.field_search import FieldSearch
-
-    alone = FieldSearch(problem).plan(belief, wheres[0], 100, None, None)[0]
+    west. With its looks from one cell holding more of the belief than when it chose the
+    first of them (a sighting), drone 0 heads east as one drone's planner does; after a miss
+    (the share fell), or with the knob off, it stays west."""
+    n, problem, belief, cells, wheres, alone = _heavy_ground_east()
     assert alone == EAST
     moves = {}
     for knob in (False, True):

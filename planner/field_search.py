@@ -176,6 +176,8 @@ class FieldSearchSettings:
         much of the budget is left; near its end the budget's own horizon is short, and a
         flattened plan keeps looking where the evidence has already said enough (the
         temper study's k = 0.3 found a third of its walking targets in the last 25 steps).
+        Measured in the tempers-and-sightings study in docs/studies/: level at H = 150, 13.3
+        mean steps worse at 41x41-static at H = 300; the temper helps all flight long.
     """
 
     candidates: int = 96

@@ -131,16 +131,14 @@ class TeamSearchSettings:
         cell saw something on balance (the footprint holds more of the team's belief now than
         when the drone chose the first of them: a repeated look that misses after a sighting
         does not end it) plans on the team's belief alone, as one drone would (as `lead`'s
-        leader does), until that share falls back: one drone confirms a sighting and descends to it in about 15
-        rounds, two drones took 35 (the team-yield study in docs/studies/), the yield and the
-        others' intentions pulling the drone off its own evidence. Off: the drone plans
-        around the others throughout.
+        leader does), until that share falls back. Off: the drone plans around the others
+        throughout. Measured in the tempers-and-sightings study in docs/studies/: level at 2
+        and 4 drones; the slow confirmation it was built for was mostly the detector's misses.
     drone_tempers: empty (the default): every drone's planner plans on the belief raised to
         `field.planning_temper`. Else one power in (0, 1] per drone, in drone order, that
-        drone's planner's temper: a hedge by temper, a drone with a sharper view for the
-        prior's heart and one with a flatter view for its low ground, where a temper shared
-        by the team spends its extra effort on the low ground evenly (the team-balance study
-        in docs/studies/).
+        drone's planner's temper: a hedge by temper, a sharper view for the prior's heart and
+        a flatter one for its low ground. 0.5 / 0.3 at 2 drones: level, and slower on the
+        targets far from the heart (the same study).
     field: the single-drone planner's settings.
     """
 
@@ -470,9 +468,9 @@ class TeamSearch:
         tempers = self.settings.drone_tempers
         if tempers and len(tempers) != self.drones:
             raise ValueError(f"drone_tempers: {len(tempers)} powers for {self.drones} drones")
-        self.searches = [FieldSearch(problem, replace(self.settings.field, planning_temper=float(tempers[i]))
-                                     if tempers else self.settings.field)
-                         for i in range(self.drones)]
+        fields = [replace(self.settings.field, planning_temper=float(t)) for t in tempers] \
+            or [self.settings.field] * self.drones
+        self.searches = [FieldSearch(problem, settings) for settings in fields]
         m = self.n * self.n
         self._work = np.empty(m)
         self._sector = np.empty(m)

@@ -914,13 +914,14 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              "drone would, the others around it (the planner's own when not "
                              "given)")
     parser.add_argument("--alone-after-sighting", action="store_true", default=None,
-                        help="team-search, the arrival coordinations: a drone whose latest look "
-                             "saw something plans as one drone would until that is resolved "
-                             "(the planner's own when not given)")
+                        help="team-search, the arrival coordinations: a drone whose looks "
+                             "from one cell saw something plans as one drone would until that "
+                             "is resolved (the planner's own when not given)")
     parser.add_argument("--planning-temper", type=float, default=None,
                         help="team-search: each drone's planner plans on the belief raised to "
                              "this power (field-search's planning_temper; its own when not "
                              "given)")
+    # planner.team.WORLD_NOISE, spelled out: the parser is built without importing the planner.
     parser.add_argument("--noise", choices=("stream", "keyed"), default=None,
                         help="the world's noise: 'stream' (the default: the single-drone "
                              "model's draws in order) or 'keyed' (each look's answer fixed by "

@@ -922,11 +922,11 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              "this power (field-search's planning_temper; its own when not "
                              "given)")
     # planner.team.WORLD_NOISE, spelled out: the parser is built without importing the planner.
-    parser.add_argument("--noise", choices=("stream", "keyed"), default=None,
-                        help="the world's noise: 'stream' (the default: the single-drone "
-                             "model's draws in order) or 'keyed' (each look's answer fixed by "
-                             "its cell and count, the target's walk by the round: for paired "
-                             "comparisons of policies)")
+    parser.add_argument("--noise", choices=("stream", "keyed"), default="stream",
+                        help="the world's noise: keyed fixes each look's answer by its cell "
+                             "and count and the target's walk by the round, for paired "
+                             "comparisons of policies (default stream, the single-drone "
+                             "model's draws in order)")
     parser.add_argument("--drone-tempers", type=_powers, default=None,
                         help="team-search: one planning temper per drone, in drone order, "
                              "e.g. 0.7,0.3 (every drone at --planning-temper when not given)")

@@ -242,6 +242,12 @@ class TeamWorld:
             return rng_uniform(self.rng)
         return float(np.random.default_rng([*self._key, *key]).random())
 
+    def _choose(self, count: int, *key: int) -> int:
+        """One of `count` choices, uniformly: from the stream, or fixed by `key`."""
+        if self.noise == "stream":
+            return rng_int(self.rng, count)
+        return int(self._draw(*key) * count)
+
     def _found_by(self) -> int:
         tx, ty = self.target
         for i, (x, y, z) in enumerate(self.cells):
@@ -263,8 +269,10 @@ class TeamWorld:
             x, y, z = self.cells[i]
             if a == LOOK:
                 inside = abs(x - tx) <= z - 1 and abs(y - ty) <= z - 1
-                count = self._looks_from.get((x, y, z), 0)
-                self._looks_from[(x, y, z)] = count + 1
+                count = 0
+                if self.noise == "keyed":
+                    count = self._looks_from.get((x, y, z), 0)
+                    self._looks_from[(x, y, z)] = count + 1
                 right = self._draw(_LOOK_DRAW, x, y, z, count) < self.accuracies[z]
                 detections.append(DET_POSITIVE if inside == right else DET_NEGATIVE)
                 continue
@@ -274,8 +282,7 @@ class TeamWorld:
                       and 1 <= z + MOVE_DZ[d] <= levels]
             attempted = a
             if others and self._draw(_SLIP_DRAW, i, self.rounds) >= p_move:
-                attempted = others[rng_int(self.rng, len(others)) if self.noise == "stream"
-                                   else int(self._draw(_ASTRAY_DRAW, i, self.rounds) * len(others))]
+                attempted = others[self._choose(len(others), _ASTRAY_DRAW, i, self.rounds)]
             landing = intended_cell(n, levels, (x, y, z), attempted)
             if landing != (x, y, z) and conflict(self.cells, reserved, i, landing) is not None:
                 held.append(i)  # its avoidance keeps it where it is
@@ -287,8 +294,7 @@ class TeamWorld:
             if self._draw(_WALK_DRAW, self.rounds) < self.model.p_target_move:
                 neighbours = np.empty(4, dtype=np.int64)
                 count = _target_neighbours(n, tx, ty, neighbours)
-                t = int(neighbours[rng_int(self.rng, count) if self.noise == "stream"
-                                   else int(self._draw(_WALK_TO_DRAW, self.rounds) * count)])
+                t = int(neighbours[self._choose(count, _WALK_TO_DRAW, self.rounds)])
                 self.target = (t % n, t // n)
             found_by = self._found_by()
         if found_by >= 0:

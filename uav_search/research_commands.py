@@ -734,14 +734,6 @@ TEAM_KNOBS = ("tour_horizon", "commit_margin", "sweeps", "yield_weight", "spare_
               "balance", "lead", "alone_after_sighting", "planning_temper", "drone_tempers")
 
 
-def _powers(text: str) -> tuple[float, ...]:
-    """`--drone-tempers`: comma-separated powers, one per drone."""
-    try:
-        return tuple(float(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not comma-separated numbers") from None
-
-
 def _team_bench(args: argparse.Namespace) -> int:
     import os
     import time
@@ -773,6 +765,8 @@ def _team_bench(args: argparse.Namespace) -> int:
         if args.episodes < 1:
             raise ValueError("--episodes: must be at least 1")
         time_ms = None if args.time_ms in ("none", None) else _floats(args.time_ms, "--time-ms")[0]
+        if args.drone_tempers is not None:
+            args.drone_tempers = tuple(_floats(args.drone_tempers, "--drone-tempers"))
         knobs = {name: getattr(args, name) for name in TEAM_KNOBS}
         try:
             # The planner's settings check every knob, whichever policies fly.
@@ -927,7 +921,7 @@ def register_team(subparsers: argparse._SubParsersAction) -> None:
                              "and count and the target's walk by the round, for paired "
                              "comparisons of policies (default stream, the single-drone "
                              "model's draws in order)")
-    parser.add_argument("--drone-tempers", type=_powers, default=None,
+    parser.add_argument("--drone-tempers", default=None,
                         help="team-search: one planning temper per drone, in drone order, "
                              "e.g. 0.7,0.3 (every drone at --planning-temper when not given)")
     parser.add_argument("--out", "-o", default="team-results", help="output folder")
